@@ -1,0 +1,310 @@
+"""JSONWalker: Gymnasium's BipedalWalker with the robot read from a JSON body file.
+
+    import gymnasium as gym
+    env = gym.make("bodies:JSONWalker-v0", body="bipedal", hardcore=False, render_mode=None)
+    obs, info = env.reset(seed=0, options={"body": "dog"})   # the body can change at any reset
+
+## The world
+
+Terrain, clouds, constants and rendering are BipedalWalker-v3's own (this class extends it), so with the
+canonical body (`body="bipedal"`) JSONWalker *is* v3: for the same seed and actions the rewards, the episode
+end and the hull trajectory agree, in normal and hardcore terrain. Random draws at reset come in v3's order
+(terrain, clouds, then the Hull's horizontal push of `uniform(-s, s)`, `s` = the Hull's `InitialForceScale`),
+parts and joints are created in file order, and `reset` ends, like v3's, with one zero-action step.
+
+## Action
+
+One value in [-1, 1] per actuated joint (`EnableMotor: true`), in file order. As in v3, joint i gets
+motor speed `Speed_i * sign(a_i)` and torque limit `MaxMotorTorque_i * clip(|a_i|, 0, 1)`. With
+`pad_action=M` the action space has M entries and those past the body's motors are ignored.
+
+## Observation (flat)
+
+For each reported part (`ReportState`, default true), in file order, 5 numbers:
+`angle, 2*angular_velocity/FPS, 0.3*vx*(VIEWPORT_W/SCALE)/FPS, 0.3*vy*(VIEWPORT_H/SCALE)/FPS, contact`
+(the scalings are v3's; contact is 1 while the part touches terrain). Then for each reported `JointMotor`,
+2 numbers: `angle, speed/Speed`. Then 10 lidar fractions cast from the Hull as in v3. `obs_names` labels
+every entry. With `pad_obs=N` the vector is zero-padded to length N, so one MLP input fits many bodies.
+
+For the canonical body this holds v3's 24 numbers (Hull: entries 0-3; joints: angle and speed; lower-leg
+contacts; lidar) rearranged, except that v3 shifts knee angles by +1 and clears a leg's contact flag at
+the end of *any* of its contacts, where JSONWalker reports contact while *some* contact lasts.
+
+## Reward and episode end
+
+`shaping = 130 * hull_x / SCALE - 5 * |hull_angle|` (the Hull's angle, whatever the key order); reward is
+its change minus `0.00035 * MaxMotorTorque_i * clip(|a_i|, 0, 1)` summed over motors. A part with
+`CanTouchGround: false` touching terrain, or the Hull leaving the left edge, ends the episode with -100;
+passing the finish line ends it too. `max_episode_steps` (default 1600) truncates.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any, Mapping
+
+import numpy as np
+from Box2D.b2 import (
+    circleShape,
+    contactListener,
+    edgeShape,
+    fixtureDef,
+    polygonShape,
+    rayCastCallback,
+    revoluteJointDef,
+    weldJointDef,
+)
+from gymnasium import spaces
+from gymnasium.envs.box2d.bipedal_walker import (
+    FPS,
+    LIDAR_RANGE,
+    SCALE,
+    TERRAIN_GRASS,
+    TERRAIN_LENGTH,
+    TERRAIN_STEP,
+    VIEWPORT_H,
+    VIEWPORT_W,
+    BipedalWalker,
+)
+from gymnasium.utils import EzPickle
+
+from bodies.body import Body, Fixture
+from bodies.geometry import is_centred_box
+from bodies.loader import load_body
+
+FINISH_X = (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP
+LIDAR_RAYS = 10
+_RAY_DX = [math.sin(1.5 * i / 10.0) * LIDAR_RANGE for i in range(LIDAR_RAYS)]
+_RAY_DY = [math.cos(1.5 * i / 10.0) * LIDAR_RANGE for i in range(LIDAR_RAYS)]
+_VX = 0.3 * (VIEWPORT_W / SCALE) / FPS
+_VY = 0.3 * (VIEWPORT_H / SCALE) / FPS
+
+BodySource = "str | os.PathLike[str] | Mapping[str, Any] | Body"
+
+
+class _Contacts(contactListener):
+    """Counts each part's terrain contacts; a forbidden contact sets `fell`.
+
+    Part fixtures carry their part index as userData; terrain fixtures carry None.
+    """
+
+    def __init__(self, forbidden: list[bool]):
+        contactListener.__init__(self)
+        self.forbidden = forbidden
+        self.count = [0] * len(forbidden)
+        self.fell = False
+
+    def _part(self, contact: Any) -> int | None:
+        a, b = contact.fixtureA.userData, contact.fixtureB.userData
+        if (a is None) == (b is None):
+            return None
+        return a if b is None else b
+
+    def BeginContact(self, contact: Any) -> None:
+        i = self._part(contact)
+        if i is not None:
+            self.count[i] += 1
+            if self.forbidden[i]:
+                self.fell = True
+
+    def EndContact(self, contact: Any) -> None:
+        i = self._part(contact)
+        if i is not None and self.count[i] > 0:
+            self.count[i] -= 1
+
+
+class _Ray(rayCastCallback):
+    """Closest terrain hit along one lidar ray (part fixtures, whose userData is set, are skipped)."""
+
+    def ReportFixture(self, fixture: Any, point: Any, normal: Any, fraction: float) -> float:
+        if fixture.userData is not None:
+            return -1
+        self.p2 = point
+        self.fraction = fraction
+        return fraction
+
+
+def _shape(f: Fixture) -> Any:
+    if f.shape == "circle":
+        return circleShape(radius=f.radius / SCALE)
+    if f.shape == "edge":
+        return edgeShape(vertices=[(x / SCALE, y / SCALE) for x, y in f.vertices])
+    if is_centred_box(f.vertices):
+        hx, hy = abs(f.vertices[0][0]), abs(f.vertices[0][1])
+        return polygonShape(box=(hx / SCALE, hy / SCALE))  # as v3 builds its legs: same vertex order
+    return polygonShape(vertices=[(x / SCALE, y / SCALE) for x, y in f.vertices])
+
+
+def _color(rgb: tuple[float, float, float]) -> tuple[int, int, int]:
+    return tuple(int(round(255 * c)) for c in rgb)  # type: ignore[return-value]
+
+
+class JSONWalker(BipedalWalker):
+    __doc__ = __doc__
+
+    def __init__(
+        self,
+        body: BodySource = "bipedal",
+        hardcore: bool = False,
+        render_mode: str | None = None,
+        pad_obs: int | None = None,
+        pad_action: int | None = None,
+    ):
+        super().__init__(render_mode=render_mode, hardcore=hardcore)
+        EzPickle.__init__(self, body, hardcore, render_mode, pad_obs, pad_action)
+        self.parts: list[Any] = []
+        self.joints: list[Any] = []
+        self._pad_obs, self._pad_action = pad_obs, pad_action
+        first = load_body(body)
+        n_obs = pad_obs if pad_obs is not None else first.obs_size
+        n_act = pad_action if pad_action is not None else first.action_size
+        self.observation_space = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
+        self._set_body(first)
+
+    def _set_body(self, body: Body) -> None:
+        """Make `body` the one built at the next reset; it must fit the fixed spaces."""
+        for what, need, room, pad in (
+            ("observation", body.obs_size, self.observation_space.shape[0], self._pad_obs),
+            ("action", body.action_size, self.action_space.shape[0], self._pad_action),
+        ):
+            if need > room or (pad is None and need != room):
+                hint = "raise the padding" if pad is not None else "create the env with pad_obs and pad_action"
+                raise ValueError(f"body '{body.name}' ({body.source}) needs {need} {what} entries but this env's "
+                                 f"{what} space has {room}; {hint} to switch between bodies of different sizes")
+        self.body = body
+        names = [p.name for p in body.parts]
+        self._index = {n: i for i, n in enumerate(names)}
+        self._fixture_defs = [
+            [fixtureDef(shape=_shape(f), density=f.density, friction=f.friction, restitution=f.restitution,
+                        categoryBits=f.category_bits, maskBits=f.mask_bits, userData=i)
+             for f in (body.fixtures[n] for n in p.fixtures)]
+            for i, p in enumerate(body.parts)
+        ]
+        motors = body.motors
+        self._motor_speed = np.array([m.speed for m in motors])
+        self._motor_torque = np.array([m.max_motor_torque for m in motors])
+        self._motor_cost = 0.00035 * self._motor_torque
+        self._n_act = len(motors)
+        self._reported_parts = [self._index[p.name] for p in body.reported_parts]
+        self.obs_names = [f"{p.name}.{k}" for p in body.reported_parts
+                          for k in ("angle", "angular_velocity", "vx", "vy", "contact")]
+        self.obs_names += [f"{h.name}.{k}" for h in body.reported_hinges for k in ("angle", "speed")]
+        self.obs_names += [f"lidar{i}" for i in range(LIDAR_RAYS)]
+        self._obs = np.zeros(self.observation_space.shape, np.float32)
+
+    # -- episode ---------------------------------------------------------------------------------------
+
+    def _destroy(self) -> None:
+        if not self.terrain:
+            return
+        self.world.contactListener = None
+        for t in self.terrain:
+            self.world.DestroyBody(t)
+        self.terrain = []
+        for p in self.parts:
+            self.world.DestroyBody(p)
+        self.parts, self.joints, self.hull = [], [], None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if options and "body" in options:
+            self._set_body(load_body(options["body"]))
+        super(BipedalWalker, self).reset(seed=seed)
+        self._destroy()
+        self._contacts = _Contacts([not p.can_touch_ground for p in self.body.parts])
+        self.world.contactListener_bug_workaround = self._contacts
+        self.world.contactListener = self._contacts
+        self.game_over = False
+        self.prev_shaping = None
+        self.scroll = 0.0
+        self.lidar_render = 0
+
+        self._generate_terrain(self.hardcore)
+        self._generate_clouds()
+        self._build()
+        self.drawlist = self.terrain + self.parts
+        self.lidar = [_Ray() for _ in range(LIDAR_RAYS)]
+        if self.render_mode == "human":
+            self.render()
+        obs = self.step(np.zeros(self._n_act, np.float32))[0]
+        return obs, {"body": self.body.name}
+
+    def _build(self) -> None:
+        body = self.body
+        for p, fixtures in zip(body.parts, self._fixture_defs):
+            b = self.world.CreateDynamicBody(position=(p.position[0] / SCALE, p.position[1] / SCALE),
+                                             angle=p.angle, fixtures=fixtures)
+            b.color1, b.color2 = _color(p.color1), _color(p.color2)
+            self.parts.append(b)
+            if p.name == "Hull":
+                self.hull = b
+                s = p.initial_force_scale
+                b.ApplyForceToCenter((self.np_random.uniform(-s, s), 0), True)
+        by_name = dict(zip(self._index, self.parts))
+        for h in body.hinges:
+            self.joints.append(self.world.CreateJoint(revoluteJointDef(
+                bodyA=by_name[h.body_a], bodyB=by_name[h.body_b],
+                localAnchorA=(h.anchor_a[0] / SCALE, h.anchor_a[1] / SCALE),
+                localAnchorB=(h.anchor_b[0] / SCALE, h.anchor_b[1] / SCALE),
+                enableMotor=h.enable_motor, enableLimit=h.enable_limit,
+                maxMotorTorque=h.max_motor_torque, motorSpeed=h.motor_speed,
+                lowerAngle=h.lower_angle, upperAngle=h.upper_angle)))
+        for w in body.welds:
+            self.world.CreateJoint(weldJointDef(
+                bodyA=by_name[w.body_a], bodyB=by_name[w.body_b],
+                localAnchorA=(w.anchor_a[0] / SCALE, w.anchor_a[1] / SCALE),
+                localAnchorB=(w.anchor_b[0] / SCALE, w.anchor_b[1] / SCALE),
+                referenceAngle=w.reference_angle, frequencyHz=w.frequency_hz, dampingRatio=w.damping_ratio))
+        self._motor_joints = [j for j, h in zip(self.joints, body.hinges) if h.enable_motor]
+        self._reported_joints = [(j, h.speed) for j, h in zip(self.joints, body.hinges) if h.report_state]
+        self._reported_bodies = [self.parts[i] for i in self._reported_parts]
+
+    def step(self, action: np.ndarray):
+        assert self.hull is not None, "call reset() before step()"
+        a = np.asarray(action)
+        if a.dtype.kind != "f":
+            a = a.astype(np.float32)
+        a = a[: self._n_act]
+        magnitude = np.clip(np.abs(a), 0, 1)
+        speeds = (self._motor_speed.astype(a.dtype) * np.sign(a)).tolist()
+        torques = (self._motor_torque.astype(a.dtype) * magnitude).tolist()
+        for joint, speed, torque in zip(self._motor_joints, speeds, torques):
+            joint.motorSpeed = speed
+            joint.maxMotorTorque = torque
+
+        self.world.Step(1.0 / FPS, 6 * 30, 2 * 30)
+
+        hull = self.hull
+        x, y = hull.position
+        state: list[float] = []
+        contacts = self._contacts.count
+        for i, b in zip(self._reported_parts, self._reported_bodies):
+            vx, vy = b.linearVelocity
+            state += (b.angle, 2.0 * b.angularVelocity / FPS, vx * _VX, vy * _VY, 1.0 if contacts[i] else 0.0)
+        for j, speed in self._reported_joints:
+            state += (j.angle, j.speed / speed)
+        for ray, dx, dy in zip(self.lidar, _RAY_DX, _RAY_DY):
+            ray.fraction = 1.0
+            ray.p1 = (x, y)
+            ray.p2 = (x + dx, y - dy)
+            self.world.RayCast(ray, ray.p1, ray.p2)
+            state.append(ray.fraction)
+        obs = self._obs
+        obs[: len(state)] = state
+
+        self.scroll = x - VIEWPORT_W / SCALE / 5
+        shaping = 130 * x / SCALE - 5.0 * abs(hull.angle)
+        reward = 0.0 if self.prev_shaping is None else shaping - self.prev_shaping
+        self.prev_shaping = shaping
+        reward -= float(np.dot(self._motor_cost, magnitude))
+
+        terminated = False
+        if self._contacts.fell or x < 0:
+            reward = -100
+            terminated = True
+        if x > FINISH_X:
+            terminated = True
+        if self.render_mode == "human":
+            self.render()
+        return obs.copy(), reward, terminated, False, {}
