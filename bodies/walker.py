@@ -223,7 +223,7 @@ class JSONWalker(BipedalWalker):
         self._generate_terrain(self.hardcore)
         self._generate_clouds()
         self._build()
-        self.drawlist = self.terrain + self.parts
+        self.drawlist = self.terrain + sorted(self.parts, key=lambda b: (b is self.hull, -b.depth))
         self.lidar = [_Ray() for _ in range(LIDAR_RAYS)]
         if self.render_mode == "human":
             self.render()
@@ -235,7 +235,7 @@ class JSONWalker(BipedalWalker):
         for p, fixtures in zip(body.parts, self._fixture_defs):
             b = self.world.CreateDynamicBody(position=(p.position[0] / SCALE, p.position[1] / SCALE),
                                              angle=p.angle, fixtures=fixtures)
-            b.color1, b.color2 = _color(p.color1), _color(p.color2)
+            b.color1, b.color2, b.depth = _color(p.color1), _color(p.color2), p.depth
             self.parts.append(b)
             if p.name == "Hull":
                 self.hull = b

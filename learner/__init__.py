@@ -1,0 +1,1 @@
+"""Policies, losses and the learner step (PyTorch). Imports `bodies`, never `service`."""
