@@ -3,13 +3,13 @@
 Everything Box2D could choke on is checked here, so that a bad file is an exception with a message
 ("FILE: entry 'Leg1', field 'Position': ...") rather than an aborted process. The checks:
 
-* the file is a JSON object of named entries (no duplicate names), each with a known `DataType`;
+* the file is a JSON object of named entries (no duplicate entry or field names), each with a known `DataType`;
 * required fields are present, every field is known, of the right type, and numbers are finite and within
   +-10,000 px; colours are three numbers in [0, 1];
 * `FixtureNames`, `BodyA` and `BodyB` resolve to entries of the right kind; a joint joins two different parts;
 * exactly one `DynamicBody` is named `Hull`, and every part is connected to it through joints;
 * polygons have 3..8 vertices, are convex, non-degenerate, not self-intersecting; edges have two distinct
-  vertices; circles have a positive radius; density is positive (non-negative for edges), friction
+  vertices; circles have a radius of at least `MIN_RADIUS_PX`; density is positive (non-negative for edges), friction
   non-negative, restitution in [0, 1]; category bits leave bit 1 (the terrain's) alone;
 * `LowerAngle <= UpperAngle`; motors have a positive `Speed` and non-negative `MaxMotorTorque`;
 * at least one joint is actuated; every part has some area (not edges only);
@@ -35,6 +35,7 @@ from bodies.geometry import circle_outline, polygon_problem, transform
 
 MAX_ABS_PX = 10_000.0
 MAX_REACH_PX = 163.2  # half the default 10.88 m body grid, in pixels
+MIN_RADIUS_PX = 0.5  # circles under ~0.4 px spin up until Box2D's solver turns the whole body into NaN
 WORLD_X_PX = (0.0, 2660.0)  # the start of the terrain to its finish line
 WORLD_Y_PX = (0.0, 2000.0)
 
@@ -89,7 +90,11 @@ class _Entry:
     def _as_number(self, field: str, value: Any) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.error(field, f"must be a number, not {json.dumps(value)}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # JSON integers may be arbitrarily large
+            raise self.error(field, f"is an integer too large for a float: beyond the sane bound of "
+                                    f"+-{MAX_ABS_PX:g}") from None
         if not math.isfinite(value):
             raise self.error(field, f"must be finite, not {value}")
         if abs(value) > MAX_ABS_PX:
@@ -137,6 +142,11 @@ class _Entry:
 _REQUIRED = object()
 
 
+def _finite(x: int | float) -> bool:
+    """`math.isfinite`, also for the arbitrarily large integers JSON allows (which overflow `float()`)."""
+    return isinstance(x, int) or math.isfinite(x)
+
+
 def _positive(v: float) -> str | None:
     return None if v > 0 else "must be positive"
 
@@ -172,10 +182,10 @@ def _read_fixture(e: _Entry) -> Fixture:
     density_check = _positive
     if kind == "CircleShape":
         radius = shape.get("Radius")
-        if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not math.isfinite(radius):
+        if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not _finite(radius):
             raise e.error("FixtureShape.Radius", f"must be a finite number, not {json.dumps(radius)}")
-        if not 0 < radius <= MAX_REACH_PX:
-            raise e.error("FixtureShape.Radius", f"is {radius}: must be in (0, {MAX_REACH_PX}] px")
+        if not MIN_RADIUS_PX <= radius <= MAX_REACH_PX:
+            raise e.error("FixtureShape.Radius", f"is {radius}: must be in [{MIN_RADIUS_PX}, {MAX_REACH_PX}] px")
         kwargs: dict[str, Any] = {"shape": "circle", "radius": float(radius)}
     elif kind in ("PolygonShape", "EdgeShape"):
         raw = shape.get("Vertices")
@@ -186,7 +196,7 @@ def _read_fixture(e: _Entry) -> Fixture:
             if not (isinstance(v, list) and len(v) == 2 and all(
                     isinstance(c, (int, float)) and not isinstance(c, bool) for c in v)):
                 raise e.error(f"FixtureShape.Vertices[{i}]", f"must be a pair of numbers, not {json.dumps(v)}")
-            if not all(math.isfinite(c) and abs(c) <= MAX_REACH_PX for c in v):
+            if not all(_finite(c) and abs(c) <= MAX_REACH_PX for c in v):
                 raise e.error(f"FixtureShape.Vertices[{i}]", f"is {v}: coordinates must be finite and within "
                                                               f"+-{MAX_REACH_PX} px of the part's origin")
             verts.append((float(v[0]), float(v[1])))
@@ -301,17 +311,28 @@ def _to_local(point: tuple[float, float], part: Part) -> tuple[float, float]:
     return (c * dx + s * dy, -s * dx + c * dy)
 
 
-def _reject_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    seen: dict[str, Any] = {}
+class _Object(dict):
+    """A decoded JSON object that remembers the first key it saw twice (json keeps only the last value)."""
+
+    duplicate: str | None = None
+
+
+def _keep_duplicates(pairs: list[tuple[str, Any]]) -> _Object:
+    obj = _Object()
     for k, v in pairs:
-        if k in seen:
-            raise _DuplicateKey(k)
-        seen[k] = v
-    return seen
+        if k in obj and obj.duplicate is None:
+            obj.duplicate = k
+        obj[k] = v
+    return obj
 
 
-class _DuplicateKey(Exception):
-    pass
+def _duplicate_field(value: Any, prefix: str = "") -> str | None:
+    """The first repeated key in the objects nested in `value`, dotted like 'FixtureShape.Type'."""
+    if not isinstance(value, _Object):
+        return None
+    if value.duplicate is not None:
+        return prefix + value.duplicate
+    return next((d for k, v in value.items() if (d := _duplicate_field(v, f"{prefix}{k}."))), None)
 
 
 def parse_body(raw: Any, source: str, name: str = "body") -> Body:
@@ -408,9 +429,15 @@ def load_body(source: "str | os.PathLike[str] | Mapping[str, Any] | Body") -> Bo
     except (OSError, UnicodeDecodeError) as exc:
         raise BodyError(label, f"cannot read: {exc}") from None
     try:
-        raw = json.loads(text, object_pairs_hook=_reject_duplicates)
+        raw = json.loads(text, object_pairs_hook=_keep_duplicates)
     except json.JSONDecodeError as exc:
         raise BodyError(label, f"invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}") from None
-    except _DuplicateKey as exc:
-        raise BodyError(label, "appears twice in the file (entry and field names must be unique)", str(exc)) from None
+    except (ValueError, RecursionError) as exc:  # an integer of over 4300 digits; nesting too deep
+        raise BodyError(label, f"invalid JSON: {exc}") from None
+    if isinstance(raw, _Object):
+        if raw.duplicate is not None:
+            raise BodyError(label, "appears twice in the file (entry names must be unique)", raw.duplicate)
+        for key, entry in raw.items():
+            if field := _duplicate_field(entry):
+                raise BodyError(label, "appears twice in this entry (field names must be unique)", key, field)
     return parse_body(raw, label, name=path.stem)
