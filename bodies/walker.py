@@ -183,9 +183,8 @@ class JSONWalker(BipedalWalker):
             for i, p in enumerate(body.parts)
         ]
         motors = body.motors
-        self._motor_speed = np.array([m.speed for m in motors])
-        self._motor_torque = np.array([m.max_motor_torque for m in motors])
-        self._motor_cost = 0.00035 * self._motor_torque
+        self._motor_speed = [m.speed for m in motors]
+        self._motor_torque = [m.max_motor_torque for m in motors]
         self._n_act = len(motors)
         self._reported_parts = [self._index[p.name] for p in body.reported_parts]
         self.obs_names = [f"{p.name}.{k}" for p in body.reported_parts
@@ -262,16 +261,17 @@ class JSONWalker(BipedalWalker):
 
     def step(self, action: np.ndarray):
         assert self.hull is not None, "call reset() before step()"
-        a = np.asarray(action)
-        if a.dtype.kind != "f":
-            a = a.astype(np.float32)
-        a = a[: self._n_act]
-        magnitude = np.clip(np.abs(a), 0, 1)
-        speeds = (self._motor_speed.astype(a.dtype) * np.sign(a)).tolist()
-        torques = (self._motor_torque.astype(a.dtype) * magnitude).tolist()
-        for joint, speed, torque in zip(self._motor_joints, speeds, torques):
-            joint.motorSpeed = speed
-            joint.maxMotorTorque = torque
+        # Plain floats beat numpy for a few motors. Products of a float32 action with the file's torques are
+        # exact in float64, so Box2D's float32 receives exactly v3's float32 arithmetic.
+        values = np.asarray(action, dtype=np.float64).reshape(-1).tolist()
+        if len(values) < self._n_act:
+            raise ValueError(f"action has {len(values)} entries; body '{self.body.name}' has {self._n_act} motors")
+        cost = 0.0
+        for joint, speed, torque, x in zip(self._motor_joints, self._motor_speed, self._motor_torque, values):
+            joint.motorSpeed = speed if x > 0 else -speed if x < 0 else 0.0
+            magnitude = min(-x if x < 0 else x, 1.0)
+            joint.maxMotorTorque = torque * magnitude
+            cost += 0.00035 * torque * magnitude
 
         self.world.Step(1.0 / FPS, 6 * 30, 2 * 30)
 
@@ -297,7 +297,7 @@ class JSONWalker(BipedalWalker):
         shaping = 130 * x / SCALE - 5.0 * abs(hull.angle)
         reward = 0.0 if self.prev_shaping is None else shaping - self.prev_shaping
         self.prev_shaping = shaping
-        reward -= float(np.dot(self._motor_cost, magnitude))
+        reward -= cost
 
         terminated = False
         if self._contacts.fell or x < 0:

@@ -188,3 +188,10 @@ def test_check_env_canonical():
     from gymnasium.utils.env_checker import check_env
 
     check_env(gym.make("bodies:JSONWalker-v0", body="bipedal").unwrapped, skip_render_check=True)
+
+
+def test_too_short_an_action_is_a_clear_error():
+    env = gym.make("bodies:JSONWalker-v0", body="bipedal")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="4 motors"):
+        env.step(np.zeros(3, np.float32))
