@@ -212,9 +212,11 @@ def _read_fixture(e: _Entry) -> Fixture:
     else:
         raise e.error("FixtureShape.Type", f"unknown shape type {json.dumps(kind)} "
                                            "(PolygonShape, CircleShape or EdgeShape)")
-    unknown = set(shape) - {"Type", "Radius", "Vertices"}
+    allowed = {"Type", "Radius"} if kind == "CircleShape" else {"Type", "Vertices"}
+    unknown = set(shape) - allowed
     if unknown:
-        raise e.error(f"FixtureShape.{sorted(unknown)[0]}", "unknown field (known: Type, Vertices, Radius)")
+        raise e.error(f"FixtureShape.{sorted(unknown)[0]}",
+                      f"unknown field for a {kind} (its fields: {', '.join(sorted(allowed))})")
     category = e.integer("CategoryBits", 0x0020, 0, 0xFFFF)
     if category & 0x0001:
         raise e.error("CategoryBits", f"is {category}: bit 1 is the terrain's category (lidar and contacts "

@@ -35,7 +35,9 @@ the end of *any* of its contacts, where JSONWalker reports contact while *some* 
 `shaping = 130 * hull_x / SCALE - 5 * |hull_angle|` (the Hull's angle, whatever the key order); reward is
 its change minus `0.00035 * MaxMotorTorque_i * clip(|a_i|, 0, 1)` summed over motors. A part with
 `CanTouchGround: false` touching terrain, or the Hull leaving the left edge, ends the episode with -100;
-passing the finish line ends it too. `max_episode_steps` (default 1600) truncates.
+passing the finish line ends it too. `max_episode_steps` (default 1600) truncates. Should the physics ever
+blow up (non-finite Hull position), the episode ends with -100, a zero observation and
+`info["physics_diverged"]`, instead of Box2D asserting in the lidar.
 """
 
 from __future__ import annotations
@@ -277,6 +279,9 @@ class JSONWalker(BipedalWalker):
 
         hull = self.hull
         x, y = hull.position
+        if not (math.isfinite(x) and math.isfinite(y)):
+            self._obs[:] = 0.0
+            return self._obs.copy(), -100.0, True, False, {"physics_diverged": True}
         state: list[float] = []
         contacts = self._contacts.count
         for i, b in zip(self._reported_parts, self._reported_bodies):

@@ -195,3 +195,14 @@ def test_too_short_an_action_is_a_clear_error():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="4 motors"):
         env.step(np.zeros(3, np.float32))
+
+
+def test_diverged_physics_ends_the_episode_instead_of_aborting():
+    env = JSONWalker(body="bipedal")
+    env.reset(seed=0)
+    env.hull.linearVelocity = (float("nan"), float("nan"))
+    obs, reward, terminated, truncated, info = env.step(np.zeros(4, np.float32))
+    assert terminated and reward == -100 and info["physics_diverged"]
+    assert np.all(obs == 0)
+    env.reset(seed=0)  # and the env is usable again
+    assert np.all(np.isfinite(env.step(np.zeros(4, np.float32))[0]))
