@@ -16,6 +16,10 @@ Everything Box2D could choke on is checked here, so that a bad file is an except
 * at rest the body lies within `MAX_REACH_PX` of the Hull's origin (so it fits the default body grid) and
   inside the world (x in [0, 2660) px, y in [0, 2000] px).
 
+Joint angles (limits, observation) count from the rest pose as written: each hinge's Box2D reference
+angle is `Angle(BodyB) - Angle(BodyA)` in the file, as in BipedalWalker (whose knees therefore start outside
+their -1.6..-0.1 limits and snap into them on the first step).
+
 Old files are read as the paper's code wrote them: `ReportState` may be absent (the part reports), a
 `Linkage` may give a single world-space `Anchor` instead of two local anchors, and `EdgeShape` fixtures are
 real Box2D edges (not polygons).

@@ -243,7 +243,7 @@ class JSONWalker(BipedalWalker):
                 s = p.initial_force_scale
                 b.ApplyForceToCenter((self.np_random.uniform(-s, s), 0), True)
         by_name = dict(zip(self._index, self.parts))
-        for h in body.hinges:
+        for h in body.hinges:  # pybox2d sets referenceAngle = angle_B - angle_A from the bodies, as v3 relies on
             self.joints.append(self.world.CreateJoint(revoluteJointDef(
                 bodyA=by_name[h.body_a], bodyB=by_name[h.body_b],
                 localAnchorA=(h.anchor_a[0] / SCALE, h.anchor_a[1] / SCALE),
