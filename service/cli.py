@@ -3,6 +3,11 @@
     jsonwalker bodies list                      bundled bodies (and their sizes)
     jsonwalker bodies validate PATH...          one line per file: ok, or the error; exit 1 if any is invalid
     jsonwalker bodies show BODY --out body.png  a picture of the body at rest, parts labelled
+    jsonwalker bodies generate --out DIR --seed N [--family bipedal] [--segments 1..12] [--per-count 10]
+                               [--tolerance 0.25] [--train 1,2,4,6,10,12 --valid 3,7,8 --test 5,9,11] [--force]
+                                                a dataset of randomized bodies, split by segment count
+    jsonwalker bodies sheet DATASET --out sheet.png [--split train]
+                                                every body of a split in one picture
     jsonwalker render --body BODY --out episode.gif [--policy random|zero|heuristic] [--seed N]
 
 Heavy imports (torch, ray) happen inside the commands that need them, so body tools start fast.
@@ -23,6 +28,69 @@ def _bodies_list(args: argparse.Namespace) -> int:
     for name in list_bodies():
         b = load_body(name)
         print(f"{name:<16} {len(b.parts):>5} {b.action_size:>6} {b.obs_size:>4}")
+    _print_datasets()
+    return 0
+
+
+def _print_datasets() -> None:
+    from bodies.datasets import list_datasets, read_manifest
+
+    names = list_datasets()
+    if not names:
+        return
+    print(f"\n{'dataset':<16} {'family':<10} {'seed':>5} {'train':>5} {'valid':>5} {'test':>5}  segment counts")
+    for name in names:
+        m = read_manifest(name)
+        sizes = {s: sum(r["split"] == s for r in m["bodies"]) for s in ("train", "valid", "test")}
+        counts = "  ".join(f"{s} {','.join(map(str, m['splits'][s]))}" for s in ("train", "valid", "test"))
+        print(f"{name:<16} {m['family']:<10} {m['seed']:>5} {sizes['train']:>5} {sizes['valid']:>5} "
+              f"{sizes['test']:>5}  {counts}")
+
+
+def _segment_counts(option: str, text: str) -> list[int]:
+    """'1..12', '1-12', '1,2,4' or a mix ('1..4,7') as a list of integers."""
+    counts: list[int] = []
+    for item in text.replace(" ", "").split(","):
+        if not item:
+            continue
+        lo, sep, hi = item.partition("..") if ".." in item else item.partition("-")
+        try:
+            first, last = (int(lo), int(hi)) if sep else (int(item), int(item))
+        except ValueError:
+            raise ValueError(f"{option} {text!r}: expected segment counts such as 1..12, 1-12 or 1,2,4") from None
+        if last < first:
+            raise ValueError(f"{option} {text!r}: the range {item} is empty")
+        counts += range(first, last + 1)
+    return counts
+
+
+def _bodies_generate(args: argparse.Namespace) -> int:
+    from bodies.datasets import generate_dataset
+
+    segments = _segment_counts("--segments", args.segments)
+    splits = {name: _segment_counts(f"--{name}", getattr(args, name)) for name in ("train", "valid", "test")}
+
+    def progress(jobs, total):
+        from rich.progress import track
+
+        return track(jobs, total=total, description="generating bodies", transient=True,
+                     disable=not sys.stderr.isatty())
+
+    out = generate_dataset(args.out, args.seed, family=args.family, segments=segments, per_count=args.per_count,
+                           tolerance=args.tolerance, splits=splits, force=args.force, progress=progress)
+    from bodies.datasets import read_manifest
+
+    m = read_manifest(out)
+    sizes = ", ".join(f"{s} {m['sizes'][s]}" for s in ("train", "valid", "test"))
+    print(f"wrote {args.out}: {len(m['bodies'])} {m['family']} bodies ({sizes}), seed {m['seed']}")
+    return 0
+
+
+def _bodies_sheet(args: argparse.Namespace) -> int:
+    from bodies.sheet import save_sheet
+
+    out = save_sheet(args.dataset, args.out, split=args.split)
+    print(f"wrote {out}")
     return 0
 
 
@@ -89,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bodies_p = sub.add_parser("bodies", help="list, validate and draw body files")
     bsub = bodies_p.add_subparsers(dest="bodies_command", required=True)
-    p = bsub.add_parser("list", help="bundled bodies")
+    p = bsub.add_parser("list", help="bundled bodies and datasets")
     p.set_defaults(run=_bodies_list)
     p = bsub.add_parser("validate", help="check body files; exit 1 if any is invalid")
     p.add_argument("paths", nargs="+", metavar="PATH")
@@ -98,6 +166,26 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("body", metavar="BODY", help="bundled name or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.set_defaults(run=_bodies_show)
+    p = bsub.add_parser("generate", help="write a dataset of randomized bodies, split by segment count",
+                        description="Write DIR/{train,valid,test}/*.json and DIR/manifest.json. The same seed and "
+                                    "options give byte-identical files.")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder to create (must be empty, unless --force)")
+    p.add_argument("--seed", required=True, type=int, help="non-negative integer; the only source of randomness")
+    p.add_argument("--family", default="bipedal", help="body family: bipedal (default) or centipede")
+    p.add_argument("--segments", default="1..12", metavar="COUNTS", help="segment counts (default 1..12)")
+    p.add_argument("--per-count", type=int, default=10, metavar="K", help="bodies per segment count (default 10)")
+    p.add_argument("--tolerance", type=float, default=0.25,
+                   help="each dimension drawn within canonical * (1 +- tolerance); in [0, 1) (default 0.25)")
+    p.add_argument("--train", default="1,2,4,6,10,12", metavar="COUNTS", help="segment counts for training")
+    p.add_argument("--valid", default="3,7,8", metavar="COUNTS", help="segment counts for validation")
+    p.add_argument("--test", default="5,9,11", metavar="COUNTS", help="segment counts for testing")
+    p.add_argument("--force", action="store_true", help="replace DIR if it exists and is not empty")
+    p.set_defaults(run=_bodies_generate)
+    p = bsub.add_parser("sheet", help="draw every body of a dataset split in one picture")
+    p.add_argument("dataset", metavar="DIR_OR_DATASET", help="bundled dataset name (e.g. paper-bipedal) or folder")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    p.add_argument("--split", default="train", choices=["train", "valid", "test"], help="default: train")
+    p.set_defaults(run=_bodies_sheet)
 
     p = sub.add_parser("render", help="render one episode to a .gif or .mp4")
     p.add_argument("--body", default="bipedal", help="bundled name or JSON file (default: bipedal)")
