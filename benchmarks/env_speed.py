@@ -20,7 +20,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-import bodies
+import bodies  # noqa: F401  (registers JSONWalker-v0)
 from bodies.randomizer import bipedal
 
 
@@ -66,7 +66,7 @@ def main() -> None:
         ratios = [x / b for x, b in zip(rates[name], base)]
         table.add_row(name, str(env.action_space.shape[0]), f"{statistics.median(rates[name]):,.0f}",
                       f"{statistics.median(ratios):.2f}", f"{min(ratios):.2f}..{max(ratios):.2f}")
-    Console().print(table)
+    Console(width=120).print(table)
 
 
 if __name__ == "__main__":
