@@ -1,0 +1,74 @@
+"""Learning benchmark: PPO with configs/canonical-mlp.yaml on the canonical body, then 100 deterministic episodes.
+
+    python benchmarks/learning_canonical.py [--config configs/canonical-mlp.yaml] [--minutes 95] [SET KEY=VALUE ...]
+
+Target: a 100-episode deterministic mean return >= 300 on the canonical body (BipedalWalker-v3 "solved");
+RL Zoo's PPO reaches 213 +- 129 after 5M steps. Trains in serial mode (one process) until
+train.total_steps or the wall-clock limit, then evaluates the final policy on 100 fixed (body, seed) pairs
+and logs the result to the same MLflow run. Prints env steps, wall clock, mean/std return, the run id.
+MLflow store: MLFLOW_TRACKING_URI, else sqlite:///benchmarks/runs/mlflow.db (artifacts next to it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--config", default=str(ROOT / "configs" / "canonical-mlp.yaml"))
+    parser.add_argument("--minutes", type=float, default=95.0, help="wall-clock limit for training")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("set", nargs="*", metavar="KEY=VALUE", help="config overrides")
+    args = parser.parse_args()
+
+    runs = ROOT / "benchmarks" / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    os.chdir(runs)  # sqlite:///mlflow.db and ./mlruns artifacts land here
+    os.environ.setdefault("MLFLOW_TRACKING_URI", f"sqlite:///{runs / 'mlflow.db'}")
+
+    from learner.config import load_config
+    from learner.envs import resolve_bodies
+    from learner.evaluate import evaluate, evaluation_pairs
+    from learner.serial import train_serial
+    from learner.tracking import Tracker, latest_checkpoint
+    from learner.checkpoint import policy_from_checkpoint
+
+    cfg = load_config(args.config, args.set)
+    start = time.perf_counter()
+    result = train_serial(cfg, max_seconds=args.minutes * 60)
+    train_seconds = time.perf_counter() - start
+
+    policy, _ = policy_from_checkpoint(latest_checkpoint(result.run_id))
+    bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)
+    pairs = evaluation_pairs(bodies, args.episodes, cfg.eval.seed)
+    t0 = time.perf_counter()
+    ev = evaluate(policy, bodies, pairs, cfg.env.max_episode_steps, cfg.env.hardcore, num_envs=16)
+    eval_seconds = time.perf_counter() - t0
+
+    tracker = Tracker.start(cfg, resume_run_id=result.run_id)
+    tracker.log_metrics({f"final_{k.replace('/', '_')}": v for k, v in ev.summary().items()}, step=result.env_steps)
+    out = runs / f"eval-{result.run_id}.json"
+    ev.write(out)
+    tracker.log_artifact(out, "evaluation")
+    tracker.end()
+
+    print(f"\nconfig        {args.config}")
+    print(f"env steps     {result.env_steps}")
+    print(f"wall clock    {train_seconds:.0f} s training ({result.env_steps / train_seconds:.0f} env steps/s), "
+          f"{eval_seconds:.0f} s evaluation")
+    for name, stats in ev.per_body.items():
+        print(f"{name:12s}  mean {stats['mean']:.1f} +- {stats['std']:.1f} over {stats['episodes']} episodes, "
+              f"success rate (>= 300) {stats['success_rate']:.2f}, {'SOLVED (>= 300)' if stats['mean'] >= 300 else 'not solved'}")
+    print(f"MLflow run    {result.run_id} ({os.environ['MLFLOW_TRACKING_URI']})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

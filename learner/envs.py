@@ -1,0 +1,76 @@
+"""From config to environments: which bodies, which padded sizes, which model spec.
+
+    bodies = resolve_bodies("paper-bipedal:train")       # or "bipedal", "a.json", ["dog", "raptor"]
+    sizes = EnvSizes.of(cfg.env, bodies)                  # padded obs/action sizes shared by all bodies
+    env = make_env(cfg.env, bodies[0], sizes)             # a JSONWalker that can switch to any of them
+    spec = model_spec(cfg.env, sizes)                     # what build_model needs
+
+The sampler, the learner and evaluation all go through these, so the policy a learner builds fits the
+observations a sampler produces for the same config.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import gymnasium as gym
+
+import bodies as bodies_pkg
+from bodies import Body, load_body
+from learner.config import EnvConfig
+from learner.models import ModelSpec
+
+
+def resolve_bodies(spec: str | Sequence[str | Body]) -> list[Body]:
+    """Bodies from a spec: "DATASET:SPLIT" (a dataset name or folder; SPLIT train/valid/test/all),
+    a bundled name or JSON path, or a list of those (joined in order). Raises ValueError when empty."""
+    if isinstance(spec, (list, tuple)):
+        out = [b for item in spec for b in resolve_bodies(item)] if spec else []
+    elif isinstance(spec, Body):
+        out = [spec]
+    elif ":" in spec and not spec.startswith(("/", ".")) and spec.rsplit(":", 1)[1] in ("train", "valid", "test", "all"):
+        name, split = spec.rsplit(":", 1)
+        ds = bodies_pkg.load_dataset(name)
+        out = ds.train + ds.valid + ds.test if split == "all" else list(getattr(ds, split))
+    else:
+        out = [load_body(spec)]
+    if not out:
+        raise ValueError(f"no bodies in '{spec}'")
+    return out
+
+
+@dataclass(frozen=True)
+class EnvSizes:
+    obs: int
+    action: int
+
+    @staticmethod
+    def of(cfg: EnvConfig, bodies: Sequence[Body]) -> "EnvSizes":
+        obs = max(b.obs_size for b in bodies)
+        act = max(b.action_size for b in bodies)
+        if cfg.pad_obs and cfg.pad_obs < obs:
+            raise ValueError(f"env.pad_obs {cfg.pad_obs} is smaller than the largest body's observation ({obs})")
+        if cfg.pad_action and cfg.pad_action < act:
+            raise ValueError(f"env.pad_action {cfg.pad_action} is smaller than the largest body's motors ({act})")
+        return EnvSizes(cfg.pad_obs or obs, cfg.pad_action or act)
+
+
+def env_kwargs(cfg: EnvConfig, sizes: EnvSizes) -> dict[str, Any]:
+    kw: dict[str, Any] = dict(hardcore=cfg.hardcore, pad_obs=sizes.obs, pad_action=sizes.action)
+    if cfg.obs_mode != "flat":
+        kw["obs_mode"] = cfg.obs_mode
+    return kw
+
+
+def make_env(cfg: EnvConfig, body: Body, sizes: EnvSizes, render_mode: str | None = None) -> gym.Env:
+    return gym.make("bodies:JSONWalker-v0", body=body, max_episode_steps=cfg.max_episode_steps,
+                    disable_env_checker=True, render_mode=render_mode, **env_kwargs(cfg, sizes))
+
+
+def model_spec(cfg: EnvConfig, sizes: EnvSizes) -> ModelSpec:
+    if cfg.obs_mode == "flat":
+        return ModelSpec(obs_dim=sizes.obs, action_dim=sizes.action)
+    from learner import observations
+
+    return observations.grid_model_spec(cfg, sizes)

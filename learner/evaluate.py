@@ -1,0 +1,159 @@
+"""Deterministic evaluation on a fixed list of (body, seed) pairs.
+
+    pairs = evaluation_pairs(bodies, episodes=100, seed=1_000_000)   # the same terrains for every checkpoint
+    result = evaluate(policy, bodies, pairs, max_episode_steps=1600, num_envs=16)
+    result.per_body["bipedal"]   # {"mean", "std", "min", "max", "episodes", "solved", "success_rate"}
+    result.returns               # one return per pair, in pair order
+    result.write("eval.csv")     # or .json
+
+Episodes use the policy's mean action and start from a reset recurrent state; pair k of a body uses terrain
+seed `seed + k`, so every body is judged on the same terrains and the result does not depend on how many
+envs run side by side. A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
+`success_rate` is the fraction of its episodes with return >= 300 (Gymnasium's threshold).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+
+from bodies import Body
+from learner.config import EnvConfig
+from learner.envs import EnvSizes, make_env
+from learner.models import Policy
+from learner.observations import obs_to_torch
+
+SOLVED = 200.0
+SUCCESS = 300.0
+
+
+def evaluation_pairs(bodies: Sequence[Body], episodes: int, seed: int = 1_000_000) -> list[tuple[int, int]]:
+    """(body index, terrain seed) for `episodes` episodes of each body."""
+    return [(b, seed + k) for b in range(len(bodies)) for k in range(episodes)]
+
+
+@dataclass
+class EvalResult:
+    body_names: list[str]
+    pairs: list[tuple[int, int]]
+    returns: list[float]
+    lengths: list[int]
+    per_body: dict[str, dict[str, float]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        r = np.asarray(self.returns, float)
+        ids = np.asarray([b for b, _ in self.pairs])
+        for i, name in enumerate(self.body_names):
+            x = r[ids == i]
+            if len(x):
+                self.per_body[name] = {"mean": float(x.mean()), "std": float(x.std()), "min": float(x.min()),
+                                       "max": float(x.max()), "episodes": int(len(x)),
+                                       "solved": bool(x.mean() > SOLVED), "success_rate": float((x >= SUCCESS).mean())}
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def solved_fraction(self) -> float:
+        return float(np.mean([v["solved"] for v in self.per_body.values()]))
+
+    def summary(self) -> dict[str, float]:
+        return {"eval/return_mean": self.mean, "eval/return_std": float(np.std(self.returns)),
+                "eval/solved_fraction": self.solved_fraction,
+                "eval/success_rate": float(np.mean([v["success_rate"] for v in self.per_body.values()]))}
+
+    def rows(self) -> list[dict[str, object]]:
+        return [{"body": name, **stats} for name, stats in self.per_body.items()]
+
+    def write(self, path: str | Path) -> Path:
+        """Per-body table as .csv, or everything (per body, per episode) as .json."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix.lower() == ".json":
+            episodes = [{"body": self.body_names[b], "seed": s, "return": r, "length": n}
+                        for (b, s), r, n in zip(self.pairs, self.returns, self.lengths)]
+            path.write_text(json.dumps({"summary": self.summary(), "per_body": self.per_body,
+                                        "episodes": episodes}, indent=1))
+        else:
+            with path.open("w", newline="") as f:
+                rows = self.rows()
+                writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+                writer.writeheader()
+                writer.writerows(rows)
+        return path
+
+
+@torch.no_grad()
+def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, int]],
+             max_episode_steps: int = 1600, hardcore: bool = False, num_envs: int = 16,
+             obs_mode: str = "flat", device: str | torch.device = "cpu",
+             progress: Callable[[int], None] | None = None) -> EvalResult:
+    """Run every pair's episode with deterministic actions; `progress(1)` after each finished episode."""
+    policy.eval()
+    device = torch.device(device)
+    spec = policy.spec
+    sizes = EnvSizes(spec.obs_dim, spec.action_dim)
+    for b in bodies:
+        if b.obs_size > sizes.obs or b.action_size > sizes.action:
+            raise ValueError(f"body '{b.name}' ({b.obs_size} obs, {b.action_size} motors) does not fit this "
+                             f"policy ({sizes.obs} obs, {sizes.action} motors)")
+    env_cfg = EnvConfig(hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode,
+                        pad_obs=sizes.obs, pad_action=sizes.action)
+    n = max(1, min(num_envs, len(pairs)))
+    envs = [make_env(env_cfg, bodies[0], sizes) for _ in range(n)]
+    returns = [0.0] * len(pairs)
+    lengths = [0] * len(pairs)
+    job = [-1] * n                       # which pair each env is running
+    next_pair = 0
+    obs: list[dict[str, np.ndarray] | None] = [None] * n
+    motors = np.zeros(n, int)
+
+    def start(i: int) -> None:
+        nonlocal next_pair
+        if next_pair >= len(pairs):
+            job[i] = -1
+            return
+        b, seed = pairs[next_pair]
+        o, _ = envs[i].reset(seed=int(seed), options={"body": bodies[b]})
+        obs[i] = o if isinstance(o, dict) else {"flat": o}
+        motors[i] = bodies[b].action_size
+        job[i] = next_pair
+        next_pair += 1
+
+    for i in range(n):
+        start(i)
+    state = policy.initial_state(n, device)
+    starts = np.ones(n, bool)
+    blank = {k: np.zeros_like(v) for k, v in obs[0].items()}
+    while any(j >= 0 for j in job):
+        batch = {k: np.stack([(o if o is not None else blank)[k] for o in obs]) for k in blank}
+        obs_t = obs_to_torch(batch, device)
+        obs_t["action_mask"] = torch.as_tensor(np.arange(sizes.action)[None] < motors[:, None], device=device)
+        step = policy.act(obs_t, state, torch.as_tensor(starts, device=device), deterministic=True)
+        state = step.state
+        actions = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
+        for i, env in enumerate(envs):
+            if job[i] < 0:
+                continue
+            o, r, term, trunc, _ = env.step(actions[i])
+            returns[job[i]] += float(r)
+            lengths[job[i]] += 1
+            starts[i] = term or trunc
+            if starts[i]:
+                if progress:
+                    progress(1)
+                start(i)
+                if job[i] < 0:
+                    obs[i] = None
+            else:
+                obs[i] = o if isinstance(o, dict) else {"flat": o}
+    for env in envs:
+        env.close()
+    return EvalResult([b.name for b in bodies], list(pairs), returns, lengths)

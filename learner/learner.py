@@ -1,0 +1,135 @@
+"""The central learner: fragments in, metrics out, versioned weights.
+
+    learner = Learner(cfg)                        # builds the policy and Adam; CUDA when present
+    version, weights = learner.weights()          # CPU state dict (normaliser statistics included)
+    metrics = learner.update([frag, ...])         # one PPO/A2C update; version += 1
+    ckpt = learner.checkpoint()                   # plain dict (learner.checkpoint saves/loads it)
+    learner.restore(ckpt)                         # same weights, optimizer, normaliser, step counts
+
+`update` accepts fragments sampled with any weights version: the loss weights them through the behaviour
+log-probs they carry, and `policy_lag` (this learner's version minus the fragment's) is reported. The
+observation normaliser is updated from the fragments' raw observations before each update.
+Counters: `version` (weights updates so far), `env_steps` (steps trained on), `iteration`.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from learner.config import Config, config_from_dict, to_dict
+from learner.envs import EnvSizes, model_spec, resolve_bodies
+from learner.fragments import Fragment, concat
+from learner.models import Policy, build_model
+from learner.observations import obs_to_torch
+from learner.ppo import Batch, ppo_update
+
+CHECKPOINT_FORMAT = "jsonwalker-checkpoint/1"
+
+
+def pick_device(name: str = "auto") -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def build_policy(cfg: Config, bodies=None) -> Policy:
+    """The policy a config describes, sized for its bodies (padded sizes)."""
+    bodies = resolve_bodies(bodies if bodies is not None else cfg.env.bodies)
+    return build_model(cfg.model, model_spec(cfg.env, EnvSizes.of(cfg.env, bodies)),
+                       cfg.algo.normalize_obs, cfg.algo.normalize_value)
+
+
+def to_batch(frag: Fragment, device: torch.device) -> Batch:
+    def t(a: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(a, device=device)
+
+    return Batch(obs=obs_to_torch(frag.obs, device), next_obs=obs_to_torch(frag.next_obs, device),
+                 actions=t(frag.actions), action_mask=t(frag.action_mask), logp=t(frag.logp),
+                 rewards=t(frag.rewards), terminated=t(frag.terminated), truncated=t(frag.truncated),
+                 bootstrap_values=t(frag.bootstrap_values), starts=t(frag.starts),
+                 state={k: t(v) for k, v in frag.state.items()})
+
+
+class Learner:
+    def __init__(self, cfg: Config, device: str | torch.device | None = None, bodies=None):
+        self.cfg = cfg
+        self.device = pick_device(cfg.train.device) if device is None else torch.device(device)
+        torch.manual_seed(cfg.train.seed)
+        self.generator = torch.Generator().manual_seed(cfg.train.seed)
+        self.policy = build_policy(cfg, bodies).to(self.device)
+        a = cfg.algo
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=a.lr, eps=a.adam_eps, amsgrad=a.amsgrad)
+        self.version = 0
+        self.env_steps = 0
+        self.iteration = 0
+
+    # -- weights ------------------------------------------------------------------------------------------
+
+    def weights(self) -> tuple[int, dict[str, torch.Tensor]]:
+        """(version, CPU state dict): what samplers load with `set_weights(state_dict, version)`."""
+        return self.version, {k: v.detach().cpu().clone() for k, v in self.policy.state_dict().items()}
+
+    # -- training -----------------------------------------------------------------------------------------
+
+    def _lr(self) -> float:
+        a = self.cfg.algo
+        if a.lr_schedule == "linear":
+            return a.lr * max(0.0, 1.0 - self.env_steps / max(1, self.cfg.train.total_steps))
+        return a.lr
+
+    def update(self, fragments: Fragment | Sequence[Fragment]) -> dict[str, float]:
+        """One update on the fragments (joined along the env axis); returns its metrics."""
+        frag = fragments if isinstance(fragments, Fragment) else concat(list(fragments))
+        start = time.perf_counter()
+        self.policy.train()
+        batch = to_batch(frag, self.device)
+        self.policy.update_normalizers(batch.obs)
+        lr = self._lr()
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.algo, self.generator)
+        self.policy.eval()
+        lag = self.version - frag.versions
+        self.version += 1
+        self.iteration += 1
+        self.env_steps += frag.env_steps
+        seconds = time.perf_counter() - start
+        metrics.update(lr=lr, policy_lag_mean=float(lag.mean()), policy_lag_max=float(lag.max()),
+                       learner_seconds=seconds, learner_samples_per_s=frag.env_steps / max(seconds, 1e-9),
+                       version=float(self.version))
+        return metrics
+
+    # -- checkpoints --------------------------------------------------------------------------------------
+
+    def checkpoint(self) -> dict[str, Any]:
+        """Framework-neutral content: tensors, numbers, strings (loads with torch.load(weights_only=True))."""
+        _, weights = self.weights()
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": to_dict(self.cfg),
+            "model": weights,
+            "normalizer": {"obs": self.policy.obs_norm.stats(), "value": self.policy.value_norm.stats()},
+            "optimizer": self.optimizer.state_dict(),
+            "step": self.env_steps,
+            "iteration": self.iteration,
+            "version": self.version,
+            "rng": {"torch": torch.get_rng_state(), "generator": self.generator.get_state()},
+        }
+
+    def restore(self, ckpt: dict[str, Any]) -> None:
+        self.policy.load_state_dict(ckpt["model"])
+        self.optimizer.load_state_dict(ckpt["optimizer"])
+        self.env_steps, self.iteration, self.version = int(ckpt["step"]), int(ckpt["iteration"]), int(ckpt["version"])
+        if "rng" in ckpt:
+            torch.set_rng_state(ckpt["rng"]["torch"])
+            self.generator.set_state(ckpt["rng"]["generator"])
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict[str, Any], device: str | torch.device | None = None) -> "Learner":
+        learner = cls(config_from_dict(ckpt["config"], "checkpoint"), device)
+        learner.restore(ckpt)
+        return learner

@@ -1,0 +1,255 @@
+"""Gaussian policies with a value head, built from config by name: `build_model(cfg.model, spec)`.
+
+Every model is a `Policy`: a torch module that maps observations to an action mean and log std (one per
+action entry) and a value, optionally through a recurrent state. Inputs are time-major: each observation
+tensor is T x N x ... (T steps of N envs) and `starts` (T x N, 1 where a step begins a new episode) resets
+the recurrent state *before* that step is processed, both while sampling (T = 1) and while training on a
+fragment (T = its length, starting from the state stored with it). Feed-forward models have an empty state.
+
+    policy = build_model(cfg.model, ModelSpec(obs_dim=24, action_dim=4))
+    state = policy.initial_state(n)                      # {} or {"h": ..., "c": ...}
+    step = policy.act(obs, state, starts)                # sampling: actions, logp, value, next state
+    out = policy.evaluate(obs, state, starts, actions, action_mask)   # training: logp, entropy, values
+
+Observations are a dict of tensors (`learner.observations` turns a fragment's numpy arrays into them):
+"flat" (T x N x D) for the MLPs; the grid models read "grid" (T x N x C x H x W, dense) and the motor-space
+index maps. Normalisation lives inside the model (`obs_norm`, `value_norm`: running statistics as buffers,
+so they are part of the weights and of every checkpoint); the value head predicts the normalised return and
+`value` is in reward units.
+
+Families (the fields of `ModelConfig` each reads):
+- `mlp`: per frame `hidden` (256-256-128-128) LeakyReLU, then an LSTM cell of `lstm` (128; 0 makes it
+  feed-forward) - "late fusion"; value and mean heads read [features, LSTM output]; state-independent
+  log std (or predicted, `state_dependent_std`).
+- `flatmlp`: the same on [flat state, flattened occupancy channels of the body grid].
+- `cnn`, `resnet`, `convlstm`: convolutions over the body grid with value / mean / std grids read through the
+  motor-space index maps (learner.convnets).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from learner.config import ModelConfig
+from learner.normalizer import RunningNorm
+
+State = dict[str, torch.Tensor]
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Sizes a model is built for (from the env, not the body: padded sizes)."""
+
+    obs_dim: int
+    action_dim: int
+    grid_shape: tuple[int, int, int] = (0, 0, 0)      # C, H, W of the body grid (grid models, flatmlp)
+    occupancy_channels: tuple[int, ...] = field(default=())  # the grid's indicator channels (flatmlp)
+
+
+class Step(NamedTuple):
+    actions: torch.Tensor   # N x A (unclipped samples; the env clips)
+    logp: torch.Tensor      # N
+    value: torch.Tensor     # N, reward units
+    state: State
+
+
+class Evaluation(NamedTuple):
+    logp: torch.Tensor        # T x N
+    entropy: torch.Tensor     # T x N
+    value_head: torch.Tensor  # T x N, normalised (what the value loss compares)
+    value: torch.Tensor       # T x N, reward units
+    mean: torch.Tensor        # T x N x A
+
+
+def masked_normal(mean: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor,
+                  mask: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Log-prob and entropy of a diagonal Gaussian, summed over the action entries where mask is set."""
+    log_std = log_std.expand_as(mean)
+    z = (actions - mean) * torch.exp(-log_std)
+    logp = -0.5 * z.pow(2) - log_std - 0.5 * torch.log(torch.tensor(2 * torch.pi, dtype=mean.dtype))
+    ent = log_std + 0.5 + 0.5 * torch.log(torch.tensor(2 * torch.pi, dtype=mean.dtype))
+    if mask is not None:
+        m = mask.to(mean.dtype)
+        return (logp * m).sum(-1), (ent * m).sum(-1)
+    return logp.sum(-1), ent.sum(-1)
+
+
+class Policy(nn.Module):
+    """Base class: subclasses set `recurrent` and implement `core` (and `initial_state` if recurrent)."""
+
+    recurrent = False
+
+    def __init__(self, cfg: ModelConfig, spec: ModelSpec, normalize_obs: bool = True, normalize_value: bool = True):
+        super().__init__()
+        self.cfg, self.spec = cfg, spec
+        self.obs_norm = RunningNorm(spec.obs_dim, enabled=normalize_obs)
+        self.value_norm = RunningNorm((), clip=0.0, enabled=normalize_value)
+
+    def initial_state(self, n: int, device: torch.device | str | None = None) -> State:
+        return {}
+
+    def core(self, obs: dict[str, torch.Tensor], state: State, starts: torch.Tensor
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, State]:
+        """(mean T x N x A, log_std broadcastable to it, value head T x N, state after the last step)."""
+        raise NotImplementedError
+
+    def update_normalizers(self, obs: dict[str, torch.Tensor]) -> None:
+        """Learner only: merge the raw observations' statistics."""
+        self.obs_norm.update(obs["flat"])
+
+    @torch.no_grad()
+    def act(self, obs: dict[str, torch.Tensor], state: State, starts: torch.Tensor,
+            deterministic: bool = False) -> Step:
+        """One step for N envs: obs values are N x ..., starts N."""
+        mean, log_std, v, state = self.core({k: x.unsqueeze(0) for k, x in obs.items()}, state, starts.unsqueeze(0))
+        mean, v = mean[0], v[0]
+        log_std = log_std.expand_as(mean) if log_std.dim() == 1 else log_std[0]
+        actions = mean if deterministic else mean + torch.randn_like(mean) * log_std.exp()
+        logp, _ = masked_normal(mean, log_std, actions, obs.get("action_mask"))
+        return Step(actions, logp, self.value_norm.denormalize(v), state)
+
+    def evaluate(self, obs: dict[str, torch.Tensor], state: State, starts: torch.Tensor,
+                 actions: torch.Tensor, action_mask: torch.Tensor | None = None) -> Evaluation:
+        """Whole sequences (T x N) from `state`: log-probs of `actions`, entropy and values, with gradients."""
+        mean, log_std, v, _ = self.core(obs, state, starts)
+        logp, ent = masked_normal(mean, log_std, actions, action_mask)
+        return Evaluation(logp, ent, v, self.value_norm.denormalize(v.detach()), mean)
+
+    def states_along(self, obs: dict[str, torch.Tensor], state: State, starts: torch.Tensor) -> list[State]:
+        """The recurrent state before each of the T steps (before that step's reset), without gradients:
+        the start states of BPTT chunks when `algo.bptt_length` cuts fragments shorter."""
+        return [{} for _ in range(starts.shape[0])]
+
+
+def _mlp(sizes: list[int]) -> nn.Sequential:
+    layers: list[nn.Module] = []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        layers += [nn.Linear(a, b), nn.LeakyReLU()]
+    return nn.Sequential(*layers)
+
+
+def _init(module: nn.Module, gain: float) -> None:
+    if isinstance(module, nn.Linear):
+        nn.init.orthogonal_(module.weight, gain)
+        nn.init.zeros_(module.bias)
+
+
+class LSTMStack(nn.Module):
+    """One LSTM layer unrolled over T steps with resets: the recurrent part of the MLP families.
+
+    The T axis is cut at every step where some env starts an episode; each piece runs through the fused
+    `nn.LSTM` with the state zeroed for the envs that start there (exactly the step-by-step cell with
+    resets, several times faster on a CPU than a Python loop over `nn.LSTMCell`).
+    """
+
+    def __init__(self, inputs: int, size: int):
+        super().__init__()
+        self.lstm = nn.LSTM(inputs, size)
+        self.size = size
+
+    def forward(self, x: torch.Tensor, state: State, starts: torch.Tensor) -> tuple[torch.Tensor, State]:
+        h, c = state["h"].unsqueeze(0), state["c"].unsqueeze(0)
+        keep = (1.0 - starts.to(x.dtype)).unsqueeze(-1)  # T x N x 1
+        t_len = x.shape[0]
+        cuts = [0] + [int(t) for t in torch.nonzero(starts[1:].any(-1)).flatten() + 1] + [t_len]
+        outs = []
+        for a, b in zip(cuts[:-1], cuts[1:]):
+            out, (h, c) = self.lstm(x[a:b], (h * keep[a], c * keep[a]))
+            outs.append(out)
+        return torch.cat(outs) if len(outs) > 1 else outs[0], {"h": h[0], "c": c[0]}
+
+    def step_states(self, x: torch.Tensor, state: State, starts: torch.Tensor) -> list[State]:
+        """The state before each step (before its reset), without the outputs."""
+        h, c = state["h"].unsqueeze(0), state["c"].unsqueeze(0)
+        keep = (1.0 - starts.to(x.dtype)).unsqueeze(-1)
+        out = []
+        for t in range(x.shape[0]):
+            out.append({"h": h[0], "c": c[0]})
+            _, (h, c) = self.lstm(x[t:t + 1], (h * keep[t], c * keep[t]))
+        return out
+
+
+class MLPPolicy(Policy):
+    """`mlp`: hidden LeakyReLU layers per frame, then an LSTM cell (late fusion), then the heads."""
+
+    def __init__(self, cfg: ModelConfig, spec: ModelSpec, **kw):
+        super().__init__(cfg, spec, **kw)
+        self.recurrent = cfg.lstm > 0
+        inputs = self.input_size()
+        self.trunk = _mlp([inputs] + list(cfg.hidden))
+        feat = cfg.hidden[-1] if cfg.hidden else inputs
+        self.lstm = LSTMStack(feat, cfg.lstm) if self.recurrent else None
+        head_in = feat + (cfg.lstm if self.recurrent else 0)
+        self.mean_head = nn.Linear(head_in, spec.action_dim)
+        self.value_head = nn.Linear(head_in, 1)
+        if cfg.state_dependent_std:
+            self.std_head = nn.Linear(head_in, spec.action_dim)
+        else:
+            self.log_std = nn.Parameter(torch.full((spec.action_dim,), cfg.init_log_std))
+        self.apply(lambda m: _init(m, 2 ** 0.5))
+        _init(self.mean_head, 0.01)
+        _init(self.value_head, 1.0)
+        if cfg.state_dependent_std:
+            _init(self.std_head, 0.01)
+            nn.init.constant_(self.std_head.bias, cfg.init_log_std)
+
+    def input_size(self) -> int:
+        return self.spec.obs_dim
+
+    def features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        return self.obs_norm(obs["flat"])
+
+    def initial_state(self, n: int, device: torch.device | str | None = None) -> State:
+        if not self.recurrent:
+            return {}
+        z = torch.zeros(n, self.cfg.lstm, device=device)
+        return {"h": z, "c": z.clone()}
+
+    def core(self, obs, state, starts):
+        feat = self.trunk(self.features(obs))
+        if self.lstm is not None:
+            out, state = self.lstm(feat, state, starts)
+            feat = torch.cat([feat, out], -1)
+        mean = self.mean_head(feat)
+        if self.cfg.state_dependent_std:
+            log_std = self.std_head(feat).clamp(self.cfg.log_std_min, self.cfg.log_std_max)
+        else:
+            log_std = self.log_std.clamp(self.cfg.log_std_min, self.cfg.log_std_max)
+        return mean, log_std, self.value_head(feat).squeeze(-1), state
+
+    def states_along(self, obs, state, starts):
+        """Recurrent state before each step (before its reset): the start states of BPTT chunks."""
+        if self.lstm is None:
+            return [{} for _ in range(starts.shape[0])]
+        return self.lstm.step_states(self.trunk(self.features(obs)), state, starts)
+
+
+class FlatMLPPolicy(MLPPolicy):
+    """`flatmlp`: the MLP on [flat state, flattened occupancy (indicator) channels of the body grid]."""
+
+    def input_size(self) -> int:
+        c, h, w = self.spec.grid_shape
+        return self.spec.obs_dim + len(self.spec.occupancy_channels) * h * w
+
+    def features(self, obs):
+        grid = obs["grid"][..., list(self.spec.occupancy_channels), :, :]
+        return torch.cat([self.obs_norm(obs["flat"]), grid.flatten(-3)], -1)
+
+
+def build_model(cfg: ModelConfig, spec: ModelSpec, normalize_obs: bool = True,
+                normalize_value: bool = True) -> Policy:
+    """The policy named by `cfg.name`, for observations and actions of `spec`'s sizes."""
+    kw = dict(normalize_obs=normalize_obs, normalize_value=normalize_value)
+    if cfg.name == "mlp":
+        return MLPPolicy(cfg, spec, **kw)
+    if cfg.name == "flatmlp":
+        return FlatMLPPolicy(cfg, spec, **kw)
+    if cfg.name in ("cnn", "resnet", "convlstm"):
+        from learner.convnets import build_grid_model
+
+        return build_grid_model(cfg, spec, **kw)
+    raise ValueError(f"unknown model '{cfg.name}' (mlp, flatmlp, cnn, resnet, convlstm)")

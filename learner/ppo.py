@@ -1,0 +1,197 @@
+"""GAE and the PPO / A2C update, all in one place.
+
+    adv, ret = gae(rewards, values, next_value, bootstrap_values, terminated, truncated, gamma, lam)
+    metrics = ppo_update(policy, optimizer, batch, cfg.algo)
+
+The update, step by step (`ppo_update`):
+1. Re-evaluate the values of the whole fragment (and of the observation after it) with the current
+   weights, from the fragment's stored recurrent start state; GAE over them. A step cut by the time limit
+   bootstraps from the behaviour value of its final observation (`bootstrap_values`); a terminated one does
+   not bootstrap. Rewards are first scaled (`reward_scale`) and clipped (`reward_clip`) if configured.
+2. The value head learns normalised returns (`policy.value_norm`, updated with this batch's returns).
+3. Cut the batch into sequences: single steps for feed-forward models; for recurrent ones whole fragments
+   per env (`bptt_length: 0`) or chunks of `bptt_length` steps starting from the recurrent state recomputed
+   in step 1. Shuffle the sequences into `minibatches`, for `epochs` epochs.
+4. Per minibatch: ratio = exp(logp - behaviour logp). PPO: policy loss -min(ratio A, clip(ratio) A);
+   A2C: -ratio A (no clipping; ratio = 1 on-policy, so its gradient is the policy gradient, and data of an
+   older weights version is importance-weighted). Value loss: mean squared error of the normalised value
+   (optionally clipped around the epoch-start value). Loss = policy - ent_coef * entropy + vf_coef * value.
+   Adam step after clipping the gradient norm to `max_grad_norm`. Stops the epochs early when the approximate
+   KL exceeds `target_kl` (if set).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from learner.config import AlgoConfig
+from learner.models import Policy, State
+
+
+def gae(rewards: torch.Tensor, values: torch.Tensor, next_value: torch.Tensor, bootstrap_values: torch.Tensor,
+        terminated: torch.Tensor, truncated: torch.Tensor, gamma: float, lam: float
+        ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Generalised advantage estimates and returns (T x N), episodes ending inside the fragment.
+
+    delta_t = r_t + gamma * V_next_t - V_t, where V_next_t is V_{t+1} (or `next_value` at t = T-1),
+    `bootstrap_values[t]` if the step was truncated and 0 if it terminated; A_t = delta_t +
+    gamma * lam * (1 - done_t) * A_{t+1}; returns = A + V.
+    """
+    t_len = rewards.shape[0]
+    term, trunc = terminated.to(values.dtype), truncated.to(values.dtype)
+    done = torch.clamp(term + trunc, max=1.0)
+    adv = torch.zeros_like(values)
+    last = torch.zeros_like(next_value)
+    for t in reversed(range(t_len)):
+        nxt = next_value if t == t_len - 1 else values[t + 1]
+        nxt = torch.where(trunc[t] > 0, bootstrap_values[t], nxt) * (1.0 - term[t])
+        delta = rewards[t] + gamma * nxt - values[t]
+        last = delta + gamma * lam * (1.0 - done[t]) * last
+        adv[t] = last
+    return adv, adv + values
+
+
+@dataclass
+class Batch:
+    """A fragment as torch tensors on the learner's device (see learner.fragments for the fields)."""
+
+    obs: dict[str, torch.Tensor]        # T x N x ...
+    next_obs: dict[str, torch.Tensor]   # N x ...
+    actions: torch.Tensor
+    action_mask: torch.Tensor
+    logp: torch.Tensor
+    rewards: torch.Tensor
+    terminated: torch.Tensor
+    truncated: torch.Tensor
+    bootstrap_values: torch.Tensor
+    starts: torch.Tensor
+    state: State
+
+
+def _with_next(batch: Batch) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """Observations and starts extended by the step after the fragment (T+1 x N)."""
+    obs = {k: torch.cat([v, batch.next_obs[k].unsqueeze(0)]) for k, v in batch.obs.items()}
+    done = batch.terminated[-1] | batch.truncated[-1]
+    return obs, torch.cat([batch.starts, done.unsqueeze(0)])
+
+
+def _sequences(policy: Policy, batch: Batch, bptt: int) -> tuple[torch.Tensor, torch.Tensor, State]:
+    """Time and env indices (L x M) of M sequences of L steps, and their start states (M x ...)."""
+    t_len, n = batch.rewards.shape
+    dev = batch.rewards.device
+    if not policy.recurrent:
+        tt = torch.arange(t_len, device=dev).repeat_interleave(n).unsqueeze(0)
+        ee = torch.arange(n, device=dev).repeat(t_len).unsqueeze(0)
+        return tt, ee, {}
+    if bptt <= 0 or bptt >= t_len:
+        tt = torch.arange(t_len, device=dev).unsqueeze(1).expand(t_len, n)
+        ee = torch.arange(n, device=dev).unsqueeze(0).expand(t_len, n)
+        return tt, ee, batch.state
+    if t_len % bptt:
+        raise ValueError(f"algo.bptt_length {bptt} must divide algo.fragment_length {t_len}")
+    with torch.no_grad():
+        along = policy.states_along(batch.obs, batch.state, batch.starts)
+    t0 = torch.arange(0, t_len, bptt, device=dev)                    # chunk starts
+    tt = (t0.unsqueeze(1) + torch.arange(bptt, device=dev)).T        # L x C
+    tt = tt.repeat_interleave(n, dim=1)                              # L x (C*N), chunk-major
+    ee = torch.arange(n, device=dev).repeat(len(t0)).unsqueeze(0).expand(bptt, -1)
+    state = {k: torch.cat([along[int(s)][k] for s in t0]) for k in batch.state}
+    return tt, ee, state
+
+
+def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, cfg: AlgoConfig,
+               generator: torch.Generator | None = None) -> dict[str, float]:
+    """One PPO (or A2C) update on `batch`; returns the metrics of the update (means over minibatches)."""
+    a2c = cfg.name == "a2c"
+    epochs, minibatches = (1, 1) if a2c else (cfg.epochs, cfg.minibatches)
+    t_len, n = batch.rewards.shape
+
+    # 1. values with the current weights, GAE
+    with torch.no_grad():
+        obs_ext, starts_ext = _with_next(batch)
+        dummy = torch.zeros((t_len + 1, n, batch.actions.shape[-1]), device=batch.actions.device)
+        ev = policy.evaluate(obs_ext, batch.state, starts_ext, dummy)
+        values, next_value = ev.value[:-1], ev.value[-1]
+        rewards = batch.rewards * cfg.reward_scale
+        if cfg.reward_clip > 0:
+            rewards = rewards.clamp(-cfg.reward_clip, cfg.reward_clip)
+        adv, returns = gae(rewards, values, next_value, batch.bootstrap_values * cfg.reward_scale,
+                           batch.terminated, batch.truncated, cfg.gamma, cfg.gae_lambda)
+        # 2. normalised value targets
+        policy.value_norm.update(returns)
+        target = policy.value_norm(returns)
+        old_head = policy.value_norm(values)
+
+    # 3. sequences and minibatches
+    tt, ee, seq_state = _sequences(policy, batch, cfg.bptt_length)
+    m = tt.shape[1]
+
+    def take(x: torch.Tensor) -> torch.Tensor:
+        return x[tt, ee]
+
+    obs = {k: take(v) for k, v in batch.obs.items()}
+    seq = dict(actions=take(batch.actions), mask=take(batch.action_mask), logp=take(batch.logp),
+               starts=take(batch.starts), adv=take(adv), target=take(target), old=take(old_head))
+    mb_size = max(1, m // minibatches)
+    stats: dict[str, list[float]] = {k: [] for k in
+                                     ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
+                                      "grad_norm")}
+    stop = False
+    epochs_done = 0
+    for _ in range(epochs):
+        perm = torch.randperm(m, generator=generator).to(tt.device) if minibatches > 1 else torch.arange(m, device=tt.device)
+        for start in range(0, m - mb_size + 1, mb_size):
+            idx = perm[start:start + mb_size]
+            mb_obs = {k: v[:, idx] for k, v in obs.items()}
+            mb_state = {k: v[idx] for k, v in seq_state.items()}
+            out = policy.evaluate(mb_obs, mb_state, seq["starts"][:, idx], seq["actions"][:, idx],
+                                  seq["mask"][:, idx])
+            a = seq["adv"][:, idx]
+            if cfg.normalize_advantages and a.numel() > 1:
+                a = (a - a.mean()) / (a.std() + 1e-8)
+            log_ratio = out.logp - seq["logp"][:, idx]
+            ratio = log_ratio.exp()
+            if a2c:
+                pg_loss = -(ratio * a).mean()
+            else:
+                pg_loss = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
+            tgt = seq["target"][:, idx]
+            v_loss = (out.value_head - tgt).pow(2)
+            if cfg.clip_value > 0:
+                old = seq["old"][:, idx]
+                clipped = old + (out.value_head - old).clamp(-cfg.clip_value, cfg.clip_value)
+                v_loss = torch.max(v_loss, (clipped - tgt).pow(2))
+            v_loss = v_loss.mean()
+            entropy = out.entropy.mean()
+            loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
+
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(policy.parameters(),
+                                                       cfg.max_grad_norm if cfg.max_grad_norm > 0 else float("inf"))
+            optimizer.step()
+            with torch.no_grad():
+                kl = ((ratio - 1) - log_ratio).mean().item()
+                stats["policy_loss"].append(pg_loss.item())
+                stats["value_loss"].append(v_loss.item())
+                stats["entropy"].append(entropy.item())
+                stats["approx_kl"].append(kl)
+                stats["clip_fraction"].append(((ratio - 1).abs() > cfg.clip).float().mean().item())
+                stats["grad_norm"].append(float(grad_norm))
+            if cfg.target_kl > 0 and kl > cfg.target_kl:
+                stop = True
+                break
+        epochs_done += 1
+        if stop:
+            break
+
+    metrics = {k: float(np.mean(v)) if v else float("nan") for k, v in stats.items()}
+    var_ret = returns.var()
+    metrics["explained_variance"] = float(1 - (returns - values).var() / var_ret) if var_ret > 0 else float("nan")
+    metrics["epochs"] = float(epochs_done)
+    metrics["value_mean"] = float(values.mean())
+    metrics["advantage_mean"] = float(adv.mean())
+    return metrics

@@ -1,0 +1,171 @@
+"""The sampler: N JSONWalkers stepped together with batched policy inference, producing `Fragment`s.
+
+    sampler = Sampler(cfg, seed=0)              # builds N envs and a local copy of the policy
+    sampler.set_weights(state_dict, version)    # from Learner.weights()
+    frag = sampler.sample()                     # T = cfg.algo.fragment_length steps of every env
+
+Each episode's body is drawn from the config's body list by a seeded stream (`numpy.random.Generator`
+seeded with `seed`), together with the terrain seed of that episode, and set with
+`env.reset(seed=..., options={"body": ...})`; so a sampler with the same seed, weights and body list
+produces the same fragments. Envs keep running across `sample()` calls (fragments cut episodes anywhere):
+each fragment records the recurrent state at its start, where episodes start, the behaviour log-probs and
+values, and, for episodes cut by the time limit, the value of their final observation. Episodes that ended
+inside the fragment are summarised in `frag.episodes` (body id, return, length).
+
+No Ray here: a rollout actor of the service holds one Sampler and calls `sample()`.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+from learner.config import Config
+from learner.envs import EnvSizes, make_env, model_spec, resolve_bodies
+from learner.fragments import Fragment
+from learner.models import Policy, build_model
+
+
+def _to_torch(obs: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
+    return {k: torch.as_tensor(v, device=device) for k, v in obs.items()}
+
+
+def _as_dict(o) -> dict[str, np.ndarray]:
+    return o if isinstance(o, dict) else {"flat": o}
+
+
+class Sampler:
+    def __init__(self, cfg: Config, seed: int | None = None, bodies=None, policy: Policy | None = None,
+                 device: str | torch.device = "cpu"):
+        self.cfg = cfg
+        self.bodies = resolve_bodies(bodies if bodies is not None else cfg.env.bodies)
+        self.body_names = tuple(b.name for b in self.bodies)
+        self.sizes = EnvSizes.of(cfg.env, self.bodies)
+        self.device = torch.device(device)
+        self.policy = policy if policy is not None else build_model(
+            cfg.model, model_spec(cfg.env, self.sizes), cfg.algo.normalize_obs, cfg.algo.normalize_value)
+        self.policy.to(self.device).eval()
+        self.version = 0
+        self.rng = np.random.default_rng(cfg.env.seed if seed is None else seed)
+        n = cfg.env.num_envs
+        self.envs = [make_env(cfg.env, self.bodies[0], self.sizes) for _ in range(n)]
+        self._motors = np.array([b.action_size for b in self.bodies])
+        self.body_ids = np.zeros(n, np.int32)
+        first = [self._reset(i) for i in range(n)]
+        self.obs = {k: np.stack([o[k] for o in first]) for k in first[0]}
+        self.starts = np.ones(n, bool)
+        self.state = self.policy.initial_state(n, self.device)
+        self.ep_return = np.zeros(n)
+        self.ep_length = np.zeros(n, np.int64)
+        self.total_steps = 0
+
+    # -- weights ------------------------------------------------------------------------------------------
+
+    def set_weights(self, state_dict: dict[str, torch.Tensor], version: int) -> None:
+        self.policy.load_state_dict(state_dict)
+        self.version = int(version)
+
+    # -- episodes -----------------------------------------------------------------------------------------
+
+    def _reset(self, i: int) -> dict[str, np.ndarray]:
+        k = int(self.rng.integers(len(self.bodies)))
+        seed = int(self.rng.integers(2**31 - 1))
+        self.body_ids[i] = k
+        opts = {"body": self.bodies[k]} if len(self.bodies) > 1 else None
+        obs, _ = self.envs[i].reset(seed=seed, options=opts)
+        return _as_dict(obs)
+
+    def action_mask(self, body_ids: np.ndarray) -> np.ndarray:
+        return np.arange(self.sizes.action)[None, :] < self._motors[body_ids][:, None]
+
+    # -- sampling -----------------------------------------------------------------------------------------
+
+    def sample(self) -> Fragment:
+        """Step every env `cfg.algo.fragment_length` times; returns the fragment (envs keep running)."""
+        t_len, n = self.cfg.algo.fragment_length, len(self.envs)
+        a_dim = self.sizes.action
+        obs_buf = {k: np.empty((t_len, *v.shape), v.dtype) for k, v in self.obs.items()}
+        actions = np.empty((t_len, n, a_dim), np.float32)
+        masks = np.empty((t_len, n, a_dim), bool)
+        logp = np.empty((t_len, n), np.float32)
+        values = np.empty((t_len, n), np.float32)
+        rewards = np.empty((t_len, n), np.float32)
+        terminated = np.zeros((t_len, n), bool)
+        truncated = np.zeros((t_len, n), bool)
+        boot = np.zeros((t_len, n), np.float32)
+        starts = np.empty((t_len, n), bool)
+        body_ids = np.empty((t_len, n), np.int32)
+        start_state = {k: v.cpu().numpy().copy() for k, v in self.state.items()}
+        ep_body, ep_ret, ep_len = [], [], []
+
+        for t in range(t_len):
+            mask = self.action_mask(self.body_ids)
+            for k, v in self.obs.items():
+                obs_buf[k][t] = v
+            starts[t], body_ids[t], masks[t] = self.starts, self.body_ids, mask
+            obs_t = _to_torch(self.obs, self.device)
+            obs_t["action_mask"] = torch.as_tensor(mask, device=self.device)
+            step = self.policy.act(obs_t, self.state, torch.as_tensor(self.starts, device=self.device))
+            self.state = step.state
+            act = step.actions.cpu().numpy()
+            actions[t], logp[t], values[t] = act, step.logp.cpu().numpy(), step.value.cpu().numpy()
+            clipped = np.clip(act, -1.0, 1.0)
+            cut = []  # (env, final obs) for episodes ended by the time limit
+            for i, env in enumerate(self.envs):
+                o, r, term, trunc, _ = env.step(clipped[i])
+                rewards[t, i] = r
+                self.ep_return[i] += r
+                self.ep_length[i] += 1
+                if term or trunc:
+                    terminated[t, i], truncated[t, i] = term, trunc and not term
+                    if trunc and not term:
+                        cut.append((i, _as_dict(o), int(self.body_ids[i])))
+                    ep_body.append(self.body_ids[i])
+                    ep_ret.append(self.ep_return[i])
+                    ep_len.append(self.ep_length[i])
+                    self.ep_return[i], self.ep_length[i] = 0.0, 0
+                    o = self._reset(i)
+                    self.starts[i] = True
+                else:
+                    o = _as_dict(o)
+                    self.starts[i] = False
+                for k, v in o.items():
+                    self.obs[k][i] = v
+            if cut:
+                boot[t, [c[0] for c in cut]] = self._final_values(cut)
+        self.total_steps += t_len * n
+        return Fragment(
+            obs=obs_buf, next_obs={k: v.copy() for k, v in self.obs.items()},
+            actions=actions, action_mask=masks, logp=logp, values=values, rewards=rewards,
+            terminated=terminated, truncated=truncated, bootstrap_values=boot,
+            starts=starts, body_ids=body_ids, state=start_state,
+            versions=np.full(n, self.version, np.int64),
+            episodes={"body_id": np.asarray(ep_body, np.int32), "return": np.asarray(ep_ret, np.float32),
+                      "length": np.asarray(ep_len, np.int64)},
+            body_names=self.body_names,
+        )
+
+    def _final_values(self, cut: list[tuple[int, dict[str, np.ndarray], int]]) -> np.ndarray:
+        """V(final observation) of episodes cut by the time limit, with the state after their last step."""
+        idx = [c[0] for c in cut]
+        obs = {k: np.stack([c[1][k] for c in cut]) for k in cut[0][1]}
+        obs_t = _to_torch(obs, self.device)
+        ids = np.array([c[2] for c in cut])
+        obs_t["action_mask"] = torch.as_tensor(self.action_mask(ids), device=self.device)
+        state = {k: v[idx] for k, v in self.state.items()}
+        starts = torch.zeros(len(idx), dtype=torch.bool, device=self.device)
+        return self.policy.act(obs_t, state, starts, deterministic=True).value.cpu().numpy()
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def sampling_speed(sampler: Sampler, fragments: int = 3) -> float:
+    """Env steps per second of `sampler.sample()` (a quick benchmark helper)."""
+    start, steps = time.perf_counter(), 0
+    for _ in range(fragments):
+        steps += sampler.sample().env_steps
+    return steps / (time.perf_counter() - start)

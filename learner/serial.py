@@ -1,0 +1,121 @@
+"""Serial training: sampling and learning in one process (`jsonwalker train --config X --serial`).
+
+The loop the distributed service is measured against, and the easiest one to debug:
+
+    sample a fragment with the current weights -> learner.update(fragment) -> log metrics
+    every train.checkpoint_every iterations: checkpoint to MLflow; every eval.every: deterministic eval
+
+Metrics per iteration (MLflow step = env steps): return_mean (episodes finished in the last 100),
+return/<body>, episodes, env_steps_per_s (whole loop), sample_steps_per_s, learner_samples_per_s, the
+losses, entropy, approx_kl, clip_fraction, grad_norm, explained_variance, lr, policy_lag_*.
+`resume` continues a run from its last checkpoint: same step count, optimizer and normaliser state.
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from learner.config import Config
+from learner.envs import resolve_bodies
+from learner.learner import Learner
+from learner.sampler import Sampler
+
+
+@dataclass
+class TrainResult:
+    run_id: str | None
+    env_steps: int
+    iterations: int
+    seconds: float
+    return_mean: float
+    final_model_id: str | None = None
+
+
+def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max_seconds: float = 0.0,
+                 log: Callable[[str], None] = print) -> TrainResult:
+    if cfg.train.threads:
+        torch.set_num_threads(cfg.train.threads)
+    tracker = None
+    if track:
+        from learner.tracking import Tracker, latest_checkpoint
+
+        ckpt = latest_checkpoint(resume) if resume else None
+        tracker = Tracker.start(cfg, resume_run_id=resume)
+    learner = Learner(cfg)
+    if resume:
+        learner.restore(ckpt)
+        log(f"resumed run {resume} at {learner.env_steps} env steps, iteration {learner.iteration}")
+    sampler = Sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
+    eval_bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)
+    recent: deque[float] = deque(maxlen=100)
+    per_body: dict[str, deque[float]] = {}
+    start = time.perf_counter()
+    model_id = None
+    if tracker:
+        log(f"MLflow run {tracker.run_id}")
+
+    def checkpoint() -> str | None:
+        return tracker.log_checkpoint(learner.checkpoint(), learner.policy) if tracker else None
+
+    try:
+        while learner.env_steps < cfg.train.total_steps:
+            if max_seconds and time.perf_counter() - start > max_seconds:
+                log(f"stopping: wall-clock limit of {max_seconds:.0f} s reached")
+                break
+            t0 = time.perf_counter()
+            sampler.set_weights(*reversed(learner.weights()))
+            frag = sampler.sample()
+            t1 = time.perf_counter()
+            metrics = learner.update(frag)
+            t2 = time.perf_counter()
+            for b, r in zip(frag.episodes["body_id"], frag.episodes["return"]):
+                recent.append(float(r))
+                per_body.setdefault(frag.body_names[b], deque(maxlen=100)).append(float(r))
+            metrics.update(env_steps_per_s=frag.env_steps / (t2 - t0), sample_steps_per_s=frag.env_steps / (t1 - t0),
+                           episodes=float(len(frag.episodes["return"])), wall_seconds=time.perf_counter() - start)
+            if recent:
+                metrics["return_mean"] = float(np.mean(recent))
+                if len(per_body) <= 64:
+                    metrics.update({f"return/{k}": float(np.mean(v)) for k, v in per_body.items()})
+            it = learner.iteration
+            if cfg.eval.every and it % cfg.eval.every == 0:
+                metrics.update(_evaluate(cfg, learner, eval_bodies).summary())
+            if tracker and it % max(1, cfg.train.log_every) == 0:
+                tracker.log_metrics(metrics, step=learner.env_steps)
+            if it % max(1, cfg.train.log_every) == 0:
+                log(f"it {it:5d} steps {learner.env_steps:9d} t {metrics['wall_seconds']:6.0f}s "
+                    f"return {metrics.get('return_mean', float('nan')):7.1f} "
+                    f"{'eval ' + format(metrics['eval/return_mean'], '.1f') + ' ' if 'eval/return_mean' in metrics else ''}"
+                    f"sps {metrics['env_steps_per_s']:5.0f} kl {metrics['approx_kl']:.4f} "
+                    f"ent {metrics['entropy']:.2f} ev {metrics['explained_variance']:.2f}")
+            if tracker and cfg.train.checkpoint_every and it % cfg.train.checkpoint_every == 0:
+                model_id = checkpoint()
+        model_id = checkpoint()
+        if tracker and cfg.tracking.register_as and model_id:
+            from learner.tracking import register_model
+
+            register_model(f"models:/{model_id}", cfg.tracking.register_as, alias="latest-serial")
+    except BaseException:
+        if tracker:
+            tracker.end("KILLED")
+        raise
+    finally:
+        sampler.close()
+    if tracker:
+        tracker.end()
+    return TrainResult(tracker.run_id if tracker else None, learner.env_steps, learner.iteration,
+                       time.perf_counter() - start, float(np.mean(recent)) if recent else float("nan"), model_id)
+
+
+def _evaluate(cfg: Config, learner: Learner, bodies):
+    from learner.evaluate import evaluate, evaluation_pairs
+
+    pairs = evaluation_pairs(bodies, cfg.eval.episodes, cfg.eval.seed)
+    return evaluate(learner.policy, bodies, pairs, cfg.env.max_episode_steps, cfg.env.hardcore,
+                    num_envs=cfg.env.num_envs, obs_mode=cfg.env.obs_mode, device=learner.device)

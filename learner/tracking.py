@@ -1,0 +1,141 @@
+"""MLflow: one run per training job, metrics per iteration, checkpoints as logged PyTorch models.
+
+    tracker = Tracker.start(cfg, resume_run_id=None)   # a new run (params = the resolved config), or resume
+    tracker.log_metrics({"return_mean": ...}, step=env_steps)
+    model_id = tracker.log_checkpoint(ckpt, policy)     # artifact checkpoints/step-NNNNNNNNN.pt + a LoggedModel
+    ckpt = latest_checkpoint(run_id)                    # what --resume RUN_ID continues from
+    register_model("models:/<model id>", "canonical-mlp", alias="champion")
+
+Tracking URI: `MLFLOW_TRACKING_URI` when set, else `sqlite:///mlflow.db` in the working directory.
+Each checkpoint is logged twice, on purpose: as a run artifact (`checkpoints/step-<env steps>.pt`, the
+framework-neutral dict of learner.checkpoint, which resume reads) and as an MLflow 3 `LoggedModel`
+(`mlflow.pytorch.log_model`, pickle format, `step=` env steps) carrying the same file under
+`extra_files/`, so `models:/NAME@ALIAS` URIs resolve to a checkpoint. Only the learner process writes.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from learner.checkpoint import load_checkpoint, save_checkpoint
+from learner.config import Config, flatten
+
+CHECKPOINT_DIR = "checkpoints"
+CHECKPOINT_FILE = "checkpoint.pt"
+
+
+def setup() -> str:
+    """Configure MLflow for this process; returns the tracking URI."""
+    os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+    import logging
+    import warnings
+
+    import mlflow
+
+    warnings.filterwarnings("ignore", message=".*pickle.*", module="mlflow")
+    logging.getLogger("mlflow.pytorch").setLevel(logging.ERROR)
+
+    uri = os.environ.get("MLFLOW_TRACKING_URI") or "sqlite:///mlflow.db"
+    mlflow.set_tracking_uri(uri)
+    return uri
+
+
+class Tracker:
+    def __init__(self, run_id: str):
+        self.run_id = run_id
+
+    @classmethod
+    def start(cls, cfg: Config, resume_run_id: str | None = None) -> "Tracker":
+        setup()
+        import mlflow
+
+        if resume_run_id:
+            run = mlflow.start_run(run_id=resume_run_id)
+        else:
+            mlflow.set_experiment(cfg.tracking.experiment)
+            run = mlflow.start_run(run_name=cfg.tracking.run_name or None)
+            params = flatten(cfg)
+            mlflow.log_params({k: ("" if v is None else v) for k, v in params.items()})
+        return cls(run.info.run_id)
+
+    def log_metrics(self, metrics: dict[str, float], step: int) -> None:
+        import math
+
+        import mlflow
+
+        clean = {k: float(v) for k, v in metrics.items() if v is not None and math.isfinite(float(v))}
+        mlflow.log_metrics(clean, step=int(step))
+
+    def log_checkpoint(self, ckpt: dict[str, Any], policy: Any = None) -> str | None:
+        """Log `ckpt` as a run artifact and (with `policy`) as a LoggedModel; returns the model id."""
+        import mlflow
+
+        step = int(ckpt["step"])
+        with tempfile.TemporaryDirectory() as tmp:
+            path = save_checkpoint(ckpt, Path(tmp) / f"step-{step:09d}.pt")
+            mlflow.log_artifact(str(path), artifact_path=CHECKPOINT_DIR)
+            if policy is None:
+                return None
+            file = save_checkpoint(ckpt, Path(tmp) / CHECKPOINT_FILE)
+            info = mlflow.pytorch.log_model(
+                policy, name="policy", serialization_format="pickle", step=step,
+                extra_files=[str(file)], pip_requirements=["torch", "jsonwalker"],
+                metadata={"env_steps": step, "iteration": int(ckpt["iteration"]), "format": ckpt["format"]},
+                params={"env_steps": step})
+        return info.model_id
+
+    def set_tags(self, tags: dict[str, str]) -> None:
+        import mlflow
+
+        mlflow.set_tags(tags)
+
+    def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
+        import mlflow
+
+        mlflow.log_artifact(str(path), artifact_path=artifact_path)
+
+    def end(self, status: str = "FINISHED") -> None:
+        import mlflow
+
+        mlflow.end_run(status=status)
+
+
+def latest_checkpoint(run_id: str) -> dict[str, Any]:
+    """The last checkpoint (most env steps) logged by a run."""
+    setup()
+    import mlflow
+
+    client = mlflow.MlflowClient()
+    files = [f.path for f in client.list_artifacts(run_id, CHECKPOINT_DIR) if f.path.endswith(".pt")]
+    if not files:
+        raise ValueError(f"run {run_id} has no checkpoints (artifacts under '{CHECKPOINT_DIR}/')")
+    with tempfile.TemporaryDirectory() as tmp:
+        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=max(files), dst_path=tmp)
+        return load_checkpoint(local)
+
+
+def checkpoint_from_model_uri(uri: str) -> dict[str, Any]:
+    """The checkpoint inside a logged model: models:/NAME@ALIAS, models:/NAME/VERSION, models:/<id>, runs:/."""
+    setup()
+    import mlflow
+
+    with tempfile.TemporaryDirectory() as tmp:
+        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
+        found = [local] if local.is_file() else sorted(local.rglob(CHECKPOINT_FILE)) or sorted(local.rglob("*.pt"))
+        if not found:
+            raise ValueError(f"{uri}: no {CHECKPOINT_FILE} in the model's files")
+        return load_checkpoint(found[0])
+
+
+def register_model(model_uri: str, name: str, alias: str | None = None) -> str:
+    """Register a logged model under `name` (new version) and optionally point `alias` at it; the version."""
+    setup()
+    import mlflow
+
+    version = mlflow.register_model(model_uri, name)
+    if alias:
+        mlflow.MlflowClient().set_registered_model_alias(name, alias, version.version)
+    return str(version.version)
