@@ -24,11 +24,13 @@ from learner.models import ModelSpec
 
 def resolve_bodies(spec: str | Sequence[str | Body]) -> list[Body]:
     """Bodies from a spec: "DATASET:SPLIT" (a dataset name or folder; SPLIT train/valid/test/all),
-    a bundled name or JSON path, or a list of those (joined in order). Raises ValueError when empty."""
+    a bundled name or JSON path, or a list of those (a list or comma-separated; joined in order). Raises ValueError when empty."""
     if isinstance(spec, (list, tuple)):
         out = [b for item in spec for b in resolve_bodies(item)] if spec else []
     elif isinstance(spec, Body):
         out = [spec]
+    elif "," in spec:
+        out = resolve_bodies([s.strip() for s in spec.split(",") if s.strip()])
     elif ":" in spec and not spec.startswith(("/", ".")) and spec.rsplit(":", 1)[1] in ("train", "valid", "test", "all"):
         name, split = spec.rsplit(":", 1)
         ds = bodies_pkg.load_dataset(name)

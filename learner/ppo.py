@@ -54,6 +54,22 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, next_value: torch.Tensor, b
     return adv, adv + values
 
 
+def policy_loss(ratio: torch.Tensor, adv: torch.Tensor, clip: float | None) -> torch.Tensor:
+    """PPO's clipped surrogate, mean of max(-A ratio, -A clip(ratio, 1-clip, 1+clip)); clip None: -mean(A ratio)."""
+    if clip is None:
+        return -(ratio * adv).mean()
+    return torch.max(-adv * ratio, -adv * ratio.clamp(1 - clip, 1 + clip)).mean()
+
+
+def value_loss(value: torch.Tensor, target: torch.Tensor, old: torch.Tensor, clip: float = 0.0) -> torch.Tensor:
+    """Mean squared error (normalised values); with clip > 0 also of old + clip(value - old), the larger one."""
+    loss = (value - target).pow(2)
+    if clip > 0:
+        clipped = old + (value - old).clamp(-clip, clip)
+        loss = torch.max(loss, (clipped - target).pow(2))
+    return loss.mean()
+
+
 @dataclass
 class Batch:
     """A fragment as torch tensors on the learner's device (see learner.fragments for the fields)."""
@@ -154,17 +170,8 @@ def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, c
                 a = (a - a.mean()) / (a.std() + 1e-8)
             log_ratio = out.logp - seq["logp"][:, idx]
             ratio = log_ratio.exp()
-            if a2c:
-                pg_loss = -(ratio * a).mean()
-            else:
-                pg_loss = torch.max(-a * ratio, -a * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
-            tgt = seq["target"][:, idx]
-            v_loss = (out.value_head - tgt).pow(2)
-            if cfg.clip_value > 0:
-                old = seq["old"][:, idx]
-                clipped = old + (out.value_head - old).clamp(-cfg.clip_value, cfg.clip_value)
-                v_loss = torch.max(v_loss, (clipped - tgt).pow(2))
-            v_loss = v_loss.mean()
+            pg_loss = policy_loss(ratio, a, None if a2c else cfg.clip)
+            v_loss = value_loss(out.value_head, seq["target"][:, idx], seq["old"][:, idx], cfg.clip_value)
             entropy = out.entropy.mean()
             loss = pg_loss - cfg.ent_coef * entropy + cfg.vf_coef * v_loss
 

@@ -9,6 +9,13 @@
     jsonwalker bodies sheet DATASET --out sheet.png [--split train]
                                                 every body of a split in one picture
     jsonwalker render --body BODY --out episode.gif [--policy random|zero|heuristic] [--seed N]
+    jsonwalker render --model MODEL --body BODY --out episode.mp4 [--grid-overlay]
+                                                an episode of a trained policy (MODEL: see evaluate)
+    jsonwalker train --config configs/X.yaml --serial [--resume RUN_ID] [--set KEY=VALUE ...]
+                                                PPO/A2C training, logged to MLflow
+    jsonwalker evaluate --model MODEL --bodies DATASET:SPLIT [--episodes 100] [--out results.csv]
+                                                deterministic episodes on fixed (body, seed) pairs; MODEL is
+                                                an MLflow model URI (models:/NAME@ALIAS), a run id or a .pt file
 
 Heavy imports (torch, ray) happen inside the commands that need them, so body tools start fast.
 """
@@ -119,6 +126,8 @@ def _bodies_show(args: argparse.Namespace) -> int:
 
 
 def _render(args: argparse.Namespace) -> int:
+    if args.model:
+        return _render_model(args)
     import gymnasium as gym
     import numpy as np
 
@@ -148,6 +157,68 @@ def _render(args: argparse.Namespace) -> int:
     env.close()
     save_video(frames, args.out)
     print(f"wrote {args.out}: {len(frames) - 1} steps, return {ret:.1f}")
+    return 0
+
+
+def _render_model(args: argparse.Namespace) -> int:
+    from bodies.video import save_video
+    from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
+    from learner.render import record_episode
+
+    if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
+        raise ValueError(f"--out {args.out}: use a .gif or .mp4 file name")
+    policy, cfg = policy_from_checkpoint(resolve_checkpoint(args.model))
+    frames, ret = record_episode(policy, args.body, seed=args.seed, max_episode_steps=args.steps,
+                                 hardcore=args.hardcore, obs_mode=cfg.env.obs_mode, grid_overlay=args.grid_overlay)
+    save_video(frames, args.out)
+    print(f"wrote {args.out}: {len(frames) - 1} steps, return {ret:.1f}")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    from learner.config import load_config
+
+    cfg = load_config(args.config, args.set)
+    if not args.serial:
+        print("jsonwalker: error: the distributed (Ray) training mode is not built yet; "
+              "run with --serial to sample and learn in one process", file=sys.stderr)
+        return 2
+    from learner.serial import train_serial
+
+    result = train_serial(cfg, resume=args.resume, max_seconds=args.max_minutes * 60)
+    print(f"done: {result.env_steps} env steps, {result.iterations} iterations, {result.seconds:.0f} s, "
+          f"return (last 100 episodes) {result.return_mean:.1f}; MLflow run {result.run_id}, "
+          f"model models:/{result.final_model_id}")
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import Progress
+    from rich.table import Table
+
+    from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
+    from learner.envs import resolve_bodies
+    from learner.evaluate import evaluate, evaluation_pairs
+
+    policy, cfg = policy_from_checkpoint(resolve_checkpoint(args.model))
+    bodies = resolve_bodies(args.bodies)
+    pairs = evaluation_pairs(bodies, args.episodes, args.seed)
+    with Progress(transient=True) as bar:
+        task = bar.add_task(f"{len(bodies)} bodies x {args.episodes} episodes", total=len(pairs))
+        result = evaluate(policy, bodies, pairs, args.steps, args.hardcore, num_envs=args.envs,
+                          obs_mode=cfg.env.obs_mode, progress=lambda k: bar.advance(task, k))
+    table = Table(title=f"{args.model} on {args.bodies} ({args.episodes} episodes per body)")
+    for col in ("body", "mean", "std", "min", "max", "solved (>200)", "success (>=300)"):
+        table.add_column(col, justify="left" if col == "body" else "right")
+    for name, r in result.per_body.items():
+        table.add_row(name, f"{r['mean']:.1f}", f"{r['std']:.1f}", f"{r['min']:.1f}", f"{r['max']:.1f}",
+                      "yes" if r["solved"] else "no", f"{r['success_rate']:.2f}")
+    console = Console()
+    console.print(table)
+    console.print(f"mean return {result.mean:.1f}; solved {result.solved_fraction:.1%} of {len(bodies)} bodies")
+    out = result.write(args.out)
+    console.print(f"wrote {out}")
     return 0
 
 
@@ -195,7 +266,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=1600, help="episode step limit (default 1600)")
     p.add_argument("--hardcore", action="store_true")
+    p.add_argument("--model", help="a trained policy (MLflow model URI, run id or .pt file) instead of --policy")
+    p.add_argument("--grid-overlay", action="store_true", help="draw the body-space grid over the robot")
     p.set_defaults(run=_render)
+
+    p = sub.add_parser("train", help="train a policy (PPO/A2C) from a config preset, logged to MLflow")
+    p.add_argument("--config", required=True, help="YAML preset, e.g. configs/canonical-mlp.yaml")
+    p.add_argument("--serial", action="store_true", help="sample and learn in one process (no Ray)")
+    p.add_argument("--resume", metavar="RUN_ID", help="continue this MLflow run from its last checkpoint")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. algo.lr=1e-4")
+    p.add_argument("--max-minutes", type=float, default=0.0, help="stop after this wall-clock time (0: no limit)")
+    p.set_defaults(run=_train)
+
+    p = sub.add_parser("evaluate", help="deterministic evaluation on fixed (body, seed) pairs")
+    p.add_argument("--model", required=True, help="MLflow model URI (models:/NAME@ALIAS), run id, or .pt file")
+    p.add_argument("--bodies", required=True, help="DATASET:SPLIT (e.g. paper-bipedal:test), body names or files")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per body (default 100)")
+    p.add_argument("--seed", type=int, default=1_000_000, help="terrain seed of each body's first episode")
+    p.add_argument("--steps", type=int, default=1600, help="episode step limit (default 1600)")
+    p.add_argument("--hardcore", action="store_true")
+    p.add_argument("--envs", type=int, default=16, help="envs stepped together (does not change the result)")
+    p.add_argument("--out", default="evaluation.csv", help="results file, .csv (per body) or .json (per episode)")
+    p.set_defaults(run=_evaluate)
     return parser
 
 
