@@ -43,11 +43,12 @@ def build_policy(cfg: Config, bodies=None) -> Policy:
                        cfg.algo.normalize_obs, cfg.algo.normalize_value)
 
 
-def to_batch(frag: Fragment, device: torch.device) -> Batch:
+def to_batch(frag: Fragment, device: torch.device, grid_shape: tuple[int, int, int] | None = None) -> Batch:
+    """The fragment as tensors on `device`; compact grids densified (`grid_shape`: the policy's C x H x W)."""
     def t(a: np.ndarray) -> torch.Tensor:
         return torch.as_tensor(a, device=device)
 
-    return Batch(obs=obs_to_torch(frag.obs, device), next_obs=obs_to_torch(frag.next_obs, device),
+    return Batch(obs=obs_to_torch(frag.obs, device, grid_shape), next_obs=obs_to_torch(frag.next_obs, device, grid_shape),
                  actions=t(frag.actions), action_mask=t(frag.action_mask), logp=t(frag.logp),
                  rewards=t(frag.rewards), terminated=t(frag.terminated), truncated=t(frag.truncated),
                  bootstrap_values=t(frag.bootstrap_values), starts=t(frag.starts),
@@ -86,7 +87,7 @@ class Learner:
         frag = fragments if isinstance(fragments, Fragment) else concat(list(fragments))
         start = time.perf_counter()
         self.policy.train()
-        batch = to_batch(frag, self.device)
+        batch = to_batch(frag, self.device, self.policy.spec.grid_shape)
         self.policy.update_normalizers(batch.obs)
         lr = self._lr()
         for group in self.optimizer.param_groups:

@@ -12,8 +12,8 @@ fragment (T = its length, starting from the state stored with it). Feed-forward 
     out = policy.evaluate(obs, state, starts, actions, action_mask)   # training: logp, entropy, values
 
 Observations are a dict of tensors (`learner.observations` turns a fragment's numpy arrays into them):
-"flat" (T x N x D) for the MLPs; the grid models read "grid" (T x N x C x H x W, dense) and the motor-space
-index maps. Normalisation lives inside the model (`obs_norm`, `value_norm`: running statistics as buffers,
+"flat" (T x N x D) for the MLPs; the grid models read "body_grid" (T x N x C x H x W, dense) and the
+motor-space index map "motor_cells". Normalisation lives inside the model (`obs_norm`, `value_norm`: running statistics as buffers,
 so they are part of the weights and of every checkpoint); the value head predicts the normalised return and
 `value` is in reward units.
 
@@ -47,6 +47,7 @@ class ModelSpec:
     obs_dim: int
     action_dim: int
     grid_shape: tuple[int, int, int] = (0, 0, 0)      # C, H, W of the body grid (grid models, flatmlp)
+    motor_shape: tuple[int, int, int] = (0, 0, 0)     # Q, H', W' of the motor grid (grid models)
     occupancy_channels: tuple[int, ...] = field(default=())  # the grid's indicator channels (flatmlp)
 
 
@@ -115,6 +116,8 @@ class Policy(nn.Module):
     def evaluate(self, obs: dict[str, torch.Tensor], state: State, starts: torch.Tensor,
                  actions: torch.Tensor, action_mask: torch.Tensor | None = None) -> Evaluation:
         """Whole sequences (T x N) from `state`: log-probs of `actions`, entropy and values, with gradients."""
+        if action_mask is not None:
+            obs = {**obs, "action_mask": action_mask}
         mean, log_std, v, _ = self.core(obs, state, starts)
         logp, ent = masked_normal(mean, log_std, actions, action_mask)
         return Evaluation(logp, ent, v, self.value_norm.denormalize(v.detach()), mean)
@@ -236,7 +239,7 @@ class FlatMLPPolicy(MLPPolicy):
         return self.spec.obs_dim + len(self.spec.occupancy_channels) * h * w
 
     def features(self, obs):
-        grid = obs["grid"][..., list(self.spec.occupancy_channels), :, :]
+        grid = obs["body_grid"][..., list(self.spec.occupancy_channels), :, :]
         return torch.cat([self.obs_norm(obs["flat"]), grid.flatten(-3)], -1)
 
 

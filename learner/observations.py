@@ -1,8 +1,14 @@
-"""Observations between numpy (fragments, envs) and torch (models).
+"""Observations between numpy (envs, fragments) and torch (models), and the grid's compact transport.
 
-Flat observations are one array, "flat". Grid observations travel in the compact form of `learner.grids`
-(cell indices and values instead of the dense C x H x W grid) and are densified here, on the learner's
-device, together with the motor-space index maps; `obs_to_torch` is the one place that does it.
+What a model reads, by env `obs_mode` (bodies.walker):
+- "flat": {"flat": D}
+- "grid": {"body_grid": C x H x W, "motor_cells": M x 3, "motor_mask": M, "lidar": 10}
+- "flat+grid": {"flat": D, "body_grid": C x H x W}
+
+A dense body grid is 46 KB a step, nearly all zeros, so fragments carry it compactly: `compact` replaces
+"body_grid" (T x N x C x H x W) by "body_grid.index", "body_grid.values" and "body_grid.count" (the
+`bodies.grid.to_sparse` form, padded to a fixed width so fragments concatenate), and `obs_to_torch`
+densifies it again on the learner's device, bit for bit; "motor_cells" travel as int16.
 """
 
 from __future__ import annotations
@@ -10,18 +16,41 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+GRID = "body_grid"
+_PARTS = (f"{GRID}.index", f"{GRID}.values", f"{GRID}.count")
 
-def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Tensors for a model: numpy arrays as tensors; compact grids densified (keys of learner.grids)."""
-    out = {k: torch.as_tensor(v, device=device) for k, v in obs.items()}
-    if any(k.startswith("grid_") for k in out):
-        from learner import grids
 
-        out = grids.densify_obs(out)
+def compact(obs: dict[str, np.ndarray], width: int) -> dict[str, np.ndarray]:
+    """The fragment form: a dense "body_grid" (..., C, H, W) becomes its sparse index/values/count arrays."""
+    out = {k: (v.astype(np.int16) if k == "motor_cells" else v) for k, v in obs.items() if k != GRID}
+    if GRID not in obs:
+        return out
+    from bodies.grid import to_sparse
+
+    sparse = to_sparse(obs[GRID], 3, width=width)
+    out[_PARTS[0]], out[_PARTS[1]], out[_PARTS[2]] = sparse.index, sparse.values, sparse.count
+    return out
+
+
+def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device | str = "cpu",
+                 grid_shape: tuple[int, int, int] | None = None) -> dict[str, torch.Tensor]:
+    """Tensors for a model; a compact grid is densified (its `grid_shape`, C x H x W, is needed then)."""
+    out = {k: torch.as_tensor(v, device=device) for k, v in obs.items() if k not in _PARTS}
+    if _PARTS[0] in obs:
+        if not grid_shape or not grid_shape[0]:
+            raise ValueError("densifying a compact body grid needs the grid's shape")
+        from bodies.grid import SparseGrids
+        from learner.grids import densify
+
+        out[GRID] = densify(SparseGrids(*(obs[k] for k in _PARTS), tuple(grid_shape)), device)
     return out
 
 
 def grid_model_spec(cfg, sizes):
-    from learner import grids
+    """ModelSpec for the grid observation modes (default GridSpec: 24 x 24 x 20 -> 23 x 23 x 2)."""
+    from bodies.grid import GridSpec
+    from learner.models import ModelSpec
 
-    return grids.model_spec(cfg, sizes)
+    gs = GridSpec()
+    return ModelSpec(obs_dim=sizes.obs, action_dim=sizes.action, grid_shape=gs.shape, motor_shape=gs.motor_shape,
+                     occupancy_channels=gs.occupancy_channels)

@@ -26,10 +26,7 @@ from learner.config import Config
 from learner.envs import EnvSizes, make_env, model_spec, resolve_bodies
 from learner.fragments import Fragment
 from learner.models import Policy, build_model
-
-
-def _to_torch(obs: dict[str, np.ndarray], device: torch.device) -> dict[str, torch.Tensor]:
-    return {k: torch.as_tensor(v, device=device) for k, v in obs.items()}
+from learner.observations import compact, obs_to_torch
 
 
 def _as_dict(o) -> dict[str, np.ndarray]:
@@ -60,6 +57,11 @@ class Sampler:
         self.ep_return = np.zeros(n)
         self.ep_length = np.zeros(n, np.int64)
         self.total_steps = 0
+        self.grid_width = 0  # fixed width of the compact grids (the most entries any of the bodies can have)
+        if cfg.env.obs_mode != "flat":
+            from bodies.grid import entries_bound
+
+            self.grid_width = entries_bound(self.bodies)
 
     # -- weights ------------------------------------------------------------------------------------------
 
@@ -105,7 +107,7 @@ class Sampler:
             for k, v in self.obs.items():
                 obs_buf[k][t] = v
             starts[t], body_ids[t], masks[t] = self.starts, self.body_ids, mask
-            obs_t = _to_torch(self.obs, self.device)
+            obs_t = obs_to_torch(self.obs, self.device)
             obs_t["action_mask"] = torch.as_tensor(mask, device=self.device)
             step = self.policy.act(obs_t, self.state, torch.as_tensor(self.starts, device=self.device))
             self.state = step.state
@@ -137,7 +139,8 @@ class Sampler:
                 boot[t, [c[0] for c in cut]] = self._final_values(cut)
         self.total_steps += t_len * n
         return Fragment(
-            obs=obs_buf, next_obs={k: v.copy() for k, v in self.obs.items()},
+            obs=compact(obs_buf, self.grid_width), next_obs=compact({k: v.copy() for k, v in self.obs.items()},
+                                                                    self.grid_width),
             actions=actions, action_mask=masks, logp=logp, values=values, rewards=rewards,
             terminated=terminated, truncated=truncated, bootstrap_values=boot,
             starts=starts, body_ids=body_ids, state=start_state,
@@ -151,7 +154,7 @@ class Sampler:
         """V(final observation) of episodes cut by the time limit, with the state after their last step."""
         idx = [c[0] for c in cut]
         obs = {k: np.stack([c[1][k] for c in cut]) for k in cut[0][1]}
-        obs_t = _to_torch(obs, self.device)
+        obs_t = obs_to_torch(obs, self.device)
         ids = np.array([c[2] for c in cut])
         obs_t["action_mask"] = torch.as_tensor(self.action_mask(ids), device=self.device)
         state = {k: v[idx] for k, v in self.state.items()}

@@ -1,0 +1,205 @@
+"""Grid policies: body space in, motor space out (`cnn`, `resnet`, `convlstm`).
+
+Input: the dense body grid `obs["body_grid"]` (T x N x C x H x W, C = 20 by default) and the motor-space index
+map `obs["motor_cells"]` (T x N x M x 3: depth, row, col of each action entry's motor; padding rows are
+masked by the action mask). The network maps the grid to three output grids of Q = 2 channels (one per
+depth group) and H' x W' cells (23 x 23 with the paper's first kernel 4, padding 1): the action mean, the
+log std and the value. `gather_motors` reads motor i's mean and log std from the cell of its position in
+its depth channel; the value is the mean of the value grid over the body's motors' cells (the gathers
+are learner.grids'). So one network
+drives bodies with any number of motors: M only sizes the index map.
+
+Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
+- `cnn`: conv(first_kernel, padding 1) then 3x3 convs, `channels` wide, ReLU; three 3x3 heads.
+- `resnet`: the first conv, then per entry of `channels` a residual block (two 3x3 convs, 1x1 projection
+  when the width changes); three 3x3 heads.
+- `convlstm`: ConvLSTM layers of `channels` (the paper's 32-64-128-128: first kernel 4, then 3, padding 1;
+  about 2.4M parameters), recurrent state (h, c) per layer, reset at episode starts; three 3x3 heads on
+  the last layer's h.
+
+Grid normalisation (`obs_norm`, C channels): running statistics of the occupied cells' values per
+channel; inputs are divided by the channels' RMS (empty cells stay 0).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from learner.config import ModelConfig
+from learner.grids import gather_motors, motor_value
+from learner.models import ModelSpec, Policy, State
+from learner.normalizer import RunningNorm
+
+
+class GridNorm(RunningNorm):
+    """Per-channel scale of a grid by the RMS of its occupied cells (no shift: empty cells stay zero)."""
+
+    def update_grid(self, grid: torch.Tensor) -> None:
+        c = grid.shape[-3]
+        x = grid.movedim(-3, -1).reshape(-1, c)
+        occupied = x.abs().sum(-1) > 0
+        self.update(x, occupied)
+
+    def forward(self, grid: torch.Tensor) -> torch.Tensor:
+        if not self.enabled:
+            return grid
+        rms = torch.sqrt(self.var + self.mean.pow(2) + self.eps).to(grid.dtype)
+        return (grid / rms[:, None, None]).clamp(-self.clip, self.clip)
+
+
+class _Heads(nn.Module):
+    def __init__(self, inputs: int, depths: int, kernel: int, init_log_std: float):
+        super().__init__()
+        pad = kernel // 2
+        self.mean = nn.Conv2d(inputs, depths, kernel, padding=pad)
+        self.log_std = nn.Conv2d(inputs, depths, kernel, padding=pad)
+        self.value = nn.Conv2d(inputs, depths, kernel, padding=pad)
+        for conv, gain in ((self.mean, 0.01), (self.log_std, 0.01), (self.value, 1.0)):
+            nn.init.orthogonal_(conv.weight.flatten(1), gain)
+            nn.init.zeros_(conv.bias)
+        nn.init.constant_(self.log_std.bias, init_log_std)
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        return self.mean(x), self.log_std(x), self.value(x)
+
+
+class GridPolicy(Policy):
+    """Shared plumbing: normalise the grid, run `body` (B x C x H x W -> B x F x H' x W'), read the motors."""
+
+    def __init__(self, cfg: ModelConfig, spec: ModelSpec, **kw):
+        super().__init__(cfg, spec, **kw)
+        c, h, w = spec.grid_shape
+        if c == 0:
+            raise ValueError(f"model '{cfg.name}' needs grid observations: set env.obs_mode to grid or flat+grid")
+        self.obs_norm = GridNorm(c, enabled=self.obs_norm.enabled)
+        self.depths = spec.motor_shape[0]
+        self.build(c)
+        self.heads = _Heads(cfg.channels[-1], self.depths, cfg.kernel, cfg.init_log_std)
+        out = (h + 2 - cfg.first_kernel + 1, w + 2 - cfg.first_kernel + 1)
+        if spec.motor_shape[1:] != out:
+            raise ValueError(f"model '{cfg.name}' with first_kernel {cfg.first_kernel} gives {out[0]} x {out[1]} "
+                             f"motor cells but the grid's motor map is {spec.motor_shape[1]} x {spec.motor_shape[2]}")
+
+    def build(self, channels: int) -> None:
+        raise NotImplementedError
+
+    def update_normalizers(self, obs):
+        self.obs_norm.update_grid(obs["body_grid"])
+
+    def read_out(self, feat: torch.Tensor, obs: dict[str, torch.Tensor]):
+        """feat (T x N x F x H' x W') -> mean, log_std (T x N x M), value (T x N)."""
+        t, n = feat.shape[:2]
+        mean_g, std_g, value_g = self.heads(feat.flatten(0, 1))
+        shape = (t, n, self.depths, *mean_g.shape[-2:])
+        cells = obs["motor_cells"]
+        mean = gather_motors(mean_g.view(shape), cells)
+        log_std = gather_motors(std_g.view(shape), cells).clamp(self.cfg.log_std_min, self.cfg.log_std_max)
+        value = motor_value(value_g.view(shape), cells, obs.get("action_mask"))
+        return mean, log_std, value
+
+
+class CNNPolicy(GridPolicy):
+    def build(self, c: int) -> None:
+        cfg = self.cfg
+        layers: list[nn.Module] = [nn.Conv2d(c, cfg.channels[0], cfg.first_kernel, padding=1), nn.ReLU()]
+        for a, b in zip(cfg.channels[:-1], cfg.channels[1:]):
+            layers += [nn.Conv2d(a, b, cfg.kernel, padding=cfg.kernel // 2), nn.ReLU()]
+        self.body = nn.Sequential(*layers)
+
+    def core(self, obs, state, starts):
+        x = self.obs_norm(obs["body_grid"])
+        t, n = x.shape[:2]
+        feat = self.body(x.flatten(0, 1))
+        mean, log_std, value = self.read_out(feat.view(t, n, *feat.shape[1:]), obs)
+        return mean, log_std, value, state
+
+
+class _Residual(nn.Module):
+    def __init__(self, a: int, b: int, kernel: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(a, b, kernel, padding=kernel // 2)
+        self.conv2 = nn.Conv2d(b, b, kernel, padding=kernel // 2)
+        self.skip = nn.Identity() if a == b else nn.Conv2d(a, b, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.relu(self.skip(x) + self.conv2(torch.relu(self.conv1(x))))
+
+
+class ResNetPolicy(CNNPolicy):
+    def build(self, c: int) -> None:
+        cfg = self.cfg
+        blocks: list[nn.Module] = [nn.Conv2d(c, cfg.channels[0], cfg.first_kernel, padding=1), nn.ReLU()]
+        for a, b in zip(cfg.channels[:1] + cfg.channels[:-1], cfg.channels):
+            blocks.append(_Residual(a, b, cfg.kernel))
+        self.body = nn.Sequential(*blocks)
+
+
+class ConvLSTMCell(nn.Module):
+    """h, c = ConvLSTM(x, (h, c)): the four gates from one convolution over [x, h]."""
+
+    def __init__(self, inputs: int, hidden: int, kernel: int, padding: int, hidden_kernel: int = 3):
+        super().__init__()
+        self.hidden = hidden
+        self.x_conv = nn.Conv2d(inputs, 4 * hidden, kernel, padding=padding)
+        self.h_conv = nn.Conv2d(hidden, 4 * hidden, hidden_kernel, padding=hidden_kernel // 2, bias=False)
+
+    def forward(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        gates = self.x_conv(x) + self.h_conv(h)
+        i, f, g, o = gates.chunk(4, dim=1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        return torch.sigmoid(o) * torch.tanh(c), c
+
+
+class ConvLSTMPolicy(GridPolicy):
+    recurrent = True
+
+    def build(self, c: int) -> None:
+        cfg = self.cfg
+        cells, inputs = [], c
+        for k, width in enumerate(cfg.channels):
+            kernel = cfg.first_kernel if k == 0 else cfg.kernel
+            cells.append(ConvLSTMCell(inputs, width, kernel, padding=1 if k == 0 else cfg.kernel // 2))
+            inputs = width
+        self.cells = nn.ModuleList(cells)
+
+    def initial_state(self, n, device=None):
+        _, h, w = self.spec.motor_shape
+        state = {}
+        for k, width in enumerate(self.cfg.channels):
+            state[f"h{k}"] = torch.zeros(n, width, h, w, device=device)
+            state[f"c{k}"] = torch.zeros(n, width, h, w, device=device)
+        return state
+
+    def _step(self, x: torch.Tensor, state: State, keep: torch.Tensor) -> State:
+        new = {}
+        for k, cell in enumerate(self.cells):
+            h, c = cell(x, state[f"h{k}"] * keep, state[f"c{k}"] * keep)
+            new[f"h{k}"], new[f"c{k}"] = h, c
+            x = h
+        return new
+
+    def core(self, obs, state, starts):
+        x = self.obs_norm(obs["body_grid"])
+        keep = (1.0 - starts.to(x.dtype))[..., None, None, None]
+        last = len(self.cells) - 1
+        outs = []
+        for t in range(x.shape[0]):
+            state = self._step(x[t], state, keep[t])
+            outs.append(state[f"h{last}"])
+        mean, log_std, value = self.read_out(torch.stack(outs), obs)
+        return mean, log_std, value, state
+
+    def states_along(self, obs, state, starts):
+        x = self.obs_norm(obs["body_grid"])
+        keep = (1.0 - starts.to(x.dtype))[..., None, None, None]
+        out = []
+        for t in range(x.shape[0]):
+            out.append(state)
+            state = self._step(x[t], state, keep[t])
+        return out
+
+
+def build_grid_model(cfg: ModelConfig, spec: ModelSpec, **kw) -> Policy:
+    cls = {"cnn": CNNPolicy, "resnet": ResNetPolicy, "convlstm": ConvLSTMPolicy}[cfg.name]
+    return cls(cfg, spec, **kw)

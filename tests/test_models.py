@@ -1,0 +1,175 @@
+"""Every model family on every bundled body: shapes, gradients, motor-space gathers, recurrent resets."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import bodies
+from learner.config import ModelConfig
+from learner.grids import gather_motors
+from learner.envs import EnvSizes
+from learner.models import ModelSpec, build_model
+from learner.observations import grid_model_spec
+
+torch.set_num_threads(1)
+BODIES = bodies.list_bodies()
+ALL = [bodies.load_body(b) for b in BODIES]
+SIZES = EnvSizes(max(b.obs_size for b in ALL), max(b.action_size for b in ALL))
+SMALL = {  # CPU-sized presets of each family (the paper sizes are checked once below)
+    "mlp": ModelConfig(name="mlp", hidden=[32, 32], lstm=16),
+    "mlp-ff": ModelConfig(name="mlp", hidden=[32, 32], lstm=0),
+    "flatmlp": ModelConfig(name="flatmlp", hidden=[32, 32], lstm=16),
+    "cnn": ModelConfig(name="cnn", channels=[8, 8]),
+    "resnet": ModelConfig(name="resnet", channels=[8, 8]),
+    "convlstm": ModelConfig(name="convlstm", channels=[8, 8]),
+}
+MODE = {"mlp": "flat", "mlp-ff": "flat", "flatmlp": "flat+grid", "cnn": "grid", "resnet": "grid", "convlstm": "grid"}
+
+
+def spec_for(mode: str) -> ModelSpec:
+    if mode == "flat":
+        return ModelSpec(obs_dim=SIZES.obs, action_dim=SIZES.action)
+    from learner.config import EnvConfig
+
+    return grid_model_spec(EnvConfig(obs_mode=mode), SIZES)
+
+
+def episode_obs(body: str, mode: str, steps: int, seed: int = 0) -> dict[str, torch.Tensor]:
+    """T = steps observations (1 env) of a real JSONWalker with random actions: T x 1 x ... tensors."""
+    env = gym.make("bodies:JSONWalker-v0", body=body, pad_obs=SIZES.obs, pad_action=SIZES.action, obs_mode=mode)
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = []
+    for _ in range(steps):
+        out.append(obs if isinstance(obs, dict) else {"flat": obs})
+        obs, *_ = env.step(env.action_space.sample())
+    env.close()
+    return {k: torch.as_tensor(np.stack([o[k] for o in out]))[:, None] for k in out[0]}
+
+
+def mask_for(body: str, t: int) -> torch.Tensor:
+    n = bodies.load_body(body).action_size
+    return (torch.arange(SIZES.action) < n).expand(t, 1, SIZES.action)
+
+
+@pytest.mark.parametrize("family", list(SMALL))
+def test_shapes_and_gradients_on_every_bundled_body(family):
+    torch.manual_seed(0)
+    model = build_model(SMALL[family], spec_for(MODE[family]))
+    for body in BODIES:
+        t = 3
+        obs = episode_obs(body, MODE[family], t)
+        mask = mask_for(body, t)
+        actions = torch.randn(t, 1, SIZES.action)
+        starts = torch.tensor([[True], [False], [False]])
+        model.zero_grad()
+        out = model.evaluate(obs, model.initial_state(1), starts, actions, mask)
+        assert out.logp.shape == out.entropy.shape == out.value.shape == (t, 1), (family, body)
+        assert out.mean.shape == (t, 1, SIZES.action)
+        (out.logp.sum() + out.value_head.sum() + out.entropy.sum()).backward()
+        for name, p in model.named_parameters():
+            assert p.grad is not None and torch.isfinite(p.grad).all(), (family, body, name)
+        assert sum(float(p.grad.abs().sum()) > 0 for p in model.parameters()) >= 0.9 * len(list(model.parameters()))
+        step = model.act({k: v[0] for k, v in obs.items()} | {"action_mask": mask[0]}, model.initial_state(1),
+                         torch.ones(1, dtype=torch.bool))
+        assert step.actions.shape == (1, SIZES.action) and step.logp.shape == step.value.shape == (1,)
+
+
+def test_padded_action_entries_do_not_count():
+    model = build_model(SMALL["mlp"], spec_for("flat"))
+    obs = episode_obs("bipedal", "flat", 2)
+    mask = mask_for("bipedal", 2)
+    a = torch.zeros(2, 1, SIZES.action)
+    b = a.clone()
+    b[..., 4:] = 5.0  # junk in the padding
+    state = model.initial_state(1)
+    starts = torch.ones(2, 1, dtype=torch.bool)
+    assert torch.equal(model.evaluate(obs, state, starts, a, mask).logp, model.evaluate(obs, state, starts, b, mask).logp)
+    ref = torch.distributions.Normal(model.evaluate(obs, state, starts, a, mask).mean[..., :4], model.log_std[:4].exp())
+    assert torch.allclose(model.evaluate(obs, state, starts, a, mask).logp, ref.log_prob(a[..., :4]).sum(-1), atol=1e-5)
+
+
+def test_paper_sizes():
+    mlp = build_model(ModelConfig(name="mlp"), ModelSpec(obs_dim=43, action_dim=4))
+    assert [m.out_features for m in mlp.trunk if isinstance(m, torch.nn.Linear)] == [256, 256, 128, 128]
+    assert mlp.lstm.size == 128 and isinstance(mlp.trunk[1], torch.nn.LeakyReLU)
+    conv = build_model(ModelConfig(name="convlstm"), spec_for("grid"))
+    n = sum(p.numel() for p in conv.parameters())
+    assert 2.2e6 < n < 2.6e6, n  # the paper: about 2.4M
+    assert [c.x_conv.kernel_size for c in conv.cells] == [(4, 4), (3, 3), (3, 3), (3, 3)]
+    assert [c.hidden for c in conv.cells] == [32, 64, 128, 128]
+    state = conv.initial_state(1)
+    assert state["h0"].shape == (1, 32, 23, 23) and state["h3"].shape == (1, 128, 23, 23)
+    with torch.no_grad():
+        obs = episode_obs("dog", "grid", 1)
+        mean, log_std, value, _ = conv.core(obs, state, torch.ones(1, 1, dtype=torch.bool))
+    assert mean.shape == log_std.shape == (1, 1, SIZES.action) and value.shape == (1, 1)
+
+
+def test_motor_map_gather():
+    q, h, w = 2, 5, 7
+    grid = torch.arange(q * h * w, dtype=torch.float32).view(q, h, w).expand(3, q, h, w).clone()  # 3 in a batch
+    cells = torch.tensor([[[0, 0, 0], [1, 4, 6], [0, 2, 3]]] * 3)
+    out = gather_motors(grid, cells)
+    expect = torch.tensor([grid[0, d, r, c] for d, r, c in cells[0].tolist()])
+    assert torch.equal(out, expect.expand(3, 3))
+
+
+@pytest.mark.parametrize("family", ["cnn", "convlstm"])
+def test_model_reads_actions_and_value_at_the_motor_cells(family):
+    """The mean of motor i is the mean grid at its (depth, row, col); the value is the motors' mean value cell."""
+    torch.manual_seed(1)
+    model = build_model(SMALL[family], spec_for("grid"))
+    grids = {}
+    model.heads.register_forward_hook(lambda mod, inp, out: grids.update(out=out))
+    obs = episode_obs("humanoid", "grid", 1)
+    mask = mask_for("humanoid", 1)
+    with torch.no_grad():
+        mean, log_std, value, _ = model.core(obs | {"action_mask": mask}, model.initial_state(1), torch.ones(1, 1, dtype=torch.bool))
+    mean_g, std_g, value_g = (g[0] for g in grids["out"])
+    cells = obs["motor_cells"][0, 0]
+    n = int(mask.sum())
+    for i in range(n):
+        d, r, c = cells[i].tolist()
+        assert mean[0, 0, i] == mean_g[d, r, c] and log_std[0, 0, i] == std_g[d, r, c]
+    v = torch.stack([value_g[tuple(cells[i].tolist())] for i in range(n)]).mean()
+    assert torch.allclose(value[0, 0], v)
+
+
+@pytest.mark.parametrize("family", ["mlp", "flatmlp", "convlstm"])
+def test_recurrent_state_resets_at_episode_starts(family):
+    """After a start flag the outputs equal those of a fresh state; a sequence equals its step-by-step run."""
+    torch.manual_seed(2)
+    model = build_model(SMALL[family], spec_for(MODE[family]))
+    assert model.recurrent
+    t, k = 6, 3
+    obs = episode_obs("raptor", MODE[family], t)
+    mask = mask_for("raptor", t)
+    obs = obs | {"action_mask": mask}
+    starts = torch.zeros(t, 1, dtype=torch.bool)
+    starts[k] = True
+    random_state = {n: torch.randn_like(v) for n, v in model.initial_state(1).items()}
+    with torch.no_grad():
+        mean, _, value, _ = model.core(obs, random_state, starts)
+        tail = {n: v[k:] for n, v in obs.items()}
+        mean2, _, value2, _ = model.core(tail, model.initial_state(1), torch.zeros(t - k, 1, dtype=torch.bool))
+        assert torch.allclose(mean[k:], mean2, atol=1e-6) and torch.allclose(value[k:], value2, atol=1e-6)
+        # before the reset, the random start state matters
+        mean3, _, _, _ = model.core(obs, model.initial_state(1), starts)
+        assert not torch.allclose(mean[:k], mean3[:k])
+        # the fused sequence equals T single steps that carry the state
+        state, steps = random_state, []
+        for i in range(t):
+            m, _, _, state = model.core({n: v[i:i + 1] for n, v in obs.items()}, state, starts[i:i + 1])
+            steps.append(m)
+        assert torch.allclose(torch.cat(steps), mean, atol=1e-5)
+        # states_along gives the state before each step: restarting from it reproduces the suffix
+        along = model.states_along(obs, random_state, starts)
+        m4, _, _, _ = model.core({n: v[2:] for n, v in obs.items()}, along[2], starts[2:])
+        assert torch.allclose(m4, mean[2:], atol=1e-5)
+
+
+def test_unknown_model_name():
+    with pytest.raises(ValueError, match="unknown model"):
+        build_model(ModelConfig(name="transformer"), ModelSpec(obs_dim=3, action_dim=1))
