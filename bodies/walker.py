@@ -30,6 +30,15 @@ For the canonical body this holds v3's 24 numbers (Hull: entries 0-3; joints: an
 contacts; lidar) rearranged, except that v3 shifts knee angles by +1 and clears a leg's contact flag at
 the end of *any* of its contacts, where JSONWalker reports contact while *some* contact lasts.
 
+## Observation (grids)
+
+`obs_mode="grid"` observes the body through the body-space grid of `bodies.grid` (the spec: `grid=`, a
+`GridSpec` or a dict of its fields; default 24 x 24 cells over 10.88 m, 20 channels): a dict with
+`body_grid` (C, H, W) float32, `motor_cells` (M, 3) int64 (depth, row, col of each motor in the motor grid,
+M = the action size, rows past the body's motors zero), `motor_mask` (M,) int8 and `lidar` (10,).
+`obs_mode="flat+grid"` gives a dict of `flat` (the flat vector above) and `body_grid` (for FlatMLP).
+`render_grid=True` overlays the occupied grid cells and the motor cells on "rgb_array" frames.
+
 ## Reward and episode end
 
 `shaping = 130 * hull_x / SCALE - 5 * |hull_angle|` (the Hull's angle, whatever the key order); reward is
@@ -73,6 +82,7 @@ from gymnasium.utils import EzPickle
 
 from bodies.body import Body, Fixture
 from bodies.geometry import is_centred_box
+from bodies.grid import BodyGrid, GridSpec, grid_spaces
 from bodies.loader import load_body
 
 FINISH_X = (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP
@@ -83,6 +93,7 @@ _VX = 0.3 * (VIEWPORT_W / SCALE) / FPS
 _VY = 0.3 * (VIEWPORT_H / SCALE) / FPS
 
 BodySource = "str | os.PathLike[str] | Mapping[str, Any] | Body"
+OBS_MODES = ("flat", "grid", "flat+grid")
 
 
 class _Contacts(contactListener):
@@ -152,23 +163,37 @@ class JSONWalker(BipedalWalker):
         render_mode: str | None = None,
         pad_obs: int | None = None,
         pad_action: int | None = None,
+        obs_mode: str = "flat",
+        grid: GridSpec | Mapping[str, Any] | None = None,
+        render_grid: bool = False,
     ):
         super().__init__(render_mode=render_mode, hardcore=hardcore)
-        EzPickle.__init__(self, body, hardcore, render_mode, pad_obs, pad_action)
+        EzPickle.__init__(self, body, hardcore, render_mode, pad_obs, pad_action, obs_mode, grid, render_grid)
+        if obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode must be one of {', '.join(OBS_MODES)}, not {obs_mode!r}")
         self.parts: list[Any] = []
         self.joints: list[Any] = []
         self._pad_obs, self._pad_action = pad_obs, pad_action
+        self.obs_mode, self.grid_spec, self.render_grid = obs_mode, GridSpec.of(grid), render_grid
+        self._grid_obs = obs_mode != "flat"
         first = load_body(body)
         n_obs = pad_obs if pad_obs is not None else first.obs_size
         n_act = pad_action if pad_action is not None else first.action_size
-        self.observation_space = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+        flat = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+        if obs_mode == "flat":
+            self.observation_space = flat
+        elif obs_mode == "grid":
+            self.observation_space = spaces.Dict(grid_spaces(self.grid_spec, n_act, LIDAR_RAYS))
+        else:
+            self.observation_space = spaces.Dict({"flat": flat, "body_grid": grid_spaces(self.grid_spec)["body_grid"]})
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
+        self._n_obs = n_obs
         self._set_body(first)
 
     def _set_body(self, body: Body) -> None:
         """Make `body` the one built at the next reset; it must fit the fixed spaces."""
         for what, need, room, pad in (
-            ("observation", body.obs_size, self.observation_space.shape[0], self._pad_obs),
+            ("observation", body.obs_size, self._n_obs, self._pad_obs),
             ("action", body.action_size, self.action_space.shape[0], self._pad_action),
         ):
             if need > room or (pad is None and need != room):
@@ -193,7 +218,11 @@ class JSONWalker(BipedalWalker):
                           for k in ("angle", "angular_velocity", "vx", "vy", "contact")]
         self.obs_names += [f"{h.name}.{k}" for h in body.reported_hinges for k in ("angle", "speed")]
         self.obs_names += [f"lidar{i}" for i in range(LIDAR_RAYS)]
-        self._obs = np.zeros(self.observation_space.shape, np.float32)
+        self._obs = np.zeros(self._n_obs, np.float32)
+        self._lidar_end = body.obs_size
+        self._grid = None
+        if self._grid_obs or self.render_grid:
+            self._grid = BodyGrid(body, self.grid_spec, max_motors=self.action_space.shape[0])
 
     # -- episode ---------------------------------------------------------------------------------------
 
@@ -260,6 +289,8 @@ class JSONWalker(BipedalWalker):
         self._motor_joints = [j for j, h in zip(self.joints, body.hinges) if h.enable_motor]
         self._reported_joints = [(j, h.speed) for j, h in zip(self.joints, body.hinges) if h.report_state]
         self._reported_bodies = [self.parts[i] for i in self._reported_parts]
+        if self._grid is not None:
+            self._grid_parts = [self.parts[i] for i in self._grid.pose_parts]
 
     def step(self, action: np.ndarray):
         assert self.hull is not None, "call reset() before step()"
@@ -281,7 +312,8 @@ class JSONWalker(BipedalWalker):
         x, y = hull.position
         if not (math.isfinite(x) and math.isfinite(y)):
             self._obs[:] = 0.0
-            return self._obs.copy(), -100.0, True, False, {"physics_diverged": True}
+            obs = self._grid_observation(None) if self._grid_obs else self._obs.copy()
+            return obs, -100.0, True, False, {"physics_diverged": True}
         state: list[float] = []
         contacts = self._contacts.count
         for i, b in zip(self._reported_parts, self._reported_bodies):
@@ -312,4 +344,37 @@ class JSONWalker(BipedalWalker):
             terminated = True
         if self.render_mode == "human":
             self.render()
+        if self._grid_obs:
+            return self._grid_observation(obs), reward, terminated, False, {}
         return obs.copy(), reward, terminated, False, {}
+
+    # -- grids -----------------------------------------------------------------------------------------
+
+    def encode_grid(self) -> tuple[np.ndarray, np.ndarray]:
+        """The body grid and motor cells of the current state (after reset or step; see bodies.grid)."""
+        return self._grid.encode(self._grid.read(self._grid_parts), self._obs)
+
+    def _grid_observation(self, obs: np.ndarray | None) -> dict[str, np.ndarray]:
+        """The grid modes' observation from the flat one (None after a physics blow-up: all zero)."""
+        if obs is None:
+            grid = np.zeros(self.grid_spec.shape, np.float32)
+            motors = np.zeros((self.action_space.shape[0], 3), np.int64)
+        else:
+            grid, motors = self._grid.encode(self._grid.read(self._grid_parts), obs)
+        if self.obs_mode == "flat+grid":
+            return {"flat": self._obs.copy(), "body_grid": grid}
+        n = self._lidar_end
+        return {"body_grid": grid, "motor_cells": motors, "motor_mask": self._grid.motor_mask.copy(),
+                "lidar": self._obs[n - LIDAR_RAYS:n].copy()}
+
+    def render(self):
+        frame = super().render()
+        if self.render_grid and frame is not None and self.hull is not None:
+            from bodies.grid_drawing import overlay_grid
+
+            grid, motors = self.encode_grid()
+            x, y = self.hull.position  # v3's frames: the last VIEWPORT_W columns of a surface scrolled by `scroll`
+            left = int(VIEWPORT_W + max(0.0, self.scroll) * SCALE) - VIEWPORT_W
+            centre = (x * SCALE - left, VIEWPORT_H - y * SCALE)
+            frame = overlay_grid(frame, self.grid_spec, grid, motors[: self._grid.n_motors], centre)
+        return frame

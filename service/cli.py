@@ -8,6 +8,8 @@
                                                 a dataset of randomized bodies, split by segment count
     jsonwalker bodies sheet DATASET --out sheet.png [--split train]
                                                 every body of a split in one picture
+    jsonwalker grid show BODY --out grid.png [--steps N] [--seed N]
+                                                the body-space grid over the body, its channels, the motor cells
     jsonwalker render --body BODY --out episode.gif [--policy random|zero|heuristic] [--seed N]
     jsonwalker render --model MODEL --body BODY --out episode.mp4 [--grid-overlay]
                                                 an episode of a trained policy (MODEL: see evaluate)
@@ -222,6 +224,15 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _grid_show(args: argparse.Namespace) -> int:
+    from bodies import load_body
+    from bodies.grid_drawing import save_grid_picture
+
+    out = save_grid_picture(load_body(args.body), args.out, steps=args.steps, seed=args.seed)
+    print(f"wrote {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="jsonwalker", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -257,6 +268,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="PNG file to write")
     p.add_argument("--split", default="train", choices=["train", "valid", "test"], help="default: train")
     p.set_defaults(run=_bodies_sheet)
+
+    grid_p = sub.add_parser("grid", help="the body-space and motor-space grids")
+    gsub = grid_p.add_subparsers(dest="grid_command", required=True)
+    p = gsub.add_parser("show", help="draw a body with its grid, the grid's channels and the motor cells")
+    p.add_argument("body", metavar="BODY", help="bundled name or JSON file")
+    p.add_argument("--out", required=True, help="PNG file to write")
+    p.add_argument("--steps", type=int, default=0, help="random steps before the picture (default 0: at rest)")
+    p.add_argument("--seed", type=int, default=0, help="terrain and action seed when --steps > 0")
+    p.set_defaults(run=_grid_show)
 
     p = sub.add_parser("render", help="render one episode to a .gif or .mp4")
     p.add_argument("--body", default="bipedal", help="bundled name or JSON file (default: bipedal)")
