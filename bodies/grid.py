@@ -97,7 +97,7 @@ from Box2D import _Box2D
 from bodies.body import Body
 
 SCALE = 30.0  # pixels per metre (BipedalWalker's), as in bodies.walker
-_REACH = 1024  # cells: coordinates are exact within this distance of the grid (464 m by default)
+_REACH = 1024  # cells (464 m by default): the floor-and-clamp table's half width; offsets are fenced to half that
 
 CHANNELS = ("angle", "angular_velocity", "vx", "vy", "contact",
             "joint_angle_a", "joint_speed_a", "joint_angle_b", "joint_speed_b", "occupancy")
@@ -242,8 +242,9 @@ class BodyGrid:
     (`pose_parts`, indices into the body's parts), where each sensor point sits on its part, which channel
     every value goes to and which entry of the flat observation it comes from. Per step, `read` takes each
     needed part's position and angle, and `encode` maps the poses to cell coordinates with one matrix product
-    (they are affine in the parts' positions, cosines and sines), clamps and floors them, maps them to flat
-    grid indices with a second product, and averages colliding writes with one `np.add.at`.
+    (they are affine in the parts' positions, cosines and sines), floors and clamps them by a table lookup,
+    maps them to flat grid indices with a second product and scatters the values; only when two writers share
+    a channel and cell does it take means (an `np.add.at` of value + 1j, real part over imaginary part).
 
     A BodyGrid keeps a scratch accumulator: use one per environment (not shared between threads).
     """
