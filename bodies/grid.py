@@ -442,15 +442,13 @@ class BodyGrid:
                           [p.angle for p in parts])
 
     def rest_features(self) -> np.ndarray:
-        """The flat observation's body and joint features at rest: part angles and joint angles (BodyB's angle
-        minus BodyA's, as Box2D measures a revolute joint made with reference angle 0); velocities and
-        contacts are zero."""
-        by_name = {p.name: p for p in self.body.parts}
+        """The flat observation's body and joint features at rest: part angles as written; joint angles 0
+        (they count from the rest pose: the env's hinges take angle_B - angle_A as reference angle);
+        velocities and contacts zero."""
         out: list[float] = []
         for p in self.body.reported_parts:
             out += (p.angle, 0.0, 0.0, 0.0, 0.0)
-        for h in self.body.reported_hinges:
-            out += (by_name[h.body_b].angle - by_name[h.body_a].angle, 0.0)
+        out += [0.0, 0.0] * len(self.body.reported_hinges)
         return np.array(out, np.float32)
 
     def rest(self) -> tuple[np.ndarray, np.ndarray]:

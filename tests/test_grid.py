@@ -128,11 +128,14 @@ def test_a_part_lands_in_its_cell_and_channels():
     # Arm: 2.5 cells right of the Hull and 1.5 cells up, Depth 1, angle 0.3; its elbow (depth 0) at its origin.
     dx, dy = 2.5 * CELL_PX, 1.5 * CELL_PX
     body = load_body(_body({"Arm": (dx, dy, 0.3, 1)}, {"Arm": ([dx, dy], [0, 0], 0)}))
-    grid, motors = BodyGrid(body).rest()
+    layout = BodyGrid(body)
+    features = layout.rest_features()
+    features[-2] = 0.3  # the elbow's angle (at rest it reads 0: joint angles count from the rest pose)
+    grid, motors = layout.encode(layout.rest_poses(), features)
     r, c = 12 - 2, 12 + 2  # floor(12 - 1.5), floor(12 + 2.5)
     assert grid[GROUP + 0, r, c] == np.float32(0.3)  # depth 1 angle
     assert grid[GROUP + 9, r, c] == 1  # one point of depth 1
-    assert grid[5, r, c] == grid[7, r, c] == np.float32(0.3)  # joint angle (Arm - Hull) at anchors A and B
+    assert grid[5, r, c] == grid[7, r, c] == np.float32(0.3)  # joint angle at anchors A and B
     assert grid[9, r, c] == 2  # both anchors, depth 0
     assert grid[9, 12, 12] == 1 and grid[0, 12, 12] == 0  # the Hull: origin on the central corner, angle 0
     assert np.count_nonzero(grid) == 6
@@ -179,7 +182,11 @@ def test_absurd_positions_still_give_a_grid():
 def test_two_parts_sharing_a_cell_are_averaged_and_counted():
     dx = 3.5 * CELL_PX
     body = load_body(_body({"A": (dx, 0.0, 0.2, 0), "B": (dx, 0.0, 0.4, 0), "C": (dx, 0.0, -0.5, 1)}, {}))
-    grid, _ = BodyGrid(body).rest()
+    layout = BodyGrid(body)
+    features = layout.rest_features()
+    assert [h.body_b for h in body.reported_hinges] == ["A", "B", "C"]
+    features[5 * len(body.reported_parts)::2] = [0.2, 0.4, -0.5]  # the hinges' angles
+    grid, _ = layout.encode(layout.rest_poses(), features)
     r, c = 12, 15
     mean = np.float32((np.float64(np.float32(0.2)) + np.float64(np.float32(0.4))) / 2)
     assert grid[0, r, c] == mean and grid[9, r, c] == 2  # A and B (depth 0) share the cell
@@ -529,3 +536,18 @@ def test_cli_grid_show_writes_a_picture(tmp_path):
     out = tmp_path / "grid.png"
     assert main(["grid", "show", "bipedal", "--out", str(out)]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_rest_features_match_the_env_before_it_moves():
+    """At rest the hinges read angle 0 (reference angle = angle_B - angle_A), as the env's joints do."""
+    from bodies.walker import JSONWalker
+
+    env = JSONWalker(body="humanoid")
+    env.reset(seed=0)
+    env._destroy()  # rebuild the body without the reset's first step
+    env._generate_terrain(False)
+    env._build()
+    rest = BodyGrid(env.body).rest_features()
+    angles = [j.angle for j, h in zip(env.joints, env.body.hinges) if h.report_state]
+    assert len(angles) > 4
+    np.testing.assert_allclose(rest[5 * len(env.body.reported_parts)::2], angles, atol=1e-6)
