@@ -103,6 +103,27 @@ class TrackingConfig:
 
 
 @dataclass
+class ServiceConfig:
+    """The distributed service (service.driver): rollout actors, the policy-lag bound, the validation pool."""
+
+    rollout_workers: int = 0           # 0: as many as the cluster's CPUs hold beside the learner and validation
+    rollout_cpus: float = 1.0          # CPUs reserved per rollout actor (its torch threads: at least 1)
+    learner_cpus: float = 1.0          # CPUs reserved for the learner actor (which also takes a GPU if any)
+    learner_gpu: str = "auto"          # auto (a GPU when the cluster has one) | never
+    fragments_per_update: int = 0      # fragments joined into one learner update; 0: one per rollout worker
+    prefetch: int = 1                  # sample calls queued per rollout worker
+    max_policy_lag: int = 2            # fragments sampled more than this many versions ago are dropped
+    validation_workers: int = 1
+    validation_cpus: float = 1.0
+    valid_bodies: Union[str, list[str]] = "auto"  # auto: DATASET:valid if env.bodies is DATASET:train, else env.bodies
+    valid_episodes: int = 100          # per body, the same (body, seed) pairs for every checkpoint
+    test_bodies: Union[str, list[str]] = "auto"   # auto: DATASET:test if env.bodies is DATASET:train, else none ("")
+    final_episodes: int = 100          # the champion's episodes per train and test body at the end
+    eval_chunk: int = 0                # episodes per validation task; 0: one body's episodes
+    champion_alias: str = "champion"   # registered model (tracking.register_as or the experiment) alias
+
+
+@dataclass
 class Config:
     env: EnvConfig = field(default_factory=EnvConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -110,6 +131,7 @@ class Config:
     eval: EvalConfig = field(default_factory=EvalConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
 
 
 class ConfigError(ValueError):
@@ -213,6 +235,13 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(cfg.env.num_envs >= 1 and cfg.algo.fragment_length >= 1, "env.num_envs and algo.fragment_length must be >= 1")
     need(cfg.algo.epochs >= 1 and cfg.algo.minibatches >= 1, "algo.epochs and algo.minibatches must be >= 1")
     need(0 < cfg.algo.gamma <= 1 and 0 <= cfg.algo.gae_lambda <= 1, "algo.gamma in (0, 1], algo.gae_lambda in [0, 1]")
+    sv = cfg.service
+    need(sv.learner_gpu in ("auto", "never"), f"unknown service.learner_gpu '{sv.learner_gpu}' (auto or never)")
+    need(min(sv.rollout_workers, sv.fragments_per_update, sv.max_policy_lag, sv.eval_chunk) >= 0
+         and sv.prefetch >= 1 and sv.validation_workers >= 1 and min(sv.valid_episodes, sv.final_episodes) >= 1,
+         "service: worker counts, episodes and prefetch must be >= 1 (rollout_workers, fragments_per_update, "
+         "max_policy_lag, eval_chunk >= 0)")
+    need(min(sv.rollout_cpus, sv.learner_cpus, sv.validation_cpus) >= 0, "service.*_cpus must be >= 0")
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

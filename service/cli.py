@@ -13,8 +13,9 @@
     jsonwalker render --body BODY --out episode.gif [--policy random|zero|heuristic] [--seed N]
     jsonwalker render --model MODEL --body BODY --out episode.mp4 [--grid-overlay]
                                                 an episode of a trained policy (MODEL: see evaluate)
-    jsonwalker train --config configs/X.yaml --serial [--resume RUN_ID] [--set KEY=VALUE ...]
-                                                PPO/A2C training, logged to MLflow
+    jsonwalker train --config configs/X.yaml [--serial] [--resume RUN_ID] [--set KEY=VALUE ...]
+                                                PPO/A2C training, logged to MLflow: on Ray (rollout actors,
+                                                central learner, validation pool), or --serial in one process
     jsonwalker evaluate --model MODEL --bodies DATASET:SPLIT [--episodes 100] [--out results.csv]
                                                 deterministic episodes on fixed (body, seed) pairs; MODEL is
                                                 an MLflow model URI (models:/NAME@ALIAS), a run id or a .pt file
@@ -182,9 +183,7 @@ def _train(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, args.set)
     if not args.serial:
-        print("jsonwalker: error: the distributed (Ray) training mode is not built yet; "
-              "run with --serial to sample and learn in one process", file=sys.stderr)
-        return 2
+        return _train_service(args, cfg)
     from learner.serial import train_serial
 
     result = train_serial(cfg, resume=args.resume, max_seconds=args.max_minutes * 60)
@@ -192,6 +191,20 @@ def _train(args: argparse.Namespace) -> int:
           f"return (last 100 episodes) {result.return_mean:.1f}; MLflow run {result.run_id}, "
           f"model models:/{result.final_model_id}")
     return 0
+
+
+def _train_service(args: argparse.Namespace, cfg) -> int:
+    """The distributed job (service.driver): joins RAY_ADDRESS's cluster (`ray job submit`) or starts an
+    embedded Ray sized to the machine; live progress; Ctrl-C stops with a final checkpoint."""
+    from service.driver import train
+
+    result = train(cfg, resume=args.resume, max_seconds=args.max_minutes * 60)
+    champion = result.champion
+    print(f"{result.status.lower()}: {result.env_steps} env steps, {result.iterations} iterations, "
+          f"{result.seconds:.0f} s; MLflow run {result.run_id}"
+          + (f"; champion models:/{champion['model_id']} (step {champion['step']}, validation return "
+             f"{champion['score']:.1f})" if champion else ""))
+    return 0 if result.status == "FINISHED" else 130
 
 
 def _evaluate(args: argparse.Namespace) -> int:

@@ -1,0 +1,670 @@
+"""The training driver: `jsonwalker train --config X` on Ray (joined, or embedded and sized to the machine).
+
+    result = Driver(cfg).run()                 # or Driver(resume=RUN_ID).run()
+    result.run_id, result.env_steps, result.champion, result.report
+
+What runs where (one job):
+
+    driver (this process)    the loop below; the only MLflow writer; the ledger of fragments
+    LearnerActor x1          learner.Learner on the cluster's GPU if it has one (service.learner_actor)
+    RolloutActor x W         a Sampler each: N JSONWalkers, batched inference (service.rollout)
+    EvaluatorActor x V       the validation pool (service.validation)
+
+The loop (never blocking on any one actor: one `ray.wait` over everything outstanding):
+
+1. Each rollout worker always has `service.prefetch` `sample(version, [weights_ref])` calls queued. A
+   finished call yields a small meta (its `FragmentTag` and finished episodes), which the driver checks
+   into the `FragmentLedger` (per worker, in seq order, exactly once), and a packed fragment ref that
+   goes on, unfetched, into the buffer. The worker is sent its next call at once with the newest weights,
+   unless the buffer already holds a full update's worth (gating: then it waits until the next update
+   is submitted), so workers keep sampling while the learner trains and fragments do not pile up.
+2. When no update is running and `fragments_per_update` fragments are buffered, they go to the
+   learner as one update. A fragment whose weights version is more than `service.max_policy_lag`
+   behind the learner's is dropped as stale (recorded in the ledger) - the lag bound; the others are
+   corrected for their lag by the behaviour log-probs they carry. The update returns metrics to the
+   driver and the new weights into the object store: that ref (version + 1) is what workers get next.
+3. Every `train.checkpoint_every` iterations (and at the end) the learner's checkpoint is logged to
+   MLflow (run artifact + LoggedModel, learner.tracking) and submitted to the validation pool with the
+   same weights ref. Finished validations are logged against their checkpoint's LoggedModel
+   (`valid/*` metrics, model_id=...) and on the run (at the checkpoint's step); the best checkpoint by
+   validation mean return gets the registered model alias `service.champion_alias`.
+4. At the end: the last validations are awaited, the pool grows to the cluster's CPUs, the champion is
+   evaluated on the train bodies (multitask) and the test bodies (zero-shot), and the Table-1-style
+   report (service.report) is logged under `results/`.
+
+Fault tolerance: a rollout actor whose call fails with `RayActorError` is replaced (incarnation + 1, a
+fresh seed) and continues at the ledger's next seq with the current weights; fragments it had delivered
+stay counted, the call it died in never existed. The validation pool replaces its own actors and
+re-queues their tasks. Ctrl-C (or SIGTERM, as `ray job stop` sends) stops the job cleanly: the running
+update is awaited, a final checkpoint is logged and the run ends as KILLED. `Driver(resume=RUN_ID)`
+continues a run from its last checkpoint (weights, optimizer, normaliser, step counts), re-validates
+checkpoints the killed job logged but never validated, and keeps the champion it had.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import tempfile
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import ray
+import torch
+
+from learner.config import Config, config_from_dict, flatten, to_dict
+from learner.envs import resolve_bodies
+from learner.evaluate import EvalResult
+from learner.learner import build_policy
+from service.learner_actor import LearnerActor
+from service.progress import Progress
+from service.report import write_report
+from service.rollout import FragmentLedger, RolloutActor
+from service.validation import Finished, ValidationPool
+
+ENV_DEFAULTS = {"RAY_USAGE_STATS_ENABLED": "0", "MLFLOW_DISABLE_TELEMETRY": "true"}
+
+
+# -- Ray and resources -----------------------------------------------------------------------------------
+
+
+def connect_ray() -> bool:
+    """Join the cluster of RAY_ADDRESS (set inside `ray job submit`), or start an embedded Ray sized to
+    the machine; nothing if Ray is already up in this process. True if this call started Ray."""
+    for k, v in ENV_DEFAULTS.items():
+        os.environ.setdefault(k, v)
+    if ray.is_initialized():
+        return False
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init(log_to_driver=True)
+    else:
+        ray.init(num_cpus=os.cpu_count(), include_dashboard=False)
+    return True
+
+
+@dataclass
+class Plan:
+    """How many actors, with what reservations, on this cluster."""
+
+    rollout_workers: int
+    rollout_cpus: float
+    learner_cpus: float
+    learner_gpus: float
+    validation_workers: int
+    validation_cpus: float
+    cluster_cpus: float
+    scaled: float = 1.0            # reservations were multiplied by this to fit the cluster
+
+    @property
+    def cpus(self) -> float:
+        return self.learner_cpus + self.rollout_workers * self.rollout_cpus + self.validation_workers * self.validation_cpus
+
+
+def plan_resources(cfg: Config, resources: dict[str, float]) -> Plan:
+    """Actor counts and CPU/GPU reservations from `cfg.service` and the cluster's resources. Reservations
+    that do not fit are scaled down together (fractional CPUs), so the job never waits for CPUs it can't get."""
+    sv = cfg.service
+    cpus, gpus = float(resources.get("CPU", 1.0)), float(resources.get("GPU", 0.0))
+    learner_gpus = 1.0 if sv.learner_gpu == "auto" and cfg.train.device != "cpu" and gpus >= 1 else 0.0
+    val = sv.validation_workers * sv.validation_cpus
+    workers = sv.rollout_workers
+    if workers == 0:
+        room = cpus - sv.learner_cpus - val
+        workers = max(1, int(room // sv.rollout_cpus) if sv.rollout_cpus > 0 else 1)
+    plan = Plan(workers, sv.rollout_cpus, sv.learner_cpus, learner_gpus, sv.validation_workers, sv.validation_cpus, cpus)
+    if plan.cpus > cpus + 1e-9:
+        f = cpus / plan.cpus
+        plan.rollout_cpus, plan.learner_cpus, plan.validation_cpus = (
+            math.floor(x * f * 100) / 100 for x in (plan.rollout_cpus, plan.learner_cpus, plan.validation_cpus))
+        plan.scaled = f
+    return plan
+
+
+def split_specs(cfg: Config) -> tuple[Any, Any, Any]:
+    """(train, valid, test) body specs: `service.valid_bodies` / `test_bodies`, where "auto" means the
+    dataset's valid/test splits when env.bodies is "DATASET:train", else env.bodies / no test bodies."""
+    train = cfg.env.bodies
+    dataset = train.rsplit(":", 1)[0] if isinstance(train, str) and train.endswith(":train") else None
+    valid = cfg.service.valid_bodies
+    test = cfg.service.test_bodies
+    if valid == "auto":
+        valid = f"{dataset}:valid" if dataset else train
+    if test == "auto":
+        test = f"{dataset}:test" if dataset else ""
+    return train, valid, test
+
+
+# -- MLflow helpers (the driver is the only writer) ------------------------------------------------------
+
+
+def prepare_experiment(name: str) -> str:
+    """Configure tracking; with a SQLite store, a new experiment keeps its artifacts beside the database
+    file (so a job started anywhere, e.g. in a `ray job submit` working dir, writes where the db is)."""
+    from learner import tracking
+
+    uri = tracking.setup()
+    import mlflow
+
+    if uri.startswith("sqlite:///") and mlflow.get_experiment_by_name(name) is None:
+        db = Path(uri[len("sqlite:///"):]).resolve()
+        mlflow.create_experiment(name, artifact_location=(db.parent / "mlruns").as_uri())
+    return uri
+
+
+def logged_models(run_id: str) -> list[Any]:
+    import mlflow
+
+    run = mlflow.get_run(run_id)
+    return mlflow.search_logged_models(experiment_ids=[run.info.experiment_id],
+                                       filter_string=f"source_run_id = '{run_id}'", output_format="list")
+
+
+def model_metrics(model: Any) -> dict[str, float]:
+    return {m.key: m.value for m in (model.metrics or [])}
+
+
+# -- the driver ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class JobResult:
+    run_id: str
+    status: str                      # FINISHED | KILLED
+    env_steps: int
+    iterations: int
+    seconds: float
+    checkpoints: list[dict[str, Any]]
+    champion: dict[str, Any] | None
+    report: dict[str, str]
+    ledger: FragmentLedger
+    restarts: dict[str, int]
+
+
+@dataclass
+class _Worker:
+    id: int
+    incarnation: int
+    handle: Any
+    pending: deque = field(default_factory=deque)   # (meta_ref, fragment_ref), in submission order
+
+
+class Driver:
+    """One training job on Ray. `on_update(driver, metrics)` hooks run after every learner update."""
+
+    def __init__(self, cfg: Config | None = None, resume: str | None = None, progress: bool = True,
+                 on_update: Callable[["Driver", dict[str, float]], None] | None = None,
+                 log: Callable[[str], None] | None = None, max_seconds: float = 0.0):
+        if cfg is None and resume is None:
+            raise ValueError("Driver needs a config or a run id to resume")
+        self.cfg, self.resume, self.max_seconds = cfg, resume, max_seconds
+        self.show_progress, self.on_update, self._log = progress, on_update, log
+        self.t0 = time.perf_counter()
+
+    # -- logging ------------------------------------------------------------------------------------------
+
+    def log(self, message: str) -> None:
+        message = f"[{time.perf_counter() - self.t0:6.1f}s] {message}"
+        if self._log is not None:
+            self._log(message)
+        else:
+            self.progress.log(message)
+
+    # -- setup --------------------------------------------------------------------------------------------
+
+    def _setup(self) -> None:
+        from learner import tracking
+
+        ckpt = None
+        if self.resume:
+            tracking.setup()
+            ckpt = tracking.latest_checkpoint(self.resume)
+            if self.cfg is None:
+                self.cfg = config_from_dict(ckpt["config"], f"run {self.resume}")
+            else:
+                before = flatten(config_from_dict(ckpt["config"], f"run {self.resume}"))
+                changed = sorted(k for k, v in flatten(self.cfg).items() if before.get(k) != v)
+                if changed:
+                    self._pending_notes = [f"resuming with a config that differs from the run's in: {', '.join(changed)}"]
+        cfg = self.cfg
+        torch.set_num_threads(1)
+        prepare_experiment(cfg.tracking.experiment)
+        self.tracker = tracking.Tracker.start(cfg, resume_run_id=self.resume)
+        self.run_id = self.tracker.run_id
+        self.progress = Progress(cfg.train.total_steps, enabled=self.show_progress)
+
+        self.train_spec, self.valid_spec, self.test_spec = split_specs(cfg)
+        self.bodies = resolve_bodies(self.train_spec)
+        self.body_names = tuple(b.name for b in self.bodies)
+        self.policy = build_policy(cfg, self.bodies)       # the driver's copy, for logging LoggedModels
+        self.plan = plan_resources(cfg, ray.cluster_resources())
+        p, sv = self.plan, cfg.service
+        self.fpu = sv.fragments_per_update or p.rollout_workers
+        self.config_dict = to_dict(cfg)
+
+        # all actors start together (each imports torch and builds its envs: seconds)
+        self.learner = LearnerActor.options(num_cpus=p.learner_cpus, num_gpus=p.learner_gpus).remote(
+            self.config_dict, self.body_names, ckpt, cfg.train.threads or max(1, int(p.learner_cpus)))
+        self.version, self.env_steps, self.iteration = (
+            (int(ckpt["version"]), int(ckpt["step"]), int(ckpt["iteration"])) if ckpt else (0, 0, 0))
+        self.start_iteration = self.iteration
+        self.ledger = FragmentLedger()
+        self.workers = {i: self._start_worker(i, 0) for i in range(p.rollout_workers)}
+        self.pool = ValidationPool(cfg, size=p.validation_workers, cpus=p.validation_cpus, chunk=sv.eval_chunk)
+        self.weights_ref = self.learner.weights.remote()
+        info = ray.get(self.learner.info.remote())
+        assert (info["version"], info["env_steps"]) == (self.version, self.env_steps)
+        self.buffer: deque = deque()
+        self.update: tuple | None = None
+        self.pending_ckpts: list[tuple[Any, int, Any]] = []
+        self.checkpoints: list[dict[str, Any]] = []
+        self.champion: dict[str, Any] | None = None
+        self.last_ckpt_version = self.version if self.resume else -1
+        self.rollout_restarts = 0
+        self.recent: deque = deque(maxlen=100)
+        self.per_body: dict[str, deque] = {}
+        self.sampled_steps = self.sampled_bytes = 0
+        self.window = {"t": time.perf_counter(), "trained": self.env_steps, "sampled": 0, "env_s": 0.0, "busy_s": 0.0}
+        self.valid_line = "-"
+        self.final: dict[str, EvalResult] = {}
+        self.tracker.set_tags({"jsonwalker.mode": "service", "jsonwalker.rollout_workers": str(p.rollout_workers),
+                               "jsonwalker.learner_device": info["device"]})
+        if self.resume:
+            self._restore_validation_state()
+        scaled = f" (reservations scaled x{p.scaled:.2f} to fit)" if p.scaled < 1 else ""
+        self.log(f"MLflow run {self.run_id} ({self.tracker_uri()}); Ray: {p.cluster_cpus:g} CPUs; "
+                 f"{p.rollout_workers} rollout x {cfg.env.num_envs} envs, learner on {info['device']}, "
+                 f"{p.validation_workers} validation actor(s){scaled}")
+        if self.resume:
+            self.log(f"resumed at {self.env_steps} env steps, iteration {self.iteration}")
+        for note in getattr(self, "_pending_notes", []):
+            self.log(note)
+
+    @staticmethod
+    def tracker_uri() -> str:
+        import mlflow
+
+        return mlflow.get_tracking_uri()
+
+    def _start_worker(self, wid: int, incarnation: int) -> _Worker:
+        start_seq = self.ledger.start(wid, incarnation)
+        p = self.plan
+        handle = RolloutActor.options(num_cpus=p.rollout_cpus).remote(
+            self.config_dict, wid, incarnation, start_seq, max(1, int(p.rollout_cpus)), self.start_iteration)
+        return _Worker(wid, incarnation, handle)
+
+    def _restore_validation_state(self) -> None:
+        """Checkpoints of the resumed run: champion from the validated ones; re-validate the others."""
+        from learner.tracking import checkpoint_from_model_uri
+
+        def step_of(m: Any) -> int:
+            return int((m.params or {}).get("env_steps", 0))
+
+        for m in sorted(logged_models(self.run_id), key=step_of):
+            step = step_of(m)
+            record = {"model_id": m.model_id, "step": step, "version": None}
+            self.checkpoints.append(record)
+            score = model_metrics(m).get("valid/return_mean")
+            if score is not None:
+                if self.champion is None or score > self.champion["score"]:
+                    self.champion = {**record, "score": score, "weights": None}
+            else:
+                ckpt = checkpoint_from_model_uri(f"models:/{m.model_id}")
+                self._validate(record, ray.put(ckpt["model"]))
+
+    # -- the loop -----------------------------------------------------------------------------------------
+
+    def _submit(self, w: _Worker) -> None:
+        w.pending.append(tuple(w.handle.sample.remote(self.version, [self.weights_ref])))
+
+    def _feed_workers(self) -> None:
+        if len(self.buffer) >= self.fpu:
+            return  # gated: a full update is waiting already
+        for w in self.workers.values():
+            while len(w.pending) < self.cfg.service.prefetch:
+                self._submit(w)
+
+    def _replace_worker(self, w: _Worker, why: str) -> None:
+        try:
+            ray.kill(w.handle)
+        except Exception:
+            pass
+        self.workers[w.id] = nw = self._start_worker(w.id, w.incarnation + 1)
+        self.rollout_restarts += 1
+        self.log(f"rollout worker {w.id} died ({why}); replaced (incarnation {nw.incarnation}, "
+                 f"continues at fragment {self.ledger.next_seq[w.id]})")
+
+    def _collect_fragments(self) -> None:
+        heads = {w.pending[0][0]: w for w in self.workers.values() if w.pending}
+        if not heads:
+            return
+        ready, _ = ray.wait(list(heads), num_returns=len(heads), timeout=0)
+        for ref in ready:
+            w = heads[ref]
+            while w.pending:
+                meta_ref, frag_ref = w.pending[0]
+                if not ray.wait([meta_ref], timeout=0)[0]:
+                    break
+                w.pending.popleft()
+                try:
+                    meta = ray.get(meta_ref)
+                except ray.exceptions.RayActorError as exc:
+                    self._replace_worker(w, type(exc).__name__)
+                    break
+                self._accept(meta, frag_ref)
+
+    def _accept(self, meta: dict[str, Any], frag_ref: Any) -> None:
+        tag = meta["tag"]
+        if not self.ledger.accept(tag):
+            return
+        self.buffer.append((tag, frag_ref))
+        self.sampled_steps += tag.env_steps
+        self.sampled_bytes += tag.nbytes
+        self.window["sampled"] += tag.env_steps
+        self.window["env_s"] += tag.env_seconds
+        self.window["busy_s"] += tag.sample_seconds
+        ep = meta["episodes"]
+        for b, r in zip(ep["body_id"], ep["return"]):
+            self.recent.append(float(r))
+            self.per_body.setdefault(self.body_names[b], deque(maxlen=100)).append(float(r))
+
+    def _maybe_update(self) -> None:
+        if self.update is not None or len(self.buffer) < self.fpu:
+            return
+        batch = [self.buffer.popleft() for _ in range(self.fpu)]
+        fresh = []
+        for tag, ref in batch:
+            if self.version - tag.version > self.cfg.service.max_policy_lag:
+                self.ledger.outcome(tag, "stale")
+            else:
+                fresh.append((tag, ref))
+        if fresh:
+            metrics_ref, weights_ref = self.learner.update.remote(*[r for _, r in fresh])
+            self.update = (metrics_ref, weights_ref, fresh)
+
+    def _collect_update(self, timeout: float = 0.0) -> bool:
+        if self.update is None or not ray.wait([self.update[0]], timeout=timeout)[0]:
+            return False
+        metrics_ref, weights_ref, fresh = self.update
+        self.update = None
+        try:
+            metrics = ray.get(metrics_ref)
+        except ray.exceptions.RayActorError as exc:
+            raise RuntimeError(f"the learner actor died ({exc}); resume the run from its last checkpoint with "
+                               f"--resume {self.run_id}") from exc
+        for tag, _ in fresh:
+            self.ledger.outcome(tag, "trained")
+        self.weights_ref = weights_ref
+        self.version, self.env_steps, self.iteration = int(metrics["version"]), int(metrics["env_steps_total"]), \
+            int(metrics["iteration"])
+        self._log_iteration(metrics)
+        if self.on_update is not None:
+            self.on_update(self, metrics)
+        every = self.cfg.train.checkpoint_every
+        if every and self.iteration % every == 0:
+            self._request_checkpoint()
+        return True
+
+    def _log_iteration(self, metrics: dict[str, float]) -> None:
+        now = time.perf_counter()
+        w = self.window
+        dt = max(now - w["t"], 1e-9)
+        n = max(1, len(self.workers))
+        m = dict(metrics)
+        m.update(env_steps_per_s=(self.env_steps - w["trained"]) / dt, sampled_steps_per_s=w["sampled"] / dt,
+                 rollout_env_share=w["env_s"] / (n * dt), rollout_busy_share=w["busy_s"] / (n * dt),
+                 bytes_per_transition=self.sampled_bytes / max(1, self.sampled_steps),
+                 rollout_restarts=self.rollout_restarts, validation_restarts=self.pool.restarts,
+                 fragments_stale=self.ledger.count("stale"), env_steps_sampled=self.sampled_steps)
+        if self.recent:
+            m["return_mean"] = float(np.mean(self.recent))
+            if len(self.per_body) <= 64:
+                m.update({f"return/{k}": float(np.mean(v)) for k, v in self.per_body.items()})
+        self.window = {"t": now, "trained": self.env_steps, "sampled": 0, "env_s": 0.0, "busy_s": 0.0}
+        if self.iteration % max(1, self.cfg.train.log_every) == 0:
+            self.tracker.log_metrics(m, step=self.env_steps)
+        self.progress.update(env_steps=self.env_steps, steps_per_s=m["env_steps_per_s"],
+                             sampled_per_s=m["sampled_steps_per_s"], learner_sps=m.get("learner_samples_per_s"),
+                             return_mean=m.get("return_mean"), lag_mean=m.get("policy_lag_mean"),
+                             lag_max=m.get("policy_lag_max"), iteration=self.iteration,
+                             fragments=self.ledger.count("trained"), stale=self.ledger.count("stale"),
+                             workers=len(self.workers), validators=len(self.pool.actors),
+                             restarts=self.rollout_restarts + self.pool.restarts)
+
+    # -- checkpoints and validation -------------------------------------------------------------------------
+
+    def _request_checkpoint(self) -> None:
+        if self.version == self.last_ckpt_version:
+            return
+        self.last_ckpt_version = self.version
+        self.pending_ckpts.append((self.learner.checkpoint.remote(), self.version, self.weights_ref))
+
+    def _collect_checkpoints(self, block: bool = False) -> None:
+        while self.pending_ckpts:
+            ref, version, weights_ref = self.pending_ckpts[0]
+            if not block and not ray.wait([ref], timeout=0)[0]:
+                return
+            self.pending_ckpts.pop(0)
+            ckpt = ray.get(ref)
+            self.policy.load_state_dict(ckpt["model"])
+            model_id = self.tracker.log_checkpoint(ckpt, self.policy)
+            record = {"model_id": model_id, "step": int(ckpt["step"]), "version": version}
+            self.checkpoints.append(record)
+            self.log(f"checkpoint at {record['step']} env steps (iteration {ckpt['iteration']}): model {model_id}")
+            self._validate(record, weights_ref)
+
+    def _validate(self, record: dict[str, Any], weights_ref: Any) -> None:
+        record["weights"] = weights_ref
+        self.pool.submit(f"valid/{record['model_id']}", weights_ref, self.valid_spec, self.cfg.service.valid_episodes,
+                         self.cfg.eval.seed, meta=record, version=record["model_id"])
+
+    def _collect_validation(self, finished: list[Finished] | None = None) -> None:
+        for done in (self.pool.poll() if finished is None else finished):
+            if done.key.startswith("final/"):
+                self.final[done.key[len("final/"):]] = done.result
+                continue
+            self._record_validation(done.meta, done.result)
+
+    def _record_validation(self, record: dict[str, Any], result: EvalResult) -> None:
+        import mlflow
+
+        weights = record.pop("weights", None)
+        metrics = {k.replace("eval/", "valid/"): v for k, v in result.summary().items()}
+        if len(result.per_body) <= 64:
+            metrics.update({f"valid/return/{k}": v["mean"] for k, v in result.per_body.items()})
+        if record["model_id"]:  # on the run (at the checkpoint's step) and linked to the checkpoint's model
+            mlflow.log_metrics(metrics, step=record["step"], model_id=record["model_id"])
+        else:
+            self.tracker.log_metrics(metrics, step=record["step"])
+        with tempfile.TemporaryDirectory() as tmp:
+            self.tracker.log_artifact(result.write(Path(tmp) / f"step-{record['step']:09d}.csv"), "validation")
+        score = metrics["valid/return_mean"]
+        record["score"] = score
+        best = self.champion is None or score > self.champion["score"]
+        if best:
+            self.champion = {**record, "weights": weights}
+            self._register_champion()
+        self.valid_line = (f"step {record['step']}: return {score:.1f}, solved "
+                           f"{100 * metrics['valid/solved_fraction']:.0f}%")
+        self.log(f"validation of step {record['step']} on {len(result.per_body)} bodies x "
+                 f"{self.cfg.service.valid_episodes} episodes: mean return {score:.1f}, solved "
+                 f"{100 * metrics['valid/solved_fraction']:.0f}%{'  (new champion)' if best else ''}")
+        self.progress.update(valid=self.valid_line, champion=self._champion_line())
+
+    def _champion_line(self) -> str:
+        c = self.champion
+        return "-" if c is None else f"step {c['step']} ({c['score']:.1f})"
+
+    def registered_name(self) -> str:
+        return self.cfg.tracking.register_as or self.cfg.tracking.experiment
+
+    def _register_champion(self) -> None:
+        from learner.tracking import register_model
+
+        c = self.champion
+        if not c.get("model_id"):
+            return
+        c["registered_version"] = register_model(f"models:/{c['model_id']}", self.registered_name(),
+                                                 alias=self.cfg.service.champion_alias)
+        self.tracker.set_tags({"jsonwalker.champion_model_id": c["model_id"], "jsonwalker.champion_step": str(c["step"]),
+                               "jsonwalker.champion_score": f"{c['score']:.3f}"})
+
+    # -- the job ------------------------------------------------------------------------------------------
+
+    def _step(self, timeout: float = 0.2) -> None:
+        refs = [w.pending[0][0] for w in self.workers.values() if w.pending]
+        refs += [self.update[0]] if self.update else []
+        refs += [r for r, _, _ in self.pending_ckpts] + self.pool.refs()
+        if refs:
+            ray.wait(refs, num_returns=1, timeout=timeout)
+        self._collect_fragments()
+        self._collect_update()
+        self._collect_checkpoints()
+        self._collect_validation()
+        if self.env_steps < self.cfg.train.total_steps:
+            self._maybe_update()
+            self._feed_workers()
+
+    def _stop_workers(self) -> None:
+        for w in self.workers.values():
+            try:
+                ray.kill(w.handle)
+            except Exception:
+                pass
+            w.pending.clear()
+        self.workers = {}
+        while self.buffer:
+            self.ledger.outcome(self.buffer.popleft()[0], "unused")
+
+    def _finish(self) -> dict[str, str]:
+        """Training is done: last checkpoint, all validations, champion's final evaluation, the report."""
+        while self.update is not None:
+            self._collect_update(timeout=1.0)
+        self._stop_workers()
+        self._request_checkpoint()
+        self._collect_checkpoints(block=True)
+        ray.kill(self.learner)  # its CPUs (and GPU) go to the evaluations; the weights stay in the object store
+        self.pool.resize(max(self.pool.size, int(self.plan.cluster_cpus // max(self.pool.cpus, 1.0))))
+        self.log(f"training done at {self.env_steps} env steps; waiting for {self.pool.pending} validation(s)")
+        self._collect_validation(self.pool.wait_all())
+        if self.champion is None:
+            self.log("no validated checkpoint: no champion, no final evaluation")
+            return {}
+        weights = self.champion.get("weights")
+        if weights is None:  # a champion of the run's earlier (resumed) part
+            from learner.tracking import checkpoint_from_model_uri
+
+            weights = ray.put(checkpoint_from_model_uri(f"models:/{self.champion['model_id']}")["model"])
+        episodes, seed = self.cfg.service.final_episodes, self.cfg.eval.seed
+        self.pool.submit("final/multitask", weights, self.train_spec, episodes, seed, version=self.champion["model_id"])
+        if self.test_spec:
+            self.pool.submit("final/zero-shot", weights, self.test_spec, episodes, seed,
+                             version=self.champion["model_id"])
+        self.log(f"final evaluation of the champion (step {self.champion['step']}): {len(self.bodies)} train bodies"
+                 f"{' + test bodies' if self.test_spec else ''} x {episodes} episodes")
+        self._collect_validation(self.pool.wait_all())
+        return self._report()
+
+    def _report(self) -> dict[str, str]:
+        import mlflow
+
+        results = {k: self.final[k] for k in ("multitask", "zero-shot") if k in self.final}
+        final = {}
+        for split, r in results.items():
+            s = r.summary()
+            final.update({f"final/{split}/solved_fraction": s["eval/solved_fraction"],
+                          f"final/{split}/return_mean": s["eval/return_mean"],
+                          f"final/{split}/success_rate": s["eval/success_rate"]})
+        if self.champion.get("model_id"):
+            mlflow.log_metrics(final, step=self.env_steps, model_id=self.champion["model_id"])
+        else:
+            self.tracker.log_metrics(final, step=self.env_steps)
+        with tempfile.TemporaryDirectory() as tmp:
+            paths = write_report(tmp, self.cfg.tracking.run_name or self.cfg.model.name, results)
+            for p in paths.values():
+                self.tracker.log_artifact(p, "results")
+            table = paths["results.md"].read_text()
+        self.log(table.split("\n## Per body")[0].strip())
+        return {name: f"results/{name}" for name in paths}
+
+    def _interrupted(self) -> None:
+        self.log("interrupted: stopping rollouts, writing a final checkpoint (Ctrl-C again to abort)")
+        if self.update is not None:
+            self._collect_update(timeout=120.0)
+        self._stop_workers()
+        self._request_checkpoint()
+        self._collect_checkpoints(block=True)
+        self.log(f"stopped at {self.env_steps} env steps; continue with: jsonwalker train --resume {self.run_id}")
+
+    def run(self) -> JobResult:
+        start = self.t0 = time.perf_counter()
+        started = connect_ray()
+        previous = None
+        self.progress = Progress(1, enabled=False)
+        status, report = "FAILED", {}
+        try:
+            self._setup()
+            if hasattr(signal, "SIGTERM") and _main_thread():
+                previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+            with self.progress:
+                try:
+                    self._feed_workers()
+                    while self.env_steps < self.cfg.train.total_steps:
+                        if self.max_seconds and time.perf_counter() - self.t0 > self.max_seconds:
+                            self.log(f"stopping training: wall-clock limit of {self.max_seconds:.0f} s reached")
+                            break
+                        self._step()
+                    report = self._finish()
+                    self.ledger.check()
+                    status = "FINISHED"
+                except KeyboardInterrupt:
+                    self._interrupted()
+                    status = "KILLED"
+            summary = {f"ledger/{k}": v for k, v in self.ledger.summary().items()}
+            self.tracker.log_metrics(summary, step=self.env_steps)
+        finally:
+            if previous is not None:
+                signal.signal(signal.SIGTERM, previous)
+            if hasattr(self, "tracker"):
+                self.tracker.end(status)
+            self._shutdown()
+            if started:
+                ray.shutdown()
+        return JobResult(self.run_id, status, self.env_steps, self.iteration, time.perf_counter() - start,
+                         [{k: v for k, v in c.items() if k != "weights"} for c in self.checkpoints],
+                         None if self.champion is None else {k: v for k, v in self.champion.items() if k != "weights"},
+                         report, self.ledger,
+                         {"rollout": self.rollout_restarts, "validation": self.pool.restarts})
+
+    def _shutdown(self) -> None:
+        for w in getattr(self, "workers", {}).values():
+            try:
+                ray.kill(w.handle)
+            except Exception:
+                pass
+        if hasattr(self, "pool"):
+            self.pool.shutdown()
+        if hasattr(self, "learner"):
+            try:
+                ray.kill(self.learner)
+            except Exception:
+                pass
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def _raise_interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
+def train(cfg: Config | None = None, resume: str | None = None, progress: bool = True, **kw: Any) -> JobResult:
+    """Run one training job on Ray (see the module docstring)."""
+    return Driver(cfg, resume=resume, progress=progress, **kw).run()

@@ -1,0 +1,227 @@
+"""The validation pool: separate Ray actors that evaluate checkpoints while training goes on.
+
+    pool = ValidationPool(cfg, size=2)
+    pool.submit("step-0000012288", weights_ref, "paper-bipedal:valid", episodes=100, seed=cfg.eval.seed,
+                meta={"model_id": ..., "step": ...})
+    for done in pool.poll():          # never blocks: ray.wait(timeout=0)
+        done.key, done.meta, done.result   # a learner.evaluate.EvalResult, pairs in their fixed order
+    pool.wait_all()                   # the end of the job: block until every submitted job is done
+
+A job is one checkpoint judged on one set of bodies: the fixed (body, seed) pairs of
+`learner.evaluate.evaluation_pairs` (the same terrains for every checkpoint), cut into tasks of
+`chunk` episodes (default: one body's episodes). Each actor runs one task at a time with the learner's
+deterministic `evaluate` function; tasks queue in the pool and go to whichever actor is free, so a slow
+evaluation never holds up training (the driver only ever polls). The weights travel as one object-store
+reference per checkpoint; an actor loads them once per version.
+
+Fault tolerance: an actor that dies shows up as `RayActorError` on its task; the pool starts a
+replacement and puts the task back at the front of the queue, so every job still completes with each
+pair evaluated exactly once. `restarts` counts replacements.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+import numpy as np
+import ray
+import torch
+
+from learner.config import Config, config_from_dict, to_dict
+from learner.envs import resolve_bodies
+from learner.evaluate import EvalResult, evaluate, evaluation_pairs
+from learner.learner import build_policy
+
+
+def _key(spec: str | Sequence[str]) -> str | tuple[str, ...]:
+    return spec if isinstance(spec, str) else tuple(spec)
+
+
+class Evaluator:
+    """One validation actor's state: the policy (rebuilt from the job config) and resolved body lists."""
+
+    def __init__(self, config: dict[str, Any] | Config, threads: int = 1):
+        torch.set_num_threads(max(1, int(threads)))
+        self.cfg = config if isinstance(config, Config) else config_from_dict(config, "validation config")
+        self.policy = build_policy(self.cfg)
+        self.version: Any = None
+        self._bodies: dict[Any, list] = {}
+
+    def bodies(self, spec: str | Sequence[str]) -> list:
+        k = _key(spec)
+        if k not in self._bodies:
+            self._bodies[k] = resolve_bodies(spec if isinstance(spec, str) else list(spec))
+        return self._bodies[k]
+
+    def evaluate(self, version: Any, weights: dict[str, torch.Tensor], spec: str | Sequence[str],
+                 pairs: Sequence[tuple[int, int]]) -> dict[str, Any]:
+        """Returns and lengths of `pairs` (indices into the bodies of `spec`), in pair order."""
+        if version != self.version:
+            self.policy.load_state_dict(weights)
+            self.version = version
+        e = self.cfg.env
+        result = evaluate(self.policy, self.bodies(spec), pairs, e.max_episode_steps, e.hardcore,
+                          num_envs=e.num_envs, obs_mode=e.obs_mode)
+        return {"returns": result.returns, "lengths": result.lengths, "pid": os.getpid()}
+
+
+EvaluatorActor = ray.remote(max_restarts=0, max_task_retries=0)(Evaluator)
+
+
+@dataclass
+class _Job:
+    key: str
+    meta: dict[str, Any]
+    body_names: list[str]
+    pairs: list[tuple[int, int]]
+    returns: list[float | None]
+    lengths: list[int]
+    left: int                      # tasks not yet finished
+
+
+@dataclass
+class _Task:
+    job: _Job
+    version: Any
+    weights: Any                   # ObjectRef
+    spec: Any
+    index: list[int]               # positions of the task's pairs in job.pairs
+
+
+@dataclass
+class Finished:
+    key: str
+    meta: dict[str, Any]
+    result: EvalResult
+
+
+@dataclass
+class ValidationPool:
+    cfg: Config
+    size: int = 1
+    cpus: float = 1.0
+    chunk: int = 0                                 # episodes per task; 0: one body per task
+    actors: list[Any] = field(default_factory=list)
+    queue: deque = field(default_factory=deque)
+    running: dict[Any, tuple[int, _Task]] = field(default_factory=dict)   # ref -> (actor index, task)
+    jobs: dict[str, _Job] = field(default_factory=dict)
+    restarts: int = 0
+    _ids: Any = field(default_factory=itertools.count)
+
+    def __post_init__(self) -> None:
+        self._config = to_dict(self.cfg)
+        self._names: dict[Any, list[str]] = {}
+        self.resize(self.size)
+
+    # -- actors ---------------------------------------------------------------------------------------------
+
+    def _new_actor(self) -> Any:
+        return EvaluatorActor.options(num_cpus=self.cpus, name=None).remote(self._config, max(1, int(self.cpus)))
+
+    def resize(self, size: int) -> None:
+        """Grow the pool to `size` actors (it never shrinks while tasks may run on the extra actors)."""
+        while len(self.actors) < size:
+            self.actors.append(self._new_actor())
+        self.size = len(self.actors)
+
+    def _replace(self, i: int) -> None:
+        try:
+            ray.kill(self.actors[i])
+        except Exception:  # already gone
+            pass
+        self.actors[i] = self._new_actor()
+        self.restarts += 1
+
+    def shutdown(self) -> None:
+        for a in self.actors:
+            try:
+                ray.kill(a)
+            except Exception:
+                pass
+        self.actors.clear()
+        self.running.clear()
+
+    # -- jobs -----------------------------------------------------------------------------------------------
+
+    def body_names(self, spec: str | Sequence[str]) -> list[str]:
+        k = _key(spec)
+        if k not in self._names:
+            self._names[k] = [b.name for b in resolve_bodies(spec if isinstance(spec, str) else list(spec))]
+        return self._names[k]
+
+    def submit(self, key: str, weights: Any, spec: str | Sequence[str], episodes: int, seed: int,
+               meta: dict[str, Any] | None = None, version: Any = None) -> None:
+        """Queue the evaluation of one checkpoint (`weights`: an ObjectRef of its state dict) on `spec`."""
+        if key in self.jobs:
+            raise ValueError(f"validation job {key!r} is already queued")
+        names = self.body_names(spec)
+        pairs = evaluation_pairs(names, episodes, seed)  # only len() of the bodies is used
+        job = _Job(key, dict(meta or {}), names, pairs, [None] * len(pairs), [0] * len(pairs), 0)
+        per_task = self.chunk if self.chunk > 0 else max(1, episodes)
+        index = np.arange(len(pairs))
+        for part in np.array_split(index, max(1, -(-len(pairs) // per_task))):
+            self.queue.append(_Task(job, key if version is None else version, weights, spec, part.tolist()))
+            job.left += 1
+        self.jobs[key] = job
+        self._dispatch()
+
+    @property
+    def pending(self) -> int:
+        """Jobs submitted and not finished."""
+        return len(self.jobs)
+
+    def refs(self) -> list[Any]:
+        """The refs of running tasks (the driver may include them in its own ray.wait)."""
+        return list(self.running)
+
+    def _dispatch(self) -> None:
+        busy = {i for i, _ in self.running.values()}
+        for i in range(len(self.actors)):
+            if not self.queue:
+                return
+            if i in busy:
+                continue
+            task = self.queue.popleft()
+            pairs = [task.job.pairs[j] for j in task.index]
+            ref = self.actors[i].evaluate.remote(task.version, task.weights, task.spec, pairs)
+            self.running[ref] = (i, task)
+
+    def poll(self, timeout: float = 0.0) -> list[Finished]:
+        """Collect finished tasks (waiting at most `timeout` s), dispatch queued ones; finished jobs."""
+        done: list[Finished] = []
+        if self.running:
+            ready, _ = ray.wait(list(self.running), num_returns=len(self.running), timeout=timeout)
+            for ref in ready:
+                i, task = self.running.pop(ref)
+                try:
+                    out = ray.get(ref)
+                except ray.exceptions.RayActorError:
+                    self._replace(i)
+                    self.queue.appendleft(task)
+                    continue
+                job = task.job
+                for j, r, n in zip(task.index, out["returns"], out["lengths"]):
+                    job.returns[j], job.lengths[j] = float(r), int(n)
+                job.left -= 1
+                if job.left == 0:
+                    del self.jobs[job.key]
+                    done.append(Finished(job.key, job.meta,
+                                         EvalResult(job.body_names, job.pairs, job.returns, job.lengths)))
+        self._dispatch()
+        return done
+
+    def wait_all(self, timeout: float | None = None) -> list[Finished]:
+        """Block until every submitted job is done (or `timeout` s pass); the jobs finished meanwhile."""
+        import time
+
+        end = None if timeout is None else time.monotonic() + timeout
+        done: list[Finished] = []
+        while self.jobs:
+            if end is not None and time.monotonic() > end:
+                break
+            done += self.poll(timeout=1.0)
+        return done

@@ -1,0 +1,47 @@
+"""Shared fixtures. `ray_session`: ONE small local Ray instance for every service test (real Ray, started
+once per test session: `ray.init(num_cpus=2)`; Ray's local_mode no longer exists)."""
+
+import os
+
+import pytest
+
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+
+
+@pytest.fixture(scope="session")
+def ray_session():
+    """The session's Ray instance; yields its GCS address (subprocess drivers join it via RAY_ADDRESS)."""
+    import ray
+
+    if not ray.is_initialized():  # address="local": a new instance even where RAY_ADDRESS is set
+        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray.get_runtime_context().gcs_address
+    ray.shutdown()
+
+
+@pytest.fixture
+def mlflow_store(tmp_path, monkeypatch):
+    """A fresh MLflow SQLite store in tmp_path (MLFLOW_TRACKING_URI), working directory tmp_path."""
+    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    monkeypatch.chdir(tmp_path)
+    import mlflow
+
+    mlflow.set_tracking_uri(uri)
+    return uri
+
+
+@pytest.fixture
+def tiny_job() -> list[str]:
+    """configs/smoke.yaml made smaller still, for tests: 2 train, 2 validation, 1 test body; 6 updates of
+    2 workers x 4 envs x 32 steps; checkpoints every 2 updates; 2 episodes per evaluated body."""
+    from bodies.datasets import dataset_path
+
+    d = dataset_path("paper-bipedal")
+    return [f"env.bodies=[{d / 'train/bipedal-s01-k0.json'}, {d / 'train/bipedal-s04-k3.json'}]",
+            f"service.valid_bodies=[{d / 'valid/bipedal-s03-k0.json'}, {d / 'valid/bipedal-s07-k1.json'}]",
+            f"service.test_bodies=[{d / 'test/bipedal-s05-k0.json'}]",
+            "env.num_envs=4", "algo.fragment_length=32", "env.max_episode_steps=100",
+            "train.total_steps=1536", "train.checkpoint_every=2",
+            "service.valid_episodes=2", "service.final_episodes=2"]

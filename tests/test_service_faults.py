@@ -1,0 +1,171 @@
+"""Fault tolerance on the session's local Ray: actors killed mid-job (ray.kill) are replaced and re-synced
+and the job completes with every fragment counted once; a killed job resumes from its last checkpoint;
+Ctrl-C stops a job cleanly with a final checkpoint."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mlflow
+import pytest
+import ray
+
+from learner.config import load_config
+from service.driver import Driver, logged_models, model_metrics
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "configs" / "smoke.yaml"
+
+
+@pytest.fixture(scope="module")
+def faulty_job(ray_session, tmp_path_factory):
+    """One tiny job during which a rollout actor and a validation actor are killed."""
+    from bodies.datasets import dataset_path
+
+    tmp = tmp_path_factory.mktemp("faults")
+    d = dataset_path("paper-bipedal")
+    overrides = [f"env.bodies=[{d / 'train/bipedal-s01-k0.json'}, {d / 'train/bipedal-s04-k3.json'}]",
+                 f"service.valid_bodies=[{d / 'valid/bipedal-s03-k0.json'}, {d / 'valid/bipedal-s07-k1.json'}]",
+                 f"service.test_bodies=[{d / 'test/bipedal-s05-k0.json'}]",
+                 "env.num_envs=4", "algo.fragment_length=32", "env.max_episode_steps=100",
+                 "train.total_steps=2048", "train.checkpoint_every=2", "service.eval_chunk=1",
+                 "service.valid_episodes=3", "service.final_episodes=1"]
+    cfg = load_config(CONFIG, overrides)
+    events = {}
+
+    def chaos(driver, metrics):
+        if driver.iteration == 2 and "rollout" not in events:
+            w = driver.workers[0]
+            events["rollout"] = {"version": driver.version, "next_seq": driver.ledger.next_seq[0],
+                                 "incarnation": w.incarnation}
+            ray.kill(w.handle)
+        elif "rollout" in events and "replaced" not in events and driver.workers[0].incarnation > 0:
+            # on a loaded machine the replacement may start slowly: wait (behind its first queued sample)
+            events["replaced"] = ray.get(driver.workers[0].handle.info.remote())
+        if driver.pool.running and "validation" not in events:
+            i, task = next(iter(driver.pool.running.values()))
+            events["validation"] = {"actor": i, "job": task.job.key}
+            ray.kill(driver.pool.actors[i])
+
+    with pytest.MonkeyPatch.context() as mp:
+        uri = f"sqlite:///{tmp / 'mlflow.db'}"
+        mp.setenv("MLFLOW_TRACKING_URI", uri)
+        mp.chdir(tmp)
+        mlflow.set_tracking_uri(uri)
+        result = Driver(cfg, progress=False, on_update=chaos).run()
+        yield cfg, result, events, mlflow.MlflowClient().get_run(result.run_id), logged_models(result.run_id)
+
+
+def test_killed_rollout_actor_is_replaced_resynced_and_nothing_is_lost(faulty_job):
+    cfg, result, events, run, _ = faulty_job
+    assert result.status == "FINISHED" and result.env_steps >= cfg.train.total_steps
+    assert "rollout" in events and result.restarts["rollout"] == 1
+    ledger = result.ledger
+    assert ledger.incarnation[0] == events["rollout"]["incarnation"] + 1 and ledger.incarnation[1] == 0
+    ledger.check()                                             # each worker's fragments are exactly 0..n-1
+    assert ledger.rejected == 0
+    assert ledger.steps["trained"] == result.env_steps         # no fragment counted twice, none lost
+    assert sum(t.env_steps for k, t in ledger.tags.items() if ledger.outcomes[k] == "trained") == result.env_steps
+    after = [t for t in ledger.tags.values() if t.worker_id == 0 and t.incarnation == 1]
+    assert after, "the replacement produced no fragment"
+    assert min(t.seq for t in after) >= events["rollout"]["next_seq"]
+    assert min(t.version for t in after) >= events["rollout"]["version"]   # re-synced to the current weights
+    assert run.data.metrics["rollout_restarts"] == 1 and run.info.status == "FINISHED"
+
+
+def test_killed_validation_actor_is_replaced_and_every_checkpoint_is_validated(faulty_job):
+    cfg, result, events, run, models = faulty_job
+    assert "validation" in events and result.restarts["validation"] >= 1
+    assert len(models) == len(result.checkpoints) >= 2
+    for m in models:
+        metrics = model_metrics(m)
+        assert "valid/return_mean" in metrics, m.model_id
+        assert {"valid/return/bipedal-s03-k0", "valid/return/bipedal-s07-k1"} <= set(metrics)
+    client = mlflow.MlflowClient()
+    tables = client.list_artifacts(result.run_id, "validation")
+    assert len(tables) == len(models)
+    for table in tables:                                       # every pair evaluated: 3 episodes per body
+        local = mlflow.artifacts.download_artifacts(run_id=result.run_id, artifact_path=table.path)
+        rows = list(csv.DictReader(open(local)))
+        assert [(r["body"], r["episodes"]) for r in rows] == [("bipedal-s03-k0", "3"), ("bipedal-s07-k1", "3")]
+    assert result.champion is not None and "results/results.md" in result.report.values()
+
+
+def _start_job(args, tmp_path, ray_address):
+    env = dict(os.environ, RAY_ADDRESS=ray_address, PYTHONUNBUFFERED="1",
+               MLFLOW_TRACKING_URI=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    return subprocess.Popen([sys.executable, "-m", "service.cli", "train", "--config", str(CONFIG), *args],
+                            cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
+
+
+def _read_until(proc, needle, timeout=150.0):
+    """Lines of the job's output up to the first one containing `needle`."""
+    lines, end = [], time.monotonic() + timeout
+    while time.monotonic() < end:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if needle in line:
+            return lines
+    proc.kill()
+    raise AssertionError(f"no {needle!r} in the job's output:\n{''.join(lines)}")
+
+
+def _run_id(lines):
+    return next(line.split("MLflow run ")[1].split()[0] for line in lines if "MLflow run " in line)
+
+
+def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, tiny_job, tmp_path):
+    overrides = tiny_job + ["train.total_steps=2048", "train.checkpoint_every=2"]
+    proc = _start_job(["--set", *overrides], tmp_path, ray_session)
+    lines = _read_until(proc, "checkpoint at")
+    proc.send_signal(signal.SIGKILL)                          # no clean-up at all
+    proc.wait(timeout=30)
+    proc.stdout.close()
+    run_id = _run_id(lines)
+    client = mlflow.MlflowClient()
+    assert client.get_run(run_id).info.status == "RUNNING"  # killed: never ended
+    from learner.tracking import latest_checkpoint
+
+    ckpt = latest_checkpoint(run_id)
+    before = len(logged_models(run_id))
+
+    cfg = load_config(CONFIG, overrides)
+    first = []
+    result = Driver(cfg, resume=run_id, progress=False,
+                    on_update=lambda d, m: first.append(dict(m)) if not first else None).run()
+    assert result.run_id == run_id and result.status == "FINISHED"
+    assert first[0]["iteration"] == ckpt["iteration"] + 1   # the same step count, continued
+    assert ckpt["step"] < first[0]["env_steps_total"] <= ckpt["step"] + 256
+    assert first[0]["version"] == ckpt["version"] + 1
+    assert result.env_steps >= cfg.train.total_steps
+    result.ledger.check()
+    assert result.ledger.steps["trained"] == result.env_steps - ckpt["step"]
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    models = logged_models(run_id)
+    assert len(models) > before
+    assert all("valid/return_mean" in model_metrics(m) for m in models)   # incl. the killed job's checkpoints
+    assert result.champion["model_id"] in {m.model_id for m in models}
+    assert {f.path for f in client.list_artifacts(run_id, "results")} >= {"results/results.md", "results/results.csv"}
+
+
+def test_ctrl_c_stops_cleanly_with_a_final_checkpoint(ray_session, mlflow_store, tiny_job, tmp_path):
+    proc = _start_job(["--set", *tiny_job, "train.total_steps=100000"], tmp_path, ray_session)
+    lines = _read_until(proc, "checkpoint at")
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out
+    assert "stopped at" in out and "--resume" in out
+    run_id = _run_id(lines)
+    client = mlflow.MlflowClient()
+    assert client.get_run(run_id).info.status == "KILLED"
+    stopped = int(out.split("stopped at ")[1].split()[0])
+    files = [f.path for f in client.list_artifacts(run_id, "checkpoints")]
+    assert files[-1] == f"checkpoints/step-{stopped:09d}.pt"

@@ -1,0 +1,89 @@
+"""The distributed job end to end on the session's local Ray: rollouts, learning, checkpoints, validation,
+the champion alias and the final results table, all in a real MLflow store."""
+
+import csv
+from pathlib import Path
+
+import mlflow
+import pytest
+
+from learner.config import load_config
+from service.driver import Driver, logged_models, model_metrics, plan_resources, split_specs
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "configs" / "smoke.yaml"
+
+
+def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
+    cfg = load_config(CONFIG, tiny_job)
+    lags = []
+    result = Driver(cfg, progress=False, on_update=lambda d, m: lags.append(m["policy_lag_max"])).run()
+    client = mlflow.MlflowClient()
+
+    # the run: finished, config as params, training metrics per iteration
+    assert result.status == "FINISHED" and result.env_steps >= cfg.train.total_steps
+    run = client.get_run(result.run_id)
+    assert run.info.status == "FINISHED"
+    assert run.data.params["service.rollout_workers"] == "2" and run.data.params["algo.fragment_length"] == "32"
+    for key in ("env_steps_per_s", "sampled_steps_per_s", "learner_samples_per_s", "policy_lag_mean",
+                "policy_lag_max", "bytes_per_transition", "rollout_env_share", "policy_loss", "return_mean"):
+        assert client.get_metric_history(result.run_id, key), key
+    assert max(lags) <= cfg.service.max_policy_lag
+    steps = [m.step for m in client.get_metric_history(result.run_id, "env_steps_per_s")]
+    assert steps == sorted(steps) and steps[-1] == result.env_steps
+
+    # checkpoints: run artifacts and LoggedModels, each validated, metrics linked to the model
+    files = [f.path for f in client.list_artifacts(result.run_id, "checkpoints")]
+    assert len(files) >= 2 and files == sorted(files)
+    models = logged_models(result.run_id)
+    assert len(models) == len(files) == len(result.checkpoints) >= 2
+    scores = {m.model_id: model_metrics(m)["valid/return_mean"] for m in models}
+    assert all(f"valid/return/{n}" in model_metrics(models[0]) for n in ("bipedal-s03-k0", "bipedal-s07-k1"))
+    valid_steps = [m.step for m in client.get_metric_history(result.run_id, "valid/return_mean")]
+    assert sorted(valid_steps) == sorted(c["step"] for c in result.checkpoints)
+    assert len(client.list_artifacts(result.run_id, "validation")) == len(models)
+
+    # the champion: the best validated checkpoint, behind the registered model alias
+    best = max(scores, key=scores.get)
+    assert result.champion["model_id"] == best
+    version = client.get_model_version_by_alias(cfg.tracking.experiment, "champion")
+    assert best in (version.model_id, version.source.removeprefix("models:/"))
+    assert run.data.tags["jsonwalker.champion_model_id"] == best
+
+    # the final table: multitask (train bodies) and zero-shot (test bodies), markdown, CSV, plot
+    assert {f.path for f in client.list_artifacts(result.run_id, "results")} == {
+        "results/results.md", "results/results.csv", "results/per_body.csv", "results/per_body.png"}
+    local = mlflow.artifacts.download_artifacts(run_id=result.run_id, artifact_path="results", dst_path=str(tmp_path / "r"))
+    rows = list(csv.DictReader(open(f"{local}/results.csv")))
+    assert [(r["split"], r["bodies"], r["episodes_per_body"]) for r in rows] == [("multitask", "2", "2"), ("zero-shot", "1", "2")]
+    bodies = [r["body"] for r in csv.DictReader(open(f"{local}/per_body.csv"))]
+    assert bodies == ["bipedal-s01-k0", "bipedal-s04-k3", "bipedal-s05-k0"]
+    assert "| model | multitask | zero-shot |" in open(f"{local}/results.md").read()
+    assert open(f"{local}/per_body.png", "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    for key in ("final/multitask/solved_fraction", "final/zero-shot/solved_fraction"):
+        assert key in run.data.metrics
+
+    # every fragment: trained once, or accounted for; per worker 0..n-1
+    ledger = result.ledger
+    ledger.check()
+    assert ledger.steps["trained"] == result.env_steps and ledger.rejected == 0
+    assert set(ledger.next_seq) == {0, 1} and all(n >= 3 for n in ledger.next_seq.values())
+    assert run.data.metrics["ledger/env_steps_trained"] == result.env_steps
+
+
+def test_resources_fit_the_cluster_and_body_splits_follow_the_dataset():
+    cfg = load_config(CONFIG)
+    plan = plan_resources(cfg, {"CPU": 2.0})
+    assert plan.cpus <= 2.0 and plan.rollout_workers == 2 and plan.learner_gpus == 0
+    big = plan_resources(load_config(None), {"CPU": 16.0, "GPU": 1.0})
+    assert (big.rollout_workers, big.learner_gpus, big.cpus) == (14, 1.0, 16.0)
+    small = plan_resources(load_config(None, ["service.rollout_workers=3"]), {"CPU": 2.0})
+    assert small.scaled < 1 and small.cpus <= 2.0 + 1e-9
+    assert split_specs(cfg) == ("paper-bipedal:train", "paper-bipedal:valid", "paper-bipedal:test")
+    assert split_specs(load_config(None, ["env.bodies=dog"])) == ("dog", "dog", "")
+
+
+@pytest.mark.parametrize("text", ["service.prefetch=0", "service.learner_gpu=always"])
+def test_bad_service_options_are_config_errors(text):
+    with pytest.raises(ValueError, match="service"):
+        load_config(CONFIG, [text])
