@@ -7,8 +7,8 @@
     result.write("eval.csv")     # or .json
 
 Episodes use the policy's mean action and start from a reset recurrent state; pair k of a body uses terrain
-seed `seed + k`, so every body is judged on the same terrains and the result does not depend on how many
-envs run side by side. A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
+seed `seed + k`, so every body is judged on the same terrains. The same policy, pairs and `num_envs`
+give the same numbers, bit for bit; another `num_envs` changes only the float rounding of batched inference. A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
 `success_rate` is the fraction of its episodes with return >= 300 (Gymnasium's threshold).
 """
 

@@ -60,8 +60,14 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
     if tracker:
         log(f"MLflow run {tracker.run_id}")
 
+    saved_at = -1
+
     def checkpoint() -> str | None:
-        return tracker.log_checkpoint(learner.checkpoint(), learner.policy) if tracker else None
+        nonlocal saved_at, model_id
+        if tracker and saved_at != learner.iteration:
+            model_id = tracker.log_checkpoint(learner.checkpoint(), learner.policy)
+            saved_at = learner.iteration
+        return model_id
 
     try:
         while learner.env_steps < cfg.train.total_steps:
@@ -94,9 +100,9 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
                     f"{'eval ' + format(metrics['eval/return_mean'], '.1f') + ' ' if 'eval/return_mean' in metrics else ''}"
                     f"sps {metrics['env_steps_per_s']:5.0f} kl {metrics['approx_kl']:.4f} "
                     f"ent {metrics['entropy']:.2f} ev {metrics['explained_variance']:.2f}")
-            if tracker and cfg.train.checkpoint_every and it % cfg.train.checkpoint_every == 0:
-                model_id = checkpoint()
-        model_id = checkpoint()
+            if cfg.train.checkpoint_every and it % cfg.train.checkpoint_every == 0:
+                checkpoint()
+        checkpoint()
         if tracker and cfg.tracking.register_as and model_id:
             from learner.tracking import register_model
 

@@ -318,7 +318,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=1_000_000, help="terrain seed of each body's first episode")
     p.add_argument("--steps", type=int, default=1600, help="episode step limit (default 1600)")
     p.add_argument("--hardcore", action="store_true")
-    p.add_argument("--envs", type=int, default=16, help="envs stepped together (does not change the result)")
+    p.add_argument("--envs", type=int, default=16, help="envs stepped together (keep it fixed to compare results bit for bit)")
     p.add_argument("--out", default="evaluation.csv", help="results file, .csv (per body) or .json (per episode)")
     p.set_defaults(run=_evaluate)
     return parser

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from pathlib import Path
 
 from learner.config import ConfigError, load_config
 from learner.fragments import concat
@@ -14,6 +15,7 @@ from learner.ppo import gae, policy_loss, value_loss
 from learner.sampler import Sampler
 
 torch.set_num_threads(1)
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 
 
 def t(*rows):
@@ -117,7 +119,7 @@ def test_update_on_real_fragments_uses_behaviour_logprobs():
 
 
 def test_a2c_preset_and_bptt_chunks():
-    cfg = load_config("configs/paper-mlp.yaml", ["env.bodies=[bipedal, humanoid]", "env.num_envs=2",
+    cfg = load_config(CONFIGS / "paper-mlp.yaml", ["env.bodies=[bipedal, humanoid]", "env.num_envs=2",
                                                 "model.hidden=[16]", "model.lstm=8"])
     assert (cfg.algo.name, cfg.algo.fragment_length, cfg.algo.gamma, cfg.algo.gae_lambda) == ("a2c", 20, 0.99, 1.0)
     assert cfg.algo.amsgrad and cfg.algo.adam_eps == 1e-3 and cfg.algo.ent_coef == 0.01 and cfg.algo.vf_coef == 0.5
@@ -165,7 +167,7 @@ def test_config_errors(tmp_path):
 @pytest.mark.parametrize("preset", ["canonical-mlp", "paper-mlp", "paper-flatmlp", "paper-convlstm",
                                     "paper-convlstm-cpu", "canonical-only-mlp"])
 def test_presets_load(preset):
-    cfg = load_config(f"configs/{preset}.yaml")
+    cfg = load_config(CONFIGS / f"{preset}.yaml")
     assert cfg.model.name in ("mlp", "flatmlp", "convlstm")
 
 

@@ -1,0 +1,59 @@
+"""Deterministic evaluation: same model and (body, seed) pairs -> the same numbers; the summary statistics."""
+
+import csv
+import json
+
+import pytest
+import torch
+
+from learner.config import load_config
+from learner.envs import resolve_bodies
+from learner.evaluate import EvalResult, evaluate, evaluation_pairs
+from learner.learner import build_policy
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    cfg = load_config(None, ["env.bodies=[bipedal, humanoid]", "model.hidden=[32, 32]", "model.lstm=16"])
+    torch.manual_seed(0)
+    policy = build_policy(cfg)
+    bodies = resolve_bodies(cfg.env.bodies)
+    return policy, bodies, evaluation_pairs(bodies, episodes=3, seed=100)
+
+
+def test_pairs_are_fixed():
+    bodies = resolve_bodies("bipedal,dog")
+    assert evaluation_pairs(bodies, 2, seed=7) == [(0, 7), (0, 8), (1, 7), (1, 8)]
+
+
+def test_same_model_same_pairs_same_numbers(setup):
+    policy, bodies, pairs = setup
+    a = evaluate(policy, bodies, pairs, max_episode_steps=60, num_envs=4)
+    b = evaluate(policy, bodies, pairs, max_episode_steps=60, num_envs=4)
+    assert a.returns == b.returns and a.lengths == b.lengths
+    assert len(set(a.returns)) > 1  # the seeds do give different terrains / pushes
+    # a pair's episode does not depend on which pairs run beside it (only float rounding of the batch shape)
+    fewer = evaluate(policy, bodies, pairs[:2], max_episode_steps=60, num_envs=4)
+    assert fewer.returns == pytest.approx(a.returns[:2], abs=1e-3)
+
+
+def test_summary_statistics_and_files(tmp_path):
+    r = EvalResult(["a", "b"], [(0, 1), (0, 2), (1, 1), (1, 2)], [350.0, 150.0, 310.0, 305.0], [1, 2, 3, 4])
+    assert r.per_body["a"] == pytest.approx({"mean": 250.0, "std": 100.0, "min": 150.0, "max": 350.0, "episodes": 2,
+                                             "solved": True, "success_rate": 0.5})
+    assert r.per_body["b"]["solved"] and r.per_body["b"]["success_rate"] == 1.0
+    r2 = EvalResult(["a"], [(0, 1)], [200.0], [5])
+    assert not r2.per_body["a"]["solved"]  # solved means a mean above 200
+    assert r.solved_fraction == 1.0 and r.mean == pytest.approx(278.75)
+    rows = list(csv.DictReader(r.write(tmp_path / "e.csv").open()))
+    assert [row["body"] for row in rows] == ["a", "b"] and float(rows[0]["mean"]) == 250.0
+    data = json.loads(r.write(tmp_path / "e.json").read_text())
+    assert len(data["episodes"]) == 4 and data["episodes"][2] == {"body": "b", "seed": 1, "return": 310.0, "length": 3}
+
+
+def test_a_body_that_does_not_fit_is_an_error(setup):
+    policy, _, _ = setup
+    with pytest.raises(ValueError, match="does not fit"):
+        evaluate(policy, resolve_bodies("centipede"), [(0, 0)], max_episode_steps=5)
