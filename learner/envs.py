@@ -65,9 +65,13 @@ def env_kwargs(cfg: EnvConfig, sizes: EnvSizes) -> dict[str, Any]:
     return kw
 
 
-def make_env(cfg: EnvConfig, body: Body, sizes: EnvSizes, render_mode: str | None = None) -> gym.Env:
+def make_env(cfg: EnvConfig, body: Body, sizes: EnvSizes, render_mode: str | None = None,
+             render_grid: bool = False) -> gym.Env:
+    kw = env_kwargs(cfg, sizes)
+    if render_grid:
+        kw["render_grid"] = True
     return gym.make("bodies:JSONWalker-v0", body=body, max_episode_steps=cfg.max_episode_steps,
-                    disable_env_checker=True, render_mode=render_mode, **env_kwargs(cfg, sizes))
+                    disable_env_checker=True, render_mode=render_mode, **kw)
 
 
 def model_spec(cfg: EnvConfig, sizes: EnvSizes) -> ModelSpec:
