@@ -1,6 +1,7 @@
 """Learning benchmark: PPO with configs/canonical-mlp.yaml on the canonical body, then 100 deterministic episodes.
 
-    python benchmarks/learning_canonical.py [--config configs/canonical-mlp.yaml] [--minutes 95] [SET KEY=VALUE ...]
+    python benchmarks/learning_canonical.py [--config configs/canonical-mlp.yaml] [--minutes 95] [--resume RUN_ID]
+                                            [KEY=VALUE ...]
 
 Target: a 100-episode deterministic mean return >= 300 on the canonical body (BipedalWalker-v3 "solved");
 RL Zoo's PPO reaches 213 +- 129 after 5M steps. Trains in serial mode (one process) until
@@ -25,6 +26,7 @@ def main() -> int:
     parser.add_argument("--config", default=str(ROOT / "configs" / "canonical-mlp.yaml"))
     parser.add_argument("--minutes", type=float, default=95.0, help="wall-clock limit for training")
     parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--resume", metavar="RUN_ID", help="continue this run from its last checkpoint first")
     parser.add_argument("set", nargs="*", metavar="KEY=VALUE", help="config overrides")
     args = parser.parse_args()
 
@@ -42,7 +44,7 @@ def main() -> int:
 
     cfg = load_config(args.config, args.set)
     start = time.perf_counter()
-    result = train_serial(cfg, max_seconds=args.minutes * 60)
+    result = train_serial(cfg, resume=args.resume, max_seconds=args.minutes * 60)
     train_seconds = time.perf_counter() - start
 
     policy, _ = policy_from_checkpoint(latest_checkpoint(result.run_id))
