@@ -96,6 +96,8 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
              obs_mode: str = "flat", device: str | torch.device = "cpu",
              progress: Callable[[int], None] | None = None) -> EvalResult:
     """Run every pair's episode with deterministic actions; `progress(1)` after each finished episode."""
+    if not pairs:
+        raise ValueError("no (body, seed) pairs to evaluate")
     policy.eval()
     device = torch.device(device)
     spec = policy.spec

@@ -57,8 +57,9 @@ class Tracker:
         else:
             mlflow.set_experiment(cfg.tracking.experiment)
             run = mlflow.start_run(run_name=cfg.tracking.run_name or None)
-            params = flatten(cfg)
-            mlflow.log_params({k: ("" if v is None else v) for k, v in params.items()})
+            params = list(flatten(cfg).items())
+            for i in range(0, len(params), 100):  # MLflow takes at most 100 parameters per request
+                mlflow.log_params({k: ("" if v is None else v) for k, v in params[i:i + 100]})
         return cls(run.info.run_id)
 
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
