@@ -401,7 +401,7 @@ class Driver:
         self.weights_ref = weights_ref
         self.version, self.env_steps, self.iteration = int(metrics["version"]), int(metrics["env_steps_total"]), \
             int(metrics["iteration"])
-        self._log_iteration(metrics)
+        metrics = self._log_iteration(metrics)
         if self.on_update is not None:
             self.on_update(self, metrics)
         every = self.cfg.train.checkpoint_every
@@ -409,7 +409,8 @@ class Driver:
             self._request_checkpoint()
         return True
 
-    def _log_iteration(self, metrics: dict[str, float]) -> None:
+    def _log_iteration(self, metrics: dict[str, float]) -> dict[str, float]:
+        """The learner's metrics plus the driver's (throughput, actor shares, bytes, returns); logged."""
         now = time.perf_counter()
         w = self.window
         dt = max(now - w["t"], 1e-9)
@@ -434,6 +435,7 @@ class Driver:
                              fragments=self.ledger.count("trained"), stale=self.ledger.count("stale"),
                              workers=len(self.workers), validators=len(self.pool.actors),
                              restarts=self.rollout_restarts + self.pool.restarts)
+        return m
 
     # -- checkpoints and validation -------------------------------------------------------------------------
 

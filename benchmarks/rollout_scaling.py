@@ -1,0 +1,161 @@
+"""Rollout service throughput: 1 and 2 rollout actors against a bare single-process loop; then learning on.
+
+    python benchmarks/rollout_scaling.py [--seconds 20] [--envs 16] [--fragment 128] [--learn-steps 40960]
+
+Part 1, sampling only (the learner idle), the same MLP policy (the paper's 256-256-128-128 + LSTM 128)
+everywhere, one torch thread per sampler:
+- bare loop: `learner.sampler.Sampler.sample()` in this process (env step + batched policy inference);
+- service with 1 and 2 rollout actors (`service.rollout.RolloutActor`, 1 CPU each): every actor keeps
+  `prefetch` sample calls queued, the driver collects the metas as the job driver does and drops the
+  fragment refs. Env steps/s over a window after a warm-up fragment, and the share of each actor's time
+  spent inside env.step/reset (and inside sample() at all).
+Targets (2 cores): 2 actors >= 1.8x one actor; one actor >= 0.85x the bare loop.
+
+Part 2, learning on: the same config trained for `--learn-steps` env steps by the serial mode
+(`learner.serial.train_serial`, no MLflow) and by the service (`service.driver.Driver`, 2 rollout actors,
+validation of one checkpoint at the end): env steps/s, learner samples/s, policy lag, bytes per transition.
+The measurements run one after the other in one process, so machine noise hits them alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+
+import numpy as np  # noqa: E402
+import ray  # noqa: E402
+import torch  # noqa: E402
+from rich.console import Console  # noqa: E402
+from rich.table import Table  # noqa: E402
+
+from learner.config import load_config, to_dict  # noqa: E402
+from learner.learner import Learner  # noqa: E402
+from learner.sampler import Sampler  # noqa: E402
+from service.rollout import RolloutActor  # noqa: E402
+
+
+def config(args, extra=()):
+    return load_config(None, [f"env.bodies={args.bodies}", f"env.num_envs={args.envs}",
+                              f"algo.fragment_length={args.fragment}", *extra])
+
+
+def bare_loop(cfg, weights, seconds: float) -> float:
+    torch.set_num_threads(1)
+    sampler = Sampler(cfg, seed=0)
+    sampler.set_weights(weights, 1)
+    sampler.sample()  # warm-up
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        steps += sampler.sample().env_steps
+    rate = steps / (time.perf_counter() - start)
+    sampler.close()
+    return rate
+
+
+def service_sampling(cfg, weights_ref, actors: int, seconds: float, prefetch: int) -> dict[str, float]:
+    handles = [RolloutActor.options(num_cpus=1).remote(to_dict(cfg), i, 0, 0, 1) for i in range(actors)]
+    ray.get([h.sample.remote(1, [weights_ref])[0] for h in handles])        # start-up and warm-up
+    ray.get([h.timing.remote(reset=True) for h in handles])
+    pending = {}
+    for h in handles:
+        for _ in range(prefetch):
+            meta, _ = h.sample.remote(1, [weights_ref])
+            pending[meta] = h
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        ready, _ = ray.wait(list(pending), num_returns=1, timeout=1.0)
+        for ref in ready:
+            h = pending.pop(ref)
+            steps += ray.get(ref)["tag"].env_steps
+            meta, _ = h.sample.remote(1, [weights_ref])
+            pending[meta] = h
+    window = time.perf_counter() - start
+    timing = ray.get([h.timing.remote() for h in handles])
+    for h in handles:
+        ray.kill(h)
+    return {"steps_per_s": steps / window, "env_share": float(np.mean([t["env_share"] for t in timing])),
+            "busy_share": float(np.mean([t["busy_share"] for t in timing]))}
+
+
+def learning(args, console) -> Table:
+    from learner.serial import train_serial
+    from service.driver import Driver
+
+    extra = [f"train.total_steps={args.learn_steps}", "train.checkpoint_every=0", "train.threads=1",
+             "service.rollout_workers=2", "service.rollout_cpus=0.5", "service.learner_cpus=0.5",
+             "service.validation_cpus=0.5", "service.valid_bodies=[bipedal]", "service.valid_episodes=1",
+             "service.final_episodes=1", "service.test_bodies=''", "env.max_episode_steps=400",
+             "tracking.experiment=rollout-scaling"]
+    cfg = config(args, extra)
+    torch.set_num_threads(1)
+    t = time.perf_counter()
+    serial = train_serial(cfg, track=False, log=lambda s: None)
+    serial_sps = serial.env_steps / (time.perf_counter() - t)
+
+    metrics: list[dict[str, float]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp}/mlflow.db"
+        t0 = [0.0]
+
+        def hook(driver, m):
+            if not metrics:
+                t0[0] = time.perf_counter()
+            metrics.append(dict(m, t=time.perf_counter()))
+
+        Driver(cfg, progress=False, on_update=hook, log=lambda s: None).run()
+    later = metrics[1:]  # from the end of the first update: start-up excluded
+    steps = later[-1]["env_steps_total"] - metrics[0]["env_steps_total"]
+    service_sps = steps / (later[-1]["t"] - metrics[0]["t"])
+    table = Table(title=f"learning on: {args.learn_steps} env steps, {args.envs} envs x {args.fragment} steps per fragment")
+    for c in ("mode", "env steps/s", "vs serial", "learner samples/s", "policy lag mean / max", "bytes / transition"):
+        table.add_column(c, justify="right")
+    table.add_row("serial (one process)", f"{serial_sps:.0f}", "1.00x", "-", "0 / 0", "-")
+    table.add_row("service, 2 rollout actors", f"{service_sps:.0f}", f"{service_sps / serial_sps:.2f}x",
+                  f"{np.median([m['learner_samples_per_s'] for m in later]):.0f}",
+                  f"{np.mean([m['policy_lag_mean'] for m in later]):.2f} / {max(m['policy_lag_max'] for m in later):.0f}",
+                  f"{later[-1]['bytes_per_transition']:.0f}")
+    return table
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seconds", type=float, default=20.0, help="measurement window per candidate")
+    parser.add_argument("--envs", type=int, default=16)
+    parser.add_argument("--fragment", type=int, default=128)
+    parser.add_argument("--bodies", default="paper-bipedal:train")
+    parser.add_argument("--prefetch", type=int, default=2)
+    parser.add_argument("--learn-steps", type=int, default=40960, help="0: skip part 2")
+    args = parser.parse_args()
+    console = Console(width=150)
+
+    cfg = config(args)
+    _, weights = Learner(cfg).weights()
+    ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
+    weights_ref = ray.put(weights)
+    bare = bare_loop(cfg, weights, args.seconds)
+    one = service_sampling(cfg, weights_ref, 1, args.seconds, args.prefetch)
+    two = service_sampling(cfg, weights_ref, 2, args.seconds, args.prefetch)
+
+    table = Table(title=f"sampling only: MLP (256-256-128-128 + LSTM 128), {args.envs} envs x {args.fragment} steps "
+                        f"per fragment, {os.cpu_count()} CPUs, {args.seconds:.0f} s windows")
+    for c in ("sampler", "env steps/s", "vs bare loop", "vs 1 actor", "env-step share", "busy share", "target"):
+        table.add_column(c, justify="right")
+    table.add_row("bare loop (1 process)", f"{bare:.0f}", "1.00x", "-", "-", "-", "")
+    table.add_row("service, 1 actor", f"{one['steps_per_s']:.0f}", f"{one['steps_per_s'] / bare:.2f}x", "1.00x",
+                  f"{one['env_share']:.0%}", f"{one['busy_share']:.0%}", ">= 0.85x bare")
+    table.add_row("service, 2 actors", f"{two['steps_per_s']:.0f}", f"{two['steps_per_s'] / bare:.2f}x",
+                  f"{two['steps_per_s'] / one['steps_per_s']:.2f}x", f"{two['env_share']:.0%}",
+                  f"{two['busy_share']:.0%}", ">= 1.8x 1 actor")
+    console.print(table)
+    if args.learn_steps:
+        ray.shutdown()  # the driver starts its own embedded Ray, sized to the machine
+        console.print(learning(args, console))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,27 @@
+# jsonwalker on Ray: one image for the head, the workers and the job (KubeRay RayJob, `ray up`).
+#
+#   docker build -f deploy/Dockerfile -t jsonwalker:0.1.0 .                                   # CPU
+#   docker build -f deploy/Dockerfile -t jsonwalker:0.1.0-gpu \
+#       --build-arg BASE=rayproject/ray:2.61.0-py311-gpu --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu124 .
+#
+# The base image brings Python 3.11 and Ray; the project pins its own Ray range (ray[default]>=2.40), so
+# keep the base's Ray version and the cluster's the same. Bodies and the paper dataset ship inside the
+# package, configs/ is copied beside it (the job runs `jsonwalker train --config configs/X.yaml` in /app).
+ARG BASE=rayproject/ray:2.61.0-py311
+FROM ${BASE}
+
+ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu
+ENV RAY_USAGE_STATS_ENABLED=0 \
+    MLFLOW_DISABLE_TELEMETRY=true \
+    SDL_VIDEODRIVER=dummy \
+    PYTHONUNBUFFERED=1
+
+WORKDIR /app
+COPY --chown=ray:users pyproject.toml README.md ./
+COPY --chown=ray:users bodies/ bodies/
+COPY --chown=ray:users learner/ learner/
+COPY --chown=ray:users service/ service/
+COPY --chown=ray:users configs/ configs/
+RUN pip install --no-cache-dir "torch>=2.2,<2.14" --index-url ${TORCH_INDEX} \
+ && pip install --no-cache-dir . \
+ && jsonwalker bodies list > /dev/null
