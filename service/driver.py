@@ -10,6 +10,9 @@ What runs where (one job):
     RolloutActor x W         a Sampler each: N JSONWalkers, batched inference (service.rollout)
     EvaluatorActor x V       the validation pool (service.validation)
 
+Around it: service.cluster (join or start Ray, size the actors), service.selection (validation results
+in MLflow, the champion alias), service.report (the final table), service.progress (the live display).
+
 The loop (never blocking on any one actor: one `ray.wait` over everything outstanding):
 
 1. Each rollout worker always has `service.prefetch` `sample(version, [weights_ref])` calls queued. A
@@ -27,7 +30,7 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    MLflow (run artifact + LoggedModel, learner.tracking) and submitted to the validation pool with the
    same weights ref. Finished validations are logged against their checkpoint's LoggedModel
    (`valid/*` metrics, model_id=...) and on the run (at the checkpoint's step); the best checkpoint by
-   validation mean return gets the registered model alias `service.champion_alias`.
+   validation mean return gets the registered model alias `service.champion_alias` (service.selection).
 4. At the end: the last validations are awaited, the pool grows to the cluster's CPUs, the champion is
    evaluated on the train bodies (multitask) and the test bodies (zero-shot), and the Table-1-style
    report (service.report) is logged under `results/`.
@@ -43,14 +46,11 @@ checkpoints the killed job logged but never validated, and keeps the champion it
 
 from __future__ import annotations
 
-import math
-import os
 import signal
 import tempfile
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -61,68 +61,13 @@ from learner.config import Config, config_from_dict, flatten, to_dict
 from learner.envs import resolve_bodies
 from learner.evaluate import EvalResult
 from learner.learner import build_policy
+from service.cluster import connect_ray, plan_resources
 from service.learner_actor import LearnerActor
 from service.progress import Progress
 from service.report import write_report
 from service.rollout import FragmentLedger, RolloutActor
+from service.selection import ModelSelection, prepare_experiment
 from service.validation import Finished, ValidationPool
-
-ENV_DEFAULTS = {"RAY_USAGE_STATS_ENABLED": "0", "MLFLOW_DISABLE_TELEMETRY": "true"}
-
-
-# -- Ray and resources -----------------------------------------------------------------------------------
-
-
-def connect_ray() -> bool:
-    """Join the cluster of RAY_ADDRESS (set inside `ray job submit`), or start an embedded Ray sized to
-    the machine; nothing if Ray is already up in this process. True if this call started Ray."""
-    for k, v in ENV_DEFAULTS.items():
-        os.environ.setdefault(k, v)
-    if ray.is_initialized():
-        return False
-    if os.environ.get("RAY_ADDRESS"):
-        ray.init(log_to_driver=True)
-    else:
-        ray.init(num_cpus=os.cpu_count(), include_dashboard=False)
-    return True
-
-
-@dataclass
-class Plan:
-    """How many actors, with what reservations, on this cluster."""
-
-    rollout_workers: int
-    rollout_cpus: float
-    learner_cpus: float
-    learner_gpus: float
-    validation_workers: int
-    validation_cpus: float
-    cluster_cpus: float
-    scaled: float = 1.0            # reservations were multiplied by this to fit the cluster
-
-    @property
-    def cpus(self) -> float:
-        return self.learner_cpus + self.rollout_workers * self.rollout_cpus + self.validation_workers * self.validation_cpus
-
-
-def plan_resources(cfg: Config, resources: dict[str, float]) -> Plan:
-    """Actor counts and CPU/GPU reservations from `cfg.service` and the cluster's resources. Reservations
-    that do not fit are scaled down together (fractional CPUs), so the job never waits for CPUs it can't get."""
-    sv = cfg.service
-    cpus, gpus = float(resources.get("CPU", 1.0)), float(resources.get("GPU", 0.0))
-    learner_gpus = 1.0 if sv.learner_gpu == "auto" and cfg.train.device != "cpu" and gpus >= 1 else 0.0
-    val = sv.validation_workers * sv.validation_cpus
-    workers = sv.rollout_workers
-    if workers == 0:
-        room = cpus - sv.learner_cpus - val
-        workers = max(1, int(room // sv.rollout_cpus) if sv.rollout_cpus > 0 else 1)
-    plan = Plan(workers, sv.rollout_cpus, sv.learner_cpus, learner_gpus, sv.validation_workers, sv.validation_cpus, cpus)
-    if plan.cpus > cpus + 1e-9:
-        f = cpus / plan.cpus
-        plan.rollout_cpus, plan.learner_cpus, plan.validation_cpus = (
-            math.floor(x * f * 100) / 100 for x in (plan.rollout_cpus, plan.learner_cpus, plan.validation_cpus))
-        plan.scaled = f
-    return plan
 
 
 def split_specs(cfg: Config) -> tuple[Any, Any, Any]:
@@ -137,35 +82,6 @@ def split_specs(cfg: Config) -> tuple[Any, Any, Any]:
     if test == "auto":
         test = f"{dataset}:test" if dataset else ""
     return train, valid, test
-
-
-# -- MLflow helpers (the driver is the only writer) ------------------------------------------------------
-
-
-def prepare_experiment(name: str) -> str:
-    """Configure tracking; with a SQLite store, a new experiment keeps its artifacts beside the database
-    file (so a job started anywhere, e.g. in a `ray job submit` working dir, writes where the db is)."""
-    from learner import tracking
-
-    uri = tracking.setup()
-    import mlflow
-
-    if uri.startswith("sqlite:///") and mlflow.get_experiment_by_name(name) is None:
-        db = Path(uri[len("sqlite:///"):]).resolve()
-        mlflow.create_experiment(name, artifact_location=(db.parent / "mlruns").as_uri())
-    return uri
-
-
-def logged_models(run_id: str) -> list[Any]:
-    import mlflow
-
-    run = mlflow.get_run(run_id)
-    return mlflow.search_logged_models(experiment_ids=[run.info.experiment_id],
-                                       filter_string=f"source_run_id = '{run_id}'", output_format="list")
-
-
-def model_metrics(model: Any) -> dict[str, float]:
-    return {m.key: m.value for m in (model.metrics or [])}
 
 
 # -- the driver ------------------------------------------------------------------------------------------
@@ -191,6 +107,11 @@ class _Worker:
     incarnation: int
     handle: Any
     pending: deque = field(default_factory=deque)   # (meta_ref, fragment_ref), in submission order
+    delivered: int = 0                              # fragments accepted from this incarnation
+    failures: int = 0                               # deaths in a row without a fragment delivered
+
+
+MAX_FAILURES = 3  # an actor that dies this many times in a row without results is a bug, not bad luck
 
 
 class Driver:
@@ -219,7 +140,7 @@ class Driver:
     def _setup(self) -> None:
         from learner import tracking
 
-        ckpt = None
+        ckpt, notes = None, []
         if self.resume:
             tracking.setup()
             ckpt = tracking.latest_checkpoint(self.resume)
@@ -229,7 +150,7 @@ class Driver:
                 before = flatten(config_from_dict(ckpt["config"], f"run {self.resume}"))
                 changed = sorted(k for k, v in flatten(self.cfg).items() if before.get(k) != v)
                 if changed:
-                    self._pending_notes = [f"resuming with a config that differs from the run's in: {', '.join(changed)}"]
+                    notes.append(f"resuming with a config that differs from the run's in: {', '.join(changed)}")
         cfg = self.cfg
         torch.set_num_threads(1)
         prepare_experiment(cfg.tracking.experiment)
@@ -257,31 +178,37 @@ class Driver:
         self.pool = ValidationPool(cfg, size=p.validation_workers, cpus=p.validation_cpus, chunk=sv.eval_chunk)
         self.weights_ref = self.learner.weights.remote()
         info = ray.get(self.learner.info.remote())
-        assert (info["version"], info["env_steps"]) == (self.version, self.env_steps)
+        if (info["version"], info["env_steps"]) != (self.version, self.env_steps):
+            raise RuntimeError(f"the learner restored version {info['version']} at {info['env_steps']} env steps, "
+                               f"the checkpoint says {self.version} at {self.env_steps}")
         self.buffer: deque = deque()
         self.update: tuple | None = None
         self.pending_ckpts: list[tuple[Any, int, Any]] = []
         self.checkpoints: list[dict[str, Any]] = []
-        self.champion: dict[str, Any] | None = None
+        self.selection = ModelSelection(self.tracker, cfg.tracking.register_as or cfg.tracking.experiment,
+                                        sv.champion_alias)
         self.last_ckpt_version = self.version if self.resume else -1
         self.rollout_restarts = 0
         self.recent: deque = deque(maxlen=100)
         self.per_body: dict[str, deque] = {}
         self.sampled_steps = self.sampled_bytes = 0
         self.window = {"t": time.perf_counter(), "trained": self.env_steps, "sampled": 0, "env_s": 0.0, "busy_s": 0.0}
-        self.valid_line = "-"
         self.final: dict[str, EvalResult] = {}
         self.tracker.set_tags({"jsonwalker.mode": "service", "jsonwalker.rollout_workers": str(p.rollout_workers),
                                "jsonwalker.learner_device": info["device"]})
-        if self.resume:
-            self._restore_validation_state()
+        if self.resume:  # champion so far; checkpoints the killed job never validated are validated now
+            from learner.tracking import checkpoint_from_model_uri
+
+            self.checkpoints, todo = self.selection.restore(self.run_id)
+            for checkpoint in todo:
+                self._validate(checkpoint, ray.put(checkpoint_from_model_uri(f"models:/{checkpoint['model_id']}")["model"]))
         scaled = f" (reservations scaled x{p.scaled:.2f} to fit)" if p.scaled < 1 else ""
         self.log(f"MLflow run {self.run_id} ({self.tracker_uri()}); Ray: {p.cluster_cpus:g} CPUs; "
                  f"{p.rollout_workers} rollout x {cfg.env.num_envs} envs, learner on {info['device']}, "
                  f"{p.validation_workers} validation actor(s){scaled}")
         if self.resume:
             self.log(f"resumed at {self.env_steps} env steps, iteration {self.iteration}")
-        for note in getattr(self, "_pending_notes", []):
+        for note in notes:
             self.log(note)
 
     @staticmethod
@@ -297,25 +224,6 @@ class Driver:
             self.config_dict, wid, incarnation, start_seq, max(1, int(p.rollout_cpus)), self.start_iteration)
         return _Worker(wid, incarnation, handle)
 
-    def _restore_validation_state(self) -> None:
-        """Checkpoints of the resumed run: champion from the validated ones; re-validate the others."""
-        from learner.tracking import checkpoint_from_model_uri
-
-        def step_of(m: Any) -> int:
-            return int((m.params or {}).get("env_steps", 0))
-
-        for m in sorted(logged_models(self.run_id), key=step_of):
-            step = step_of(m)
-            record = {"model_id": m.model_id, "step": step, "version": None}
-            self.checkpoints.append(record)
-            score = model_metrics(m).get("valid/return_mean")
-            if score is not None:
-                if self.champion is None or score > self.champion["score"]:
-                    self.champion = {**record, "score": score, "weights": None}
-            else:
-                ckpt = checkpoint_from_model_uri(f"models:/{m.model_id}")
-                self._validate(record, ray.put(ckpt["model"]))
-
     # -- the loop -----------------------------------------------------------------------------------------
 
     def _submit(self, w: _Worker) -> None:
@@ -328,12 +236,18 @@ class Driver:
             while len(w.pending) < self.cfg.service.prefetch:
                 self._submit(w)
 
-    def _replace_worker(self, w: _Worker, why: str) -> None:
+    def _replace_worker(self, w: _Worker, exc: Exception) -> None:
         try:
             ray.kill(w.handle)
         except Exception:
             pass
+        failures = 1 if w.delivered else w.failures + 1
+        if failures >= MAX_FAILURES:
+            raise RuntimeError(f"rollout worker {w.id} died {failures} times in a row without delivering a "
+                               f"fragment: {exc}") from exc
+        why = type(exc).__name__
         self.workers[w.id] = nw = self._start_worker(w.id, w.incarnation + 1)
+        nw.failures = failures
         self.rollout_restarts += 1
         self.log(f"rollout worker {w.id} died ({why}); replaced (incarnation {nw.incarnation}, "
                  f"continues at fragment {self.ledger.next_seq[w.id]})")
@@ -353,8 +267,9 @@ class Driver:
                 try:
                     meta = ray.get(meta_ref)
                 except ray.exceptions.RayActorError as exc:
-                    self._replace_worker(w, type(exc).__name__)
+                    self._replace_worker(w, exc)
                     break
+                w.delivered += 1
                 self._accept(meta, frag_ref)
 
     def _accept(self, meta: dict[str, Any], frag_ref: Any) -> None:
@@ -471,49 +386,21 @@ class Driver:
                 continue
             self._record_validation(done.meta, done.result)
 
-    def _record_validation(self, record: dict[str, Any], result: EvalResult) -> None:
-        import mlflow
+    @property
+    def champion(self) -> dict[str, Any] | None:
+        return self.selection.champion
 
-        weights = record.pop("weights", None)
-        metrics = {k.replace("eval/", "valid/"): v for k, v in result.summary().items()}
-        if len(result.per_body) <= 64:
-            metrics.update({f"valid/return/{k}": v["mean"] for k, v in result.per_body.items()})
-        if record["model_id"]:  # on the run (at the checkpoint's step) and linked to the checkpoint's model
-            mlflow.log_metrics(metrics, step=record["step"], model_id=record["model_id"])
-        else:
-            self.tracker.log_metrics(metrics, step=record["step"])
-        with tempfile.TemporaryDirectory() as tmp:
-            self.tracker.log_artifact(result.write(Path(tmp) / f"step-{record['step']:09d}.csv"), "validation")
-        score = metrics["valid/return_mean"]
-        record["score"] = score
-        best = self.champion is None or score > self.champion["score"]
-        if best:
-            self.champion = {**record, "weights": weights}
-            self._register_champion()
-        self.valid_line = (f"step {record['step']}: return {score:.1f}, solved "
-                           f"{100 * metrics['valid/solved_fraction']:.0f}%")
-        self.log(f"validation of step {record['step']} on {len(result.per_body)} bodies x "
-                 f"{self.cfg.service.valid_episodes} episodes: mean return {score:.1f}, solved "
-                 f"{100 * metrics['valid/solved_fraction']:.0f}%{'  (new champion)' if best else ''}")
-        self.progress.update(valid=self.valid_line, champion=self._champion_line())
-
-    def _champion_line(self) -> str:
-        c = self.champion
-        return "-" if c is None else f"step {c['step']} ({c['score']:.1f})"
-
-    def registered_name(self) -> str:
-        return self.cfg.tracking.register_as or self.cfg.tracking.experiment
-
-    def _register_champion(self) -> None:
-        from learner.tracking import register_model
-
-        c = self.champion
-        if not c.get("model_id"):
-            return
-        c["registered_version"] = register_model(f"models:/{c['model_id']}", self.registered_name(),
-                                                 alias=self.cfg.service.champion_alias)
-        self.tracker.set_tags({"jsonwalker.champion_model_id": c["model_id"], "jsonwalker.champion_step": str(c["step"]),
-                               "jsonwalker.champion_score": f"{c['score']:.3f}"})
+    def _record_validation(self, checkpoint: dict[str, Any], result: EvalResult) -> None:
+        previous = self.champion
+        best = self.selection.record(checkpoint, result)
+        if best and previous is not None:
+            previous.pop("weights", None)  # only the champion's weights stay, for the final evaluation
+        elif not best:
+            checkpoint.pop("weights", None)
+        score = f"return {checkpoint['score']:.1f}, solved {100 * checkpoint['solved_fraction']:.0f}%"
+        self.log(f"validation of step {checkpoint['step']} on {len(result.per_body)} bodies x "
+                 f"{self.cfg.service.valid_episodes} episodes: mean {score}{'  (new champion)' if best else ''}")
+        self.progress.update(valid=f"step {checkpoint['step']}: {score}", champion=self.selection.line())
 
     # -- the job ------------------------------------------------------------------------------------------
 

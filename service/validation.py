@@ -70,6 +70,7 @@ class Evaluator:
 
 
 EvaluatorActor = ray.remote(max_restarts=0, max_task_retries=0)(Evaluator)
+MAX_ATTEMPTS = 3  # a task whose actor dies this often is failing on its own, not unlucky
 
 
 @dataclass
@@ -90,6 +91,7 @@ class _Task:
     weights: Any                   # ObjectRef
     spec: Any
     index: list[int]               # positions of the task's pairs in job.pairs
+    attempts: int = 0              # actors that died running it
 
 
 @dataclass
@@ -199,8 +201,12 @@ class ValidationPool:
                 i, task = self.running.pop(ref)
                 try:
                     out = ray.get(ref)
-                except ray.exceptions.RayActorError:
+                except ray.exceptions.RayActorError as exc:
                     self._replace(i)
+                    task.attempts += 1
+                    if task.attempts >= MAX_ATTEMPTS:
+                        raise RuntimeError(f"validation task of {task.job.key!r} killed {task.attempts} actors: "
+                                           f"{exc}") from exc
                     self.queue.appendleft(task)
                     continue
                 job = task.job

@@ -15,7 +15,8 @@ import pytest
 import ray
 
 from learner.config import load_config
-from service.driver import Driver, logged_models, model_metrics
+from service.driver import Driver
+from service.selection import logged_models, model_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "smoke.yaml"

@@ -8,7 +8,9 @@ import mlflow
 import pytest
 
 from learner.config import load_config
-from service.driver import Driver, logged_models, model_metrics, plan_resources, split_specs
+from service.cluster import plan_resources
+from service.driver import Driver, split_specs
+from service.selection import logged_models, model_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "smoke.yaml"

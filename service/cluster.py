@@ -1,0 +1,76 @@
+"""Ray for a training job: join the cluster or start one, and size the job's actors to it.
+
+    started = connect_ray()                        # RAY_ADDRESS / `ray job submit`: join; else embedded
+    plan = plan_resources(cfg, ray.cluster_resources())
+    plan.rollout_workers, plan.rollout_cpus, plan.learner_gpus, ...
+
+Embedded Ray gets every CPU of the machine (`ray.init(num_cpus=os.cpu_count())`, no dashboard). The
+plan reserves `service.*_cpus` per actor and one GPU for the learner when the cluster has one
+(`service.learner_gpu: auto`); `service.rollout_workers: 0` fills the CPUs left. Reservations that do
+not fit the cluster are scaled down together (Ray accepts fractional CPUs), so a job never waits forever
+for CPUs it cannot get; the actors' torch threads stay at max(1, int(reservation)).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+
+import ray
+
+from learner.config import Config
+
+ENV_DEFAULTS = {"RAY_USAGE_STATS_ENABLED": "0", "MLFLOW_DISABLE_TELEMETRY": "true"}
+
+
+def connect_ray() -> bool:
+    """Join the cluster of RAY_ADDRESS (set inside `ray job submit`), or start an embedded Ray sized to
+    the machine; nothing if Ray is already up in this process. True if this call started Ray."""
+    for k, v in ENV_DEFAULTS.items():
+        os.environ.setdefault(k, v)
+    if ray.is_initialized():
+        return False
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init(log_to_driver=True)
+    else:
+        ray.init(num_cpus=os.cpu_count(), include_dashboard=False)
+    return True
+
+
+@dataclass
+class Plan:
+    """How many actors, with what reservations, on this cluster."""
+
+    rollout_workers: int
+    rollout_cpus: float
+    learner_cpus: float
+    learner_gpus: float
+    validation_workers: int
+    validation_cpus: float
+    cluster_cpus: float
+    scaled: float = 1.0            # reservations were multiplied by this to fit the cluster
+
+    @property
+    def cpus(self) -> float:
+        return self.learner_cpus + self.rollout_workers * self.rollout_cpus + self.validation_workers * self.validation_cpus
+
+
+def plan_resources(cfg: Config, resources: dict[str, float]) -> Plan:
+    """Actor counts and CPU/GPU reservations from `cfg.service` and the cluster's resources. Reservations
+    that do not fit are scaled down together (fractional CPUs), so the job never waits for CPUs it can't get."""
+    sv = cfg.service
+    cpus, gpus = float(resources.get("CPU", 1.0)), float(resources.get("GPU", 0.0))
+    learner_gpus = 1.0 if sv.learner_gpu == "auto" and cfg.train.device != "cpu" and gpus >= 1 else 0.0
+    val = sv.validation_workers * sv.validation_cpus
+    workers = sv.rollout_workers
+    if workers == 0:
+        room = cpus - sv.learner_cpus - val
+        workers = max(1, int(room // sv.rollout_cpus) if sv.rollout_cpus > 0 else 1)
+    plan = Plan(workers, sv.rollout_cpus, sv.learner_cpus, learner_gpus, sv.validation_workers, sv.validation_cpus, cpus)
+    if plan.cpus > cpus + 1e-9:
+        f = cpus / plan.cpus
+        plan.rollout_cpus, plan.learner_cpus, plan.validation_cpus = (
+            math.floor(x * f * 100) / 100 for x in (plan.rollout_cpus, plan.learner_cpus, plan.validation_cpus))
+        plan.scaled = f
+    return plan
