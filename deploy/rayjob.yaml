@@ -19,6 +19,7 @@ spec:
     working_dir: /app
     env_vars:
       MLFLOW_TRACKING_URI: http://mlflow:5000
+      RAY_JOB_STOP_WAIT_TIME_S: "120"     # on stop, time for the final checkpoint before SIGKILL
       RAY_USAGE_STATS_ENABLED: "0"
       MLFLOW_DISABLE_TELEMETRY: "true"
   shutdownAfterJobFinishes: true

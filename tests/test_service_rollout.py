@@ -21,14 +21,16 @@ def cfg(tiny_job):
     return load_config(CONFIG, tiny_job)
 
 
-def test_pack_unpack_round_trip_is_exact_and_compact(cfg):
+@pytest.mark.parametrize("preset", ["smoke.yaml", "paper-convlstm-cpu.yaml"])   # flat; compact grid + ConvLSTM state
+def test_pack_unpack_round_trip_is_exact_and_compact(preset, tiny_job):
+    cfg = load_config(ROOT / "configs" / preset, tiny_job[:1] + ["env.num_envs=2", "algo.fragment_length=8"])
     sampler = Sampler(cfg, seed=3)
     frag = sampler.sample()
     sampler.close()
     tag = FragmentTag(0, 0, 0, 0, frag.env_steps, len(frag.episodes["return"]), 0.0, 0.0)
     packed = pack(frag, tag)
     dtypes = {a.dtype.str for a in frag.arrays().values()}
-    assert len(packed.buffers) == len(dtypes) <= 5
+    assert len(packed.buffers) == len(dtypes) <= 6
     assert all(b.ndim == 1 and b.flags.c_contiguous for b in packed.buffers.values())
     assert packed.nbytes == frag.nbytes
     back = unpack(packed, frag.body_names)
