@@ -21,7 +21,6 @@ pair evaluated exactly once. `restarts` counts replacements.
 
 from __future__ import annotations
 
-import itertools
 import os
 from collections import deque
 from dataclasses import dataclass, field
@@ -112,7 +111,6 @@ class ValidationPool:
     running: dict[Any, tuple[int, _Task]] = field(default_factory=dict)   # ref -> (actor index, task)
     jobs: dict[str, _Job] = field(default_factory=dict)
     restarts: int = 0
-    _ids: Any = field(default_factory=itertools.count)
 
     def __post_init__(self) -> None:
         self._config = to_dict(self.cfg)
