@@ -16,12 +16,15 @@ ENV RAY_USAGE_STATS_ENABLED=0 \
     SDL_VIDEODRIVER=dummy \
     PYTHONUNBUFFERED=1
 
+USER root
 WORKDIR /app
-COPY --chown=ray:users pyproject.toml README.md ./
-COPY --chown=ray:users bodies/ bodies/
-COPY --chown=ray:users learner/ learner/
-COPY --chown=ray:users service/ service/
-COPY --chown=ray:users configs/ configs/
+COPY pyproject.toml README.md ./
+COPY bodies/ bodies/
+COPY learner/ learner/
+COPY service/ service/
+COPY configs/ configs/
+RUN chown -R ray:users /app
+USER ray
 RUN pip install --no-cache-dir "torch>=2.2,<2.14" --index-url ${TORCH_INDEX} \
  && pip install --no-cache-dir . \
  && jsonwalker bodies list > /dev/null
