@@ -31,7 +31,6 @@ docker:
   worker_run_options:
     - --gpus all                     # harmless on CPU-only nodes without the NVIDIA runtime: remove there
 
-min_workers: 2
 max_workers: 2
 upscaling_speed: 1.0
 idle_timeout_minutes: 30
