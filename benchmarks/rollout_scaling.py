@@ -1,6 +1,6 @@
 """Rollout service throughput: 1 and 2 rollout actors against a bare single-process loop; then learning on.
 
-    python benchmarks/rollout_scaling.py [--seconds 20] [--envs 16] [--fragment 128] [--learn-steps 40960]
+    python benchmarks/rollout_scaling.py [--seconds 10] [--rounds 3] [--envs 16] [--fragment 128] [--learn-steps 40960]
 
 Part 1, sampling only (the learner idle), the same MLP policy (the paper's 256-256-128-128 + LSTM 128)
 everywhere, one torch thread per sampler:
@@ -8,7 +8,10 @@ everywhere, one torch thread per sampler:
 - service with 1 and 2 rollout actors (`service.rollout.RolloutActor`, 1 CPU each): every actor keeps
   `prefetch` sample calls queued, the driver collects the metas as the job driver does and drops the
   fragment refs. Env steps/s over a window after a warm-up fragment, and the share of each actor's time
-  spent inside env.step/reset (and inside sample() at all).
+  spent inside env.step/reset, inside sample() at all, and on a CPU (less CPU than busy time: the actor
+  waited for a core, i.e. something else was running on the machine).
+The candidates take turns for `--rounds` rounds (the actors stay up between turns), so machine noise hits
+them alike; the table gives medians over rounds (throughput, and the per-round ratios).
 Targets (2 cores): 2 actors >= 1.8x one actor; one actor >= 0.85x the bare loop.
 
 Part 2, learning on: the same config trained for `--learn-steps` env steps by the serial mode
@@ -44,22 +47,22 @@ def config(args, extra=()):
                               f"algo.fragment_length={args.fragment}", *extra])
 
 
-def bare_loop(cfg, weights, seconds: float) -> float:
-    torch.set_num_threads(1)
-    sampler = Sampler(cfg, seed=0)
-    sampler.set_weights(weights, 1)
-    sampler.sample()  # warm-up
+def bare_loop(sampler: Sampler, seconds: float) -> float:
     steps, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
         steps += sampler.sample().env_steps
-    rate = steps / (time.perf_counter() - start)
-    sampler.close()
-    return rate
+    return steps / (time.perf_counter() - start)
 
 
-def service_sampling(cfg, weights_ref, actors: int, seconds: float, prefetch: int) -> dict[str, float]:
-    handles = [RolloutActor.options(num_cpus=1).remote(to_dict(cfg), i, 0, 0, 1) for i in range(actors)]
+def start_actors(cfg, weights_ref, n: int, first_id: int) -> list:
+    # 0.5 CPU reserved each, so the 1-actor and 2-actor sets fit 2 CPUs together (one torch thread each)
+    handles = [RolloutActor.options(num_cpus=0.5).remote(to_dict(cfg), first_id + i, 0, 0, 1) for i in range(n)]
     ray.get([h.sample.remote(1, [weights_ref])[0] for h in handles])        # start-up and warm-up
+    return handles
+
+
+def service_sampling(handles, weights_ref, seconds: float, prefetch: int) -> dict[str, float]:
+    """Env steps/s of `handles` sampling with `prefetch` calls queued each, collected as the driver does."""
     ray.get([h.timing.remote(reset=True) for h in handles])
     pending = {}
     for h in handles:
@@ -76,10 +79,9 @@ def service_sampling(cfg, weights_ref, actors: int, seconds: float, prefetch: in
             pending[meta] = h
     window = time.perf_counter() - start
     timing = ray.get([h.timing.remote() for h in handles])
-    for h in handles:
-        ray.kill(h)
-    return {"steps_per_s": steps / window, "env_share": float(np.mean([t["env_share"] for t in timing])),
-            "busy_share": float(np.mean([t["busy_share"] for t in timing]))}
+    ray.get(list(pending))  # drain, so the next candidate's window starts on an idle machine
+    return {"steps_per_s": steps / window, **{k: float(np.mean([t[k] for t in timing]))
+                                               for k in ("env_share", "busy_share", "cpu_share")}}
 
 
 def learning(args, console) -> Table:
@@ -124,7 +126,8 @@ def learning(args, console) -> Table:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--seconds", type=float, default=20.0, help="measurement window per candidate")
+    parser.add_argument("--seconds", type=float, default=10.0, help="measurement window per candidate and round")
+    parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--envs", type=int, default=16)
     parser.add_argument("--fragment", type=int, default=128)
     parser.add_argument("--bodies", default="paper-bipedal:train")
@@ -137,21 +140,41 @@ def main() -> None:
     _, weights = Learner(cfg).weights()
     ray.init(num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
     weights_ref = ray.put(weights)
-    bare = bare_loop(cfg, weights, args.seconds)
-    one = service_sampling(cfg, weights_ref, 1, args.seconds, args.prefetch)
-    two = service_sampling(cfg, weights_ref, 2, args.seconds, args.prefetch)
+    torch.set_num_threads(1)
+    sampler = Sampler(cfg, seed=0)
+    sampler.set_weights(weights, 1)
+    sampler.sample()  # warm-up
+    one_set, two_set = start_actors(cfg, weights_ref, 1, 0), start_actors(cfg, weights_ref, 2, 1)
+    load0 = os.getloadavg()[0]
+    rounds = []
+    for _ in range(args.rounds):
+        bare = bare_loop(sampler, args.seconds)
+        one = service_sampling(one_set, weights_ref, args.seconds, args.prefetch)
+        two = service_sampling(two_set, weights_ref, args.seconds, args.prefetch)
+        rounds.append((bare, one, two))
+    sampler.close()
+    med = lambda xs: float(np.median(xs))  # noqa: E731
+    bare = med([r[0] for r in rounds])
+    one = {k: med([r[1][k] for r in rounds]) for k in rounds[0][1]}
+    two = {k: med([r[2][k] for r in rounds]) for k in rounds[0][2]}
+    one_vs_bare = med([r[1]["steps_per_s"] / r[0] for r in rounds])
+    two_vs_one = med([r[2]["steps_per_s"] / r[1]["steps_per_s"] for r in rounds])
+    two_vs_bare = med([r[2]["steps_per_s"] / r[0] for r in rounds])
 
     table = Table(title=f"sampling only: MLP (256-256-128-128 + LSTM 128), {args.envs} envs x {args.fragment} steps "
-                        f"per fragment, {os.cpu_count()} CPUs, {args.seconds:.0f} s windows")
-    for c in ("sampler", "env steps/s", "vs bare loop", "vs 1 actor", "env-step share", "busy share", "target"):
+                        f"per fragment, {os.cpu_count()} CPUs, {args.rounds} rounds x {args.seconds:.0f} s, "
+                        f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f}")
+    for c in ("sampler", "env steps/s", "vs bare loop", "vs 1 actor", "env-step share", "busy share", "CPU share",
+              "target"):
         table.add_column(c, justify="right")
-    table.add_row("bare loop (1 process)", f"{bare:.0f}", "1.00x", "-", "-", "-", "")
-    table.add_row("service, 1 actor", f"{one['steps_per_s']:.0f}", f"{one['steps_per_s'] / bare:.2f}x", "1.00x",
-                  f"{one['env_share']:.0%}", f"{one['busy_share']:.0%}", ">= 0.85x bare")
-    table.add_row("service, 2 actors", f"{two['steps_per_s']:.0f}", f"{two['steps_per_s'] / bare:.2f}x",
-                  f"{two['steps_per_s'] / one['steps_per_s']:.2f}x", f"{two['env_share']:.0%}",
-                  f"{two['busy_share']:.0%}", ">= 1.8x 1 actor")
+    table.add_row("bare loop (1 process)", f"{bare:.0f}", "1.00x", "-", "-", "-", "-", "")
+    table.add_row("service, 1 actor", f"{one['steps_per_s']:.0f}", f"{one_vs_bare:.2f}x", "1.00x",
+                  f"{one['env_share']:.0%}", f"{one['busy_share']:.0%}", f"{one['cpu_share']:.0%}", ">= 0.85x bare")
+    table.add_row("service, 2 actors", f"{two['steps_per_s']:.0f}", f"{two_vs_bare:.2f}x", f"{two_vs_one:.2f}x",
+                  f"{two['env_share']:.0%}", f"{two['busy_share']:.0%}", f"{two['cpu_share']:.0%}", ">= 1.8x 1 actor")
     console.print(table)
+    for h in one_set + two_set:
+        ray.kill(h)
     if args.learn_steps:
         ray.shutdown()  # the driver starts its own embedded Ray, sized to the machine
         console.print(learning(args, console))

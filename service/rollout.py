@@ -215,7 +215,7 @@ class RolloutWorker:
         self.sampler = Sampler(self.cfg, seed=worker_seed(self.cfg.env.seed, worker_id, incarnation, segment))
         self._env_clock = [0.0]
         self.sampler.envs = [_Timed(e, self._env_clock) for e in self.sampler.envs]
-        self.born = time.perf_counter()
+        self.born, self.cpu0 = time.perf_counter(), time.process_time()
         self.busy = 0.0
 
     def info(self) -> dict[str, Any]:
@@ -244,13 +244,15 @@ class RolloutWorker:
         return {"tag": tag, "episodes": frag.episodes}, packed
 
     def timing(self, reset: bool = False) -> dict[str, float]:
-        """Seconds alive (since the last reset), inside sample(), inside the envs; and their shares."""
+        """Seconds alive (since the last reset), inside sample(), inside the envs, of CPU; and their shares
+        of the time alive (cpu_share < busy_share: the actor waited for a core, the machine is oversubscribed)."""
         alive = time.perf_counter() - self.born
-        env = self._env_clock[0]
-        out = {"alive_s": alive, "sample_s": self.busy, "env_s": env,
-               "busy_share": self.busy / max(alive, 1e-9), "env_share": env / max(alive, 1e-9)}
+        env, cpu = self._env_clock[0], time.process_time() - self.cpu0
+        out = {"alive_s": alive, "sample_s": self.busy, "env_s": env, "cpu_s": cpu,
+               "busy_share": self.busy / max(alive, 1e-9), "env_share": env / max(alive, 1e-9),
+               "cpu_share": cpu / max(alive, 1e-9)}
         if reset:
-            self.born, self.busy, self._env_clock[0] = time.perf_counter(), 0.0, 0.0
+            self.born, self.cpu0, self.busy, self._env_clock[0] = time.perf_counter(), time.process_time(), 0.0, 0.0
         return out
 
 
