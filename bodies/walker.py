@@ -219,7 +219,6 @@ class JSONWalker(BipedalWalker):
         self.obs_names += [f"{h.name}.{k}" for h in body.reported_hinges for k in ("angle", "speed")]
         self.obs_names += [f"lidar{i}" for i in range(LIDAR_RAYS)]
         self._obs = np.zeros(self._n_obs, np.float32)
-        self._lidar_end = body.obs_size
         self._grid = None
         if self._grid_obs or self.render_grid:
             self._grid = BodyGrid(body, self.grid_spec, max_motors=self.action_space.shape[0])
@@ -294,8 +293,8 @@ class JSONWalker(BipedalWalker):
 
     def step(self, action: np.ndarray):
         assert self.hull is not None, "call reset() before step()"
-        # Plain floats beat numpy for a few motors. Products of a float32 action with the file's torques are
-        # exact in float64, so Box2D's float32 receives exactly v3's float32 arithmetic.
+        # Plain floats beat numpy for a few motors. A float32 action times v3's torque (80) is exact in
+        # float64, so Box2D's float32 receives exactly what v3's float32 arithmetic gives.
         values = np.asarray(action, dtype=np.float64).reshape(-1).tolist()
         if len(values) < self._n_act:
             raise ValueError(f"action has {len(values)} entries; body '{self.body.name}' has {self._n_act} motors")
@@ -363,7 +362,7 @@ class JSONWalker(BipedalWalker):
             grid, motors = self._grid.encode(self._grid.read(self._grid_parts), obs)
         if self.obs_mode == "flat+grid":
             return {"flat": self._obs.copy(), "body_grid": grid}
-        n = self._lidar_end
+        n = self.body.obs_size
         return {"body_grid": grid, "motor_cells": motors, "motor_mask": self._grid.motor_mask.copy(),
                 "lidar": self._obs[n - LIDAR_RAYS:n].copy()}
 
