@@ -11,7 +11,7 @@ one after the other, so machine noise hits them alike. Times are per-step median
 not count); the table gives medians over rounds, and of the per-round ratios (min..max in brackets).
 "hot encoder" is the same encoder on one state in a tight loop, caches warm: what a micro-benchmark shows.
 Bytes per transition: the grid observation dense (body_grid 46 KB + motor cells, mask, lidar) against the
-compact form of `bodies.grid.to_sparse` (mean non-zero entries, and padded to the
+compact form of `bodies.grid_sparse.to_sparse` (mean non-zero entries, and padded to the
 body's fixed width `entries_bound`, as fragments ship it).
 """
 
@@ -26,7 +26,8 @@ from rich.console import Console
 from rich.table import Table
 
 from bodies import load_body
-from bodies.grid import entries_bound, to_sparse
+from bodies.grid import entries_bound
+from bodies.grid_sparse import to_sparse
 from bodies.randomizer import bipedal
 from bodies.walker import JSONWalker
 

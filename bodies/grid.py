@@ -69,10 +69,8 @@ are real; the model gathers `out[depth, row, col]` (learner.grids does it in tor
 
 ## Compact transport
 
-A dense grid is 46 KB, of which a few dozen cells are non-zero. `to_sparse(grids)` keeps, per grid, the flat
-positions (int16 while C*H*W < 32768) and values of the non-zero entries, padded to a common width, with a
-count; `densify` restores the dense array bit for bit. "Zero" means all bits zero (+0.0): such entries are not
-stored, while -0.0 and NaN are, so the round trip is exact for any input.
+A dense grid is 46 KB, of which a few dozen cells are non-zero: `bodies.grid_sparse` holds the compact
+form, and `bodies.grid_batch` encodes many environments' grids straight into it.
 
 ## Speed
 
@@ -89,7 +87,7 @@ from __future__ import annotations
 import math
 from math import cos, sin
 from dataclasses import dataclass
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from Box2D import _Box2D
@@ -289,42 +287,47 @@ class BodyGrid:
         self._point_rows = np.array([pt[0] for pt in points], np.intp)
         self._point_local = np.array([(pt[1], pt[2]) for pt in points], np.float64).reshape(-1, 2).T
 
-        # The affine map from the pose vector q = [dx, dy, cos, sin per pose row..., 1] to coordinates t:
-        # u of every point, v of every point, motor-grid row and then column of every motor, and 1.
+        # Cell coordinates, one row each: u of every point, v of every point, then the motor-grid row and
+        # column of every motor. Each is affine in one pose row's (dx or dy, cos, sin):
+        #   u = (x / cell + W/2) * mul + bias, x = dx + cos lx - sin ly;
+        #   v = (H/2 - y / cell) * mul + bias, y = dy + sin lx + cos ly,
+        # computed as ((q[i0] c0 + q[i1] c1) + q[i2] c2) + c3 by `coordinates` (the same arithmetic in
+        # `encode` and in `bodies.grid_batch`, so both floor every coordinate alike).
         inv = 1.0 / spec.cell
         scale, offset = spec.motor_centre
         mh, mw = spec.motor_size
-        affine = np.zeros((2 * n + 2 * n_m + 1, 4 * n_rows + 1))
+        const = 4 * n_rows  # the pose vector's trailing 1
+        index_rows: list[tuple[int, int, int, int]] = []
+        coef_rows: list[tuple[float, float, float, float]] = []
 
-        def put(i: int, r: int, lx: float, ly: float, axis: int, mul: float = 1.0, bias: float = 0.0) -> None:
-            # u = (x / cell + W/2) * mul + bias, x = dx + cos lx - sin ly;
-            # v = (H/2 - y / cell) * mul + bias, y = dy + sin lx + cos ly.
+        def put(r: int, lx: float, ly: float, axis: int, mul: float = 1.0, bias: float = 0.0) -> None:
             k = inv * mul
             if axis == 0:
-                affine[i, 4 * r: 4 * r + 4] = (k, 0.0, k * lx, -k * ly)
-                affine[i, -1] = spec.width / 2 * mul + bias
+                index_rows.append((4 * r, 4 * r + 2, 4 * r + 3, const))
+                coef_rows.append((k, k * lx, -k * ly, spec.width / 2 * mul + bias))
             else:
-                affine[i, 4 * r: 4 * r + 4] = (0.0, -k, -k * ly, -k * lx)
-                affine[i, -1] = spec.height / 2 * mul + bias
+                index_rows.append((4 * r + 1, 4 * r + 2, 4 * r + 3, const))
+                coef_rows.append((-k, -k * ly, -k * lx, spec.height / 2 * mul + bias))
 
-        for i, (r, lx, ly, *_) in enumerate(points):
-            put(i, r, lx, ly, 0)
-            put(n + i, r, lx, ly, 1)
-        for i, m in enumerate(motors):  # nearest output centre: j = floor((u - O) / S + 1/2)
-            r, lx, ly = row[index[m.body_a]], m.anchor_a[0] / SCALE, m.anchor_a[1] / SCALE
-            put(2 * n + i, r, lx, ly, 1, 1.0 / scale, 0.5 - offset / scale)
-            put(2 * n + n_m + i, r, lx, ly, 0, 1.0 / scale, 0.5 - offset / scale)
-        affine[-1, -1] = 1.0
+        for axis in (0, 1):
+            for r, lx, ly, *_ in points:
+                put(r, lx, ly, axis)
+        for axis in (1, 0):  # nearest output centre: j = floor((u - O) / S + 1/2)
+            for m in motors:
+                put(row[index[m.body_a]], m.anchor_a[0] / SCALE, m.anchor_a[1] / SCALE, axis,
+                    1.0 / scale, 0.5 - offset / scale)
         # Floor and clamp in one lookup: coordinate x in (-REACH, REACH) cells is shifted into its own segment
-        # of a table holding clamp(floor(x), 0, top) for each upper bound `top` (W-1, H-1, H'-1, W'-1, and 1
-        # for the constant row). Offsets are fenced to half the reach (`limit`); a NaN coordinate (a NaN
-        # angle) indexes the table's first entry, 0.
-        tops = [spec.width - 1] * n + [spec.height - 1] * n + [mh - 1] * n_m + [mw - 1] * n_m + [1]
-        segments = sorted(set(tops))
-        affine[:, -1] += [segments.index(top) * 2 * _REACH + _REACH for top in tops]
-        self._affine = affine
+        # of a table holding mul * clamp(floor(x), 0, top), one segment per kind of coordinate: u (top W-1),
+        # v (top H-1, times W: a v coordinate comes out as the row's offset W * row), motor row and column.
+        # Offsets are fenced to half the reach (`limit`); a NaN coordinate (a NaN angle) reads entry 0, 0.
+        kinds = [(spec.width - 1, 1), (spec.height - 1, spec.width), (mh - 1, 1), (mw - 1, 1)]
+        segments = sorted(set(kinds))  # the same table for every body
+        of_row = [kinds[0]] * n + [kinds[1]] * n + [kinds[2]] * n_m + [kinds[3]] * n_m
+        self.coord_index = np.array(index_rows, np.intp).reshape(-1, 4).T.copy()  # (4, R) into the pose vector
+        self.coord_coef = np.array(coef_rows, np.float64).reshape(-1, 4).T.copy()  # (4, R)
+        self.coord_coef[3] += [segments.index(kind) * 2 * _REACH + _REACH for kind in of_row]
         self.limit = _REACH / 2 * spec.cell  # metres: read() and poses() fence offsets to +-limit
-        self._clamp = np.concatenate([np.clip(np.arange(-_REACH, _REACH), 0, top) for top in segments]).astype(float)
+        self.clamp = np.concatenate([mul * np.clip(np.arange(-_REACH, _REACH), 0, top) for top, mul in segments])
 
         # Writes: every feature in (channel, writer name) order, so that colliding writes are summed in name
         # order whatever the file's key order; each reads entry s of the flat observation.
@@ -332,33 +335,24 @@ class BodyGrid:
         for i, (_, _, _, d, name, channels, sources) in enumerate(points):
             writes += [(GROUP * d + c, name, i, s) for c, s in zip(channels, sources)]
         writes.sort(key=lambda w: (w[0], w[1]))
-        self._n_writes = kf = len(writes)
+        self.n_writes = kf = len(writes)
         self.max_entries = kf + n  # an upper bound on a grid's non-zero entries (features and occupancy)
-        # The second matrix maps the floored coordinates to integers, rows: the flat index
-        # channel*H*W + row*W + col of every feature write, of every point's occupancy entry, a key per point
-        # that is equal for two points exactly when their feature writes collide (same kind, depth group and
-        # cell), and (depth, row, col) of every motor slot (zeros beyond the body's motors).
+        self.write_sources = np.array([w[3] for w in writes], np.intp)
+        # Entries: every feature write, then every point's occupancy entry; the flat position of an entry is
+        # channel*H*W + row*W + col = base + t[u] + t[v] (`entry_cell`: the u and v rows of its point).
         hw = spec.height * spec.width
-        gather = np.zeros((kf + 2 * n + 3 * self.max_motors, len(affine)))
-
-        def cell_row(r: int, i: int, base: float) -> None:
-            gather[r, i], gather[r, n + i], gather[r, -1] = 1.0, spec.width, base
-
-        for w, (channel, _, i, _) in enumerate(writes):
-            cell_row(w, i, channel * hw)
-        for i, pt in enumerate(points):
-            cell_row(kf + i, i, (GROUP * pt[3] + OCCUPANCY) * hw)
-            kind = (BODY_CHANNELS, JOINT_A_CHANNELS, JOINT_B_CHANNELS).index(pt[5])
-            cell_row(kf + n + i, i, (kind * spec.depths + pt[3]) * hw)
-        for i, m in enumerate(motors):
-            r = kf + 2 * n + 3 * i
-            gather[r, -1] = group(m.depth)
-            gather[r + 1, 2 * n + i] = gather[r + 2, 2 * n + n_m + i] = 1.0
-        self._gather = gather
-        self._w_src = np.array([w[3] for w in writes], np.intp)
-        self._acc = np.zeros(spec.size, complex)  # scratch for averaging; zero between calls
+        pts = [w[2] for w in writes] + list(range(n))
+        self.entry_cell = np.array([pts, [n + i for i in pts]], np.intp).reshape(2, -1)
+        self.entry_base = np.array([w[0] * hw for w in writes] + [(GROUP * pt[3] + OCCUPANCY) * hw for pt in points],
+                                   np.int64)
+        # Motor slots: (depth, row, col), the row and column from coordinates 2n + i and 2n + n_m + i.
+        self.motor_template = np.zeros((self.max_motors, 3), np.int64)
+        self.motor_template[:n_m, 0] = [group(m.depth) for m in motors]
+        self.motor_coords = np.array([[2 * n + i for i in range(n_m)], [2 * n + n_m + i for i in range(n_m)]],
+                                     np.intp).reshape(2, -1)
         self._ones = np.ones(n, np.float32)
-        self._size, self._shape, self._motor_rows = spec.size, spec.shape, kf + 2 * n
+        self._scratch = np.zeros(spec.size, np.intp)
+        self._size, self._shape = spec.size, spec.shape
 
         self.motor_depth = np.array([group(m.depth) for m in motors], np.int64)
         self.motor_mask = np.zeros(self.max_motors, np.int8)
@@ -368,21 +362,27 @@ class BodyGrid:
 
     def read(self, parts: Sequence[Any]) -> np.ndarray:
         """The pose vector of the Box2D bodies `parts` (the environment's parts at `pose_parts`, in that
-        order, the Hull first): dx, dy (metres from the Hull's origin), cos and sin of the angle per part,
-        then a 1. Offsets beyond `self.limit` metres (or NaN: a physics blow-up) are fenced to it."""
+        order, the Hull first): `read_pose`, then a 1."""
+        out = self.read_pose(parts)
+        out.append(1.0)
+        return np.array(out)
+
+    def read_pose(self, parts: Sequence[Any]) -> list[float]:
+        """dx, dy (metres from the Hull's origin), cos and sin of the angle of each Box2D body in `parts`
+        (the environment's parts at `pose_parts`, in that order, the Hull first). Offsets beyond
+        `self.limit` metres (or NaN: a physics blow-up) are fenced to it."""
+        position, angle, lim = _position, _angle, self.limit
         hull = parts[0]
-        p, a = _position(hull), _angle(hull)
+        p, a = position(hull), angle(hull)
         hx, hy = p.x, p.y
-        lim = self.limit
         out = [0.0, 0.0, cos(a), sin(a)]
         for b in parts[1:]:
-            p, a = _position(b), _angle(b)
+            p, a = position(b), angle(b)
             x, y = p.x - hx, p.y - hy
             if not (-lim < x < lim and -lim < y < lim):
                 x, y = _fence(x, lim), _fence(y, lim)
             out += (x, y, cos(a), sin(a))
-        out.append(1.0)
-        return np.array(out)
+        return out
 
     def encode(self, q: np.ndarray, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The body grid (C, H, W) float32 and the motor cells (max_motors, 3) int64 of one step.
@@ -390,22 +390,20 @@ class BodyGrid:
         `q` is a pose vector (`read`, `poses`); `features` the flat observation, of which the first
         `n_features` entries are read (reported parts' 5 numbers, then reported joints' 2).
         """
-        t = self._clamp.take(self._affine.dot(q).astype(np.int64), mode="clip")  # floored, clamped coordinates
-        ints = self._gather.dot(t).astype(np.int64)
-        kf, n = self._n_writes, self.n_points
-        flat = ints[:kf]
+        t = coordinates(q, self.coord_index, self.coord_coef, self.clamp)
+        pos = positions(t, self.entry_cell, self.entry_base)
+        kf = self.n_writes
+        writes = pos[:kf]
+        values = features.take(self.write_sources)
         grid = np.zeros(self._size, np.float32)
-        keys = ints[kf + n:kf + 2 * n].tolist()
-        if len(set(keys)) == n:  # no two writers share a channel and cell: every value stands alone
-            grid[flat] = features[self._w_src]
-        else:  # average: sum value + 1j per write, then divide the real part by the imaginary part
-            acc = self._acc
-            np.add.at(acc, flat, features[self._w_src] + 1j)
-            z = acc[flat]
-            acc[flat] = 0.0
-            grid[flat] = z.real / z.imag
-        np.add.at(grid, ints[kf:kf + n], self._ones)  # occupancy
-        return grid.reshape(self._shape), ints[self._motor_rows:].reshape(-1, 3)
+        if len(set(writes.tolist())) == kf:  # no two writers share a channel and cell: every value stands alone
+            grid[writes] = values
+        else:
+            grid[writes] = entry_values(writes, values.astype(np.float64), self._scratch)
+        np.add.at(grid, pos[kf:], self._ones)  # occupancy
+        motors = self.motor_template.copy()
+        motors[: self.n_motors, 1:] = t.take(self.motor_coords).T
+        return grid.reshape(self._shape), motors
 
     def poses(self, dx: Any, dy: Any, angle: Any) -> np.ndarray:
         """A pose vector from arrays over `pose_parts`: Hull-relative positions (metres, fenced to
@@ -456,6 +454,45 @@ class BodyGrid:
         return self.encode(self.rest_poses(), self.rest_features())
 
 
+def coordinates(q: np.ndarray, index: np.ndarray, coef: np.ndarray, clamp: np.ndarray) -> np.ndarray:
+    """Floored, clamped cell coordinates (int64; v ones times W) of pose vector(s) `q` (flattened) by the
+    maps of `BodyGrid`: ((q[i0] c0 + q[i1] c1) + q[i2] c2) + c3 per row, looked up in `clamp`."""
+    x = q.take(index)
+    x *= coef
+    c = np.add(x[0], x[1])
+    c += x[2]
+    c += x[3]
+    return clamp.take(c.astype(np.int64), mode="clip")
+
+
+def positions(t: np.ndarray, cell: np.ndarray, base: np.ndarray) -> np.ndarray:
+    """Flat grid positions base + t[u] + t[v] of entries whose (u, v) rows of `t` are `cell`."""
+    y = t.take(cell)
+    y[0] += y[1]
+    y[0] += base
+    return y[0]
+
+
+def entry_values(pos: np.ndarray, values: np.ndarray, scratch: np.ndarray, occupancy: np.ndarray | None = None
+                 ) -> np.ndarray:
+    """The float32 value each entry (`pos`, float64 `values`) leaves in the grid: the mean of all entries at
+    its position, summed in entry order (a lone entry's value exactly, -0.0 included), or, for entries
+    flagged in `occupancy`, their count. Entries sharing a position get the same value, so writing them all
+    (`grid[pos] = result`) is correct. `scratch` is an intp array longer than the largest position (any
+    contents: only the entries at `pos` are written, then read)."""
+    n = len(pos)
+    scratch[pos] = np.arange(n)
+    group = scratch[pos]  # one entry of each position stands for all of them
+    counts = np.bincount(group, minlength=n).take(group)
+    mean = np.bincount(group, weights=values, minlength=n).take(group)
+    mean /= counts
+    lone = counts == 1
+    mean[lone] = values[lone]
+    if occupancy is not None:
+        mean[occupancy] = counts[occupancy]
+    return mean.astype(np.float32)
+
+
 def _fence(x: float, limit: float) -> float:
     return limit if x != x else max(-limit, min(limit, x))  # NaN (x != x) to the far edge
 
@@ -479,77 +516,6 @@ def grid_spaces(spec: GridSpec, max_motors: int | None = None, lidar: int = 10) 
         out["motor_mask"] = spaces.MultiBinary(max_motors)
         out["lidar"] = spaces.Box(-np.inf, np.inf, (lidar,), np.float32)
     return out
-
-
-# -- compact transport ---------------------------------------------------------------------------------------
-
-
-class SparseGrids(NamedTuple):
-    """A batch of grids without their zeros. Leading dims (...) are the batch's; K is the padded width.
-
-    index   (..., K) int16 (int32 for grids of 32768 entries or more): flat positions in one grid, ascending
-    values  (..., K) the grid's dtype: the entries there (index and value are 0 beyond `count`)
-    count   (...)    int32: how many entries each grid stores
-    shape   the shape of one grid, e.g. (20, 24, 24)
-    """
-
-    index: Any
-    values: Any
-    count: Any
-    shape: tuple[int, ...]
-
-    @property
-    def nbytes(self) -> int:
-        return int(self.index.nbytes + self.values.nbytes + self.count.nbytes)
-
-
-def index_dtype(n: int) -> type:
-    return np.int16 if n <= np.iinfo(np.int16).max else np.int32
-
-
-def _bits(x: np.ndarray) -> np.ndarray:
-    return x.view(np.dtype(f"u{x.dtype.itemsize}"))
-
-
-def to_sparse(grids: np.ndarray, grid_ndim: int = 3, width: int | None = None) -> SparseGrids:
-    """The compact form of `grids` (..., *shape), where the last `grid_ndim` dims are one grid.
-
-    Entries whose bits are all zero (+0.0) are dropped; everything else (-0.0, NaN) is kept, so `densify`
-    gives back the same bits. `width` pads every grid's entries to that many (a ValueError if one has more);
-    None uses the batch's largest count.
-    """
-    grids = np.ascontiguousarray(grids)
-    if grids.ndim < grid_ndim:
-        raise ValueError(f"grids of shape {grids.shape} have fewer than grid_ndim={grid_ndim} dims")
-    batch, shape = grids.shape[:grids.ndim - grid_ndim], grids.shape[grids.ndim - grid_ndim:]
-    n = math.prod(shape)
-    flat = grids.reshape(-1, n)
-    rows, cols = np.nonzero(_bits(flat))
-    count = np.bincount(rows, minlength=flat.shape[0]).astype(np.int32)
-    k = int(count.max(initial=0))
-    if width is not None:
-        if k > width:
-            raise ValueError(f"a grid has {k} non-zero entries, more than width={width}")
-        k = width
-    starts = np.cumsum(count) - count
-    slot = np.arange(rows.size) - np.repeat(starts, count)
-    index = np.zeros((flat.shape[0], k), index_dtype(n))
-    values = np.zeros((flat.shape[0], k), grids.dtype)
-    index[rows, slot] = cols
-    values[rows, slot] = flat[rows, cols]
-    return SparseGrids(index.reshape(*batch, k), values.reshape(*batch, k), count.reshape(batch), tuple(shape))
-
-
-def densify(sparse: SparseGrids) -> np.ndarray:
-    """The dense grids (..., *shape) of a `to_sparse` result, bit for bit."""
-    index, values, count = np.asarray(sparse.index), np.asarray(sparse.values), np.asarray(sparse.count)
-    n = math.prod(sparse.shape)
-    k = index.shape[-1]
-    index, values = index.reshape(count.size, k), values.reshape(count.size, k)
-    out = np.zeros((count.size, n + 1), values.dtype)  # column n takes the padding
-    idx = np.where(np.arange(k) < count.reshape(-1, 1), index, n)
-    np.put_along_axis(out, idx.astype(np.intp), values, axis=1)
-    return out[:, :n].reshape(*count.shape, *sparse.shape)
 
 
 def entries_bound(bodies: Sequence[Body], spec: GridSpec | Mapping[str, Any] | None = None) -> int:

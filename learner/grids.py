@@ -1,11 +1,11 @@
-"""The torch side of `bodies.grid`: the compact grid form on the learner's device, and motor-space reads.
+"""The torch side of `bodies.grid` and `bodies.grid_sparse`: the compact grid form on the learner's device, and motor-space reads.
 
     dense = densify(sparse, device="cuda")       # a SparseGrids of numpy arrays (a fragment's) or of tensors
     sparse = to_sparse(dense)                     # the same form as tensors, on dense's device
     mean = gather_motors(mean_grid, motor_cells)  # (..., Q, H', W') and (..., M, 3) -> (..., M)
     value = motor_value(value_grid, motor_cells, motor_mask)   # mean over each body's motors -> (...)
 
-The compact form is `bodies.grid.SparseGrids` (index, values, count, shape), so numpy (sampler side) and
+The compact form is `bodies.grid_sparse.SparseGrids` (index, values, count, shape), so numpy (sampler side) and
 torch (learner side) interoperate: `to_sparse` here gives the same arrays as the numpy one, and `densify`
 restores the dense grids bit for bit (+0.0 entries are the ones left out; -0.0 and NaN travel). Both work on
 whole batches (any leading dims) with a fixed number of device operations, no Python loop over grids.
@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from bodies.grid import SparseGrids, index_dtype
+from bodies.grid_sparse import SparseGrids, index_dtype
 
 _INT_VIEW = {1: torch.uint8, 2: torch.int16, 4: torch.int32, 8: torch.int64}
 

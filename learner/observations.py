@@ -7,7 +7,7 @@ What a model reads, by env `obs_mode` (bodies.walker):
 
 A dense body grid is 46 KB a step, nearly all zeros, so fragments carry it compactly: `compact` replaces
 "body_grid" (T x N x C x H x W) by "body_grid.index", "body_grid.values" and "body_grid.count" (the
-`bodies.grid.to_sparse` form, padded to a fixed width so fragments concatenate), and `obs_to_torch`
+`bodies.grid_sparse.to_sparse` form, padded to a fixed width so fragments concatenate), and `obs_to_torch`
 densifies it again on the learner's device, bit for bit; "motor_cells" travel as int16.
 """
 
@@ -25,7 +25,7 @@ def compact(obs: dict[str, np.ndarray], width: int) -> dict[str, np.ndarray]:
     out = {k: (v.astype(np.int16) if k == "motor_cells" else v) for k, v in obs.items() if k != GRID}
     if GRID not in obs:
         return out
-    from bodies.grid import to_sparse
+    from bodies.grid_sparse import to_sparse
 
     sparse = to_sparse(obs[GRID], 3, width=width)
     out[_PARTS[0]], out[_PARTS[1]], out[_PARTS[2]] = sparse.index, sparse.values, sparse.count
@@ -39,7 +39,7 @@ def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device | str = "cpu",
     if _PARTS[0] in obs:
         if not grid_shape or not grid_shape[0]:
             raise ValueError("densifying a compact body grid needs the grid's shape")
-        from bodies.grid import SparseGrids
+        from bodies.grid_sparse import SparseGrids
         from learner.grids import densify
 
         out[GRID] = densify(SparseGrids(*(obs[k] for k in _PARTS), tuple(grid_shape)), device)

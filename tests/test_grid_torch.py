@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from bodies import grid as npgrid
+from bodies import grid_sparse as npgrid
 from bodies.walker import JSONWalker
 from learner import grids
 
