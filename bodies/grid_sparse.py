@@ -17,10 +17,15 @@ import numpy as np
 class SparseGrids(NamedTuple):
     """A batch of grids without their zeros. Leading dims (...) are the batch's; K is the padded width.
 
-    index   (..., K) int16 (int32 for grids of 32768 entries or more): flat positions in one grid, ascending
+    index   (..., K) int16 (int32 for grids of 32768 entries or more): flat positions in one grid
     values  (..., K) the grid's dtype: the entries there (index and value are 0 beyond `count`)
     count   (...)    int32: how many entries each grid stores
     shape   the shape of one grid, e.g. (20, 24, 24)
+
+    `to_sparse` gives the canonical form: distinct positions, ascending, no +0.0 values. `densify` also
+    takes the form `bodies.grid_batch.GridBatch` writes, which keeps a fixed entry per sensor write and
+    occupancy point: a position may appear more than once (always with the same value) and values may be
+    zero. Both densify to the same grid.
     """
 
     index: Any

@@ -172,6 +172,7 @@ class JSONWalker(BipedalWalker):
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {', '.join(OBS_MODES)}, not {obs_mode!r}")
         self.parts: list[Any] = []
+        self._grid_parts: list[Any] | None = None
         self.joints: list[Any] = []
         self._pad_obs, self._pad_action = pad_obs, pad_action
         self.obs_mode, self.grid_spec, self.render_grid = obs_mode, GridSpec.of(grid), render_grid
@@ -221,7 +222,7 @@ class JSONWalker(BipedalWalker):
         self._obs = np.zeros(self._n_obs, np.float32)
         self._grid = None
         if self._grid_obs or self.render_grid:
-            self._grid = BodyGrid(body, self.grid_spec, max_motors=self.action_space.shape[0])
+            self._grid = self.grid_layout
 
     # -- episode ---------------------------------------------------------------------------------------
 
@@ -288,8 +289,7 @@ class JSONWalker(BipedalWalker):
         self._motor_joints = [j for j, h in zip(self.joints, body.hinges) if h.enable_motor]
         self._reported_joints = [(j, h.speed) for j, h in zip(self.joints, body.hinges) if h.report_state]
         self._reported_bodies = [self.parts[i] for i in self._reported_parts]
-        if self._grid is not None:
-            self._grid_parts = [self.parts[i] for i in self._grid.pose_parts]
+        self._grid_parts = None if self._grid is None else [self.parts[i] for i in self._grid.pose_parts]
 
     def step(self, action: np.ndarray):
         assert self.hull is not None, "call reset() before step()"
@@ -348,6 +348,26 @@ class JSONWalker(BipedalWalker):
         return obs.copy(), reward, terminated, False, {}
 
     # -- grids -----------------------------------------------------------------------------------------
+
+    @property
+    def grid_layout(self) -> BodyGrid:
+        """The current body's static grid maps (`bodies.grid.BodyGrid`, built once per body and kept)."""
+        if self._grid is None or self._grid.body is not self.body:
+            cache = self.__dict__.setdefault("_grid_layouts", {})
+            entry = cache.get(id(self.body))
+            if entry is None or entry[0] is not self.body:
+                entry = cache[id(self.body)] = (self.body, BodyGrid(self.body, self.grid_spec,
+                                                                    max_motors=self.action_space.shape[0]))
+            self._grid = entry[1]
+        return self._grid
+
+    def grid_pose(self) -> list[float]:
+        """The pose the grid encoder reads (`BodyGrid.read_pose`) of the current state: what
+        `bodies.grid_batch.GridBatch` needs of an env in obs_mode "flat" to encode its grid elsewhere."""
+        layout = self.grid_layout
+        if self._grid_parts is None:
+            self._grid_parts = [self.parts[i] for i in layout.pose_parts]
+        return layout.read_pose(self._grid_parts)
 
     def encode_grid(self) -> tuple[np.ndarray, np.ndarray]:
         """The body grid and motor cells of the current state (after reset or step; see bodies.grid)."""

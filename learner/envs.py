@@ -66,8 +66,12 @@ def env_kwargs(cfg: EnvConfig, sizes: EnvSizes) -> dict[str, Any]:
 
 
 def make_env(cfg: EnvConfig, body: Body, sizes: EnvSizes, render_mode: str | None = None,
-             render_grid: bool = False) -> gym.Env:
+             render_grid: bool = False, flat: bool = False) -> gym.Env:
+    """A JSONWalker for the config (`flat`: in obs_mode "flat" whatever the config says, for the sampler,
+    which encodes the grids of all its envs itself)."""
     kw = env_kwargs(cfg, sizes)
+    if flat:
+        kw.pop("obs_mode", None)
     if render_grid:
         kw["render_grid"] = True
     return gym.make("bodies:JSONWalker-v0", body=body, max_episode_steps=cfg.max_episode_steps,

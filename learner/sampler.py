@@ -12,6 +12,10 @@ each fragment records the recurrent state at its start, where episodes start, th
 values, and, for episodes cut by the time limit, the value of their final observation. Episodes that ended
 inside the fragment are summarised in `frag.episodes` (body id, return, length).
 
+In the grid observation modes the envs themselves run in obs_mode "flat" and `learner.grid_obs` encodes
+all N grids in one batched pass, straight into the compact form fragments carry (the same grids, bit for
+bit, as the envs' own grid mode: far cheaper than N single encodes plus N dense 46 KB copies).
+
 No Ray here: a rollout actor of the service holds one Sampler and calls `sample()`.
 """
 
@@ -25,12 +29,9 @@ import torch
 from learner.config import Config
 from learner.envs import EnvSizes, make_env, model_spec, resolve_bodies
 from learner.fragments import Fragment
+from learner.grid_obs import GridObservations
 from learner.models import Policy, build_model
 from learner.observations import compact, obs_to_torch
-
-
-def _as_dict(o) -> dict[str, np.ndarray]:
-    return o if isinstance(o, dict) else {"flat": o}
 
 
 class Sampler:
@@ -47,21 +48,25 @@ class Sampler:
         self.version = 0
         self.rng = np.random.default_rng(cfg.env.seed if seed is None else seed)
         n = cfg.env.num_envs
-        self.envs = [make_env(cfg.env, self.bodies[0], self.sizes) for _ in range(n)]
+        self.envs = [make_env(cfg.env, self.bodies[0], self.sizes, flat=True) for _ in range(n)]
         self._motors = np.array([b.action_size for b in self.bodies])
         self.body_ids = np.zeros(n, np.int32)
-        first = [self._reset(i) for i in range(n)]
-        self.obs = {k: np.stack([o[k] for o in first]) for k in first[0]}
+        self.grid_width = 0  # fixed width of the compact grids (the most entries any of the bodies can have)
+        self.grids: GridObservations | None = None
+        self.grid_shape: tuple[int, int, int] | None = None
+        if cfg.env.obs_mode != "flat":
+            from bodies.grid import entries_bound
+
+            self.grid_width = entries_bound(self.bodies)
+            self.grids = GridObservations([e.unwrapped for e in self.envs], cfg.env.obs_mode, self.grid_width)
+            self.grid_shape = self.grids.grid_shape
+        self.flat = np.stack([self._reset(i) for i in range(n)])
+        self.obs = self._observe()
         self.starts = np.ones(n, bool)
         self.state = self.policy.initial_state(n, self.device)
         self.ep_return = np.zeros(n)
         self.ep_length = np.zeros(n, np.int64)
         self.total_steps = 0
-        self.grid_width = 0  # fixed width of the compact grids (the most entries any of the bodies can have)
-        if cfg.env.obs_mode != "flat":
-            from bodies.grid import entries_bound
-
-            self.grid_width = entries_bound(self.bodies)
 
     # -- weights ------------------------------------------------------------------------------------------
 
@@ -71,13 +76,22 @@ class Sampler:
 
     # -- episodes -----------------------------------------------------------------------------------------
 
-    def _reset(self, i: int) -> dict[str, np.ndarray]:
+    def _reset(self, i: int) -> np.ndarray:
         k = int(self.rng.integers(len(self.bodies)))
         seed = int(self.rng.integers(2**31 - 1))
         self.body_ids[i] = k
         opts = {"body": self.bodies[k]} if len(self.bodies) > 1 else None
         obs, _ = self.envs[i].reset(seed=seed, options=opts)
-        return _as_dict(obs)
+        if self.grids is not None:
+            self.grids.track(i)
+        return obs
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        """The model's observation of every env's current state (`self.flat`, and the grids if any)."""
+        return {"flat": self.flat.copy()} if self.grids is None else self.grids.observe(self.flat)
+
+    def _final_obs(self, i: int, flat: np.ndarray) -> dict[str, np.ndarray]:
+        return {"flat": flat} if self.grids is None else self.grids.observe_one(i, flat)
 
     def action_mask(self, body_ids: np.ndarray) -> np.ndarray:
         return np.arange(self.sizes.action)[None, :] < self._motors[body_ids][:, None]
@@ -107,7 +121,7 @@ class Sampler:
             for k, v in self.obs.items():
                 obs_buf[k][t] = v
             starts[t], body_ids[t], masks[t] = self.starts, self.body_ids, mask
-            obs_t = obs_to_torch(self.obs, self.device)
+            obs_t = obs_to_torch(self.obs, self.device, self.grid_shape)
             obs_t["action_mask"] = torch.as_tensor(mask, device=self.device)
             step = self.policy.act(obs_t, self.state, torch.as_tensor(self.starts, device=self.device))
             self.state = step.state
@@ -123,7 +137,7 @@ class Sampler:
                 if term or trunc:
                     terminated[t, i], truncated[t, i] = term, trunc and not term
                     if trunc and not term:
-                        cut.append((i, _as_dict(o), int(self.body_ids[i])))
+                        cut.append((i, self._final_obs(i, o), int(self.body_ids[i])))
                     ep_body.append(self.body_ids[i])
                     ep_ret.append(self.ep_return[i])
                     ep_len.append(self.ep_length[i])
@@ -131,10 +145,9 @@ class Sampler:
                     o = self._reset(i)
                     self.starts[i] = True
                 else:
-                    o = _as_dict(o)
                     self.starts[i] = False
-                for k, v in o.items():
-                    self.obs[k][i] = v
+                self.flat[i] = o
+            self.obs = self._observe()
             if cut:
                 boot[t, [c[0] for c in cut]] = self._final_values(cut)
         self.total_steps += t_len * n
@@ -154,7 +167,7 @@ class Sampler:
         """V(final observation) of episodes cut by the time limit, with the state after their last step."""
         idx = [c[0] for c in cut]
         obs = {k: np.stack([c[1][k] for c in cut]) for k in cut[0][1]}
-        obs_t = obs_to_torch(obs, self.device)
+        obs_t = obs_to_torch(obs, self.device, self.grid_shape)
         ids = np.array([c[2] for c in cut])
         obs_t["action_mask"] = torch.as_tensor(self.action_mask(ids), device=self.device)
         state = {k: v[idx] for k, v in self.state.items()}

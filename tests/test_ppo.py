@@ -182,7 +182,9 @@ def test_grid_fragments_travel_compact_and_train():
     assert "body_grid" not in frag.obs and frag.obs["body_grid.index"].dtype == np.int16
     dense_bytes = 8 * 2 * 20 * 24 * 24 * 4
     assert frag.obs["body_grid.values"].nbytes + frag.obs["body_grid.index"].nbytes < dense_bytes / 10
-    dense = np.stack([sampler.obs["body_grid"], sampler.obs["body_grid"]])
+    now = obs_to_torch(sampler.obs, grid_shape=sampler.grid_shape)["body_grid"].numpy()
+    assert now.shape == (2, 20, 24, 24) and (now[:, 9] > 0).any()  # occupancy channel of depth group 0
+    dense = np.stack([now, now])
     back = obs_to_torch(compact({"body_grid": dense}, sampler.grid_width), grid_shape=dense.shape[-3:])
     assert torch.equal(back["body_grid"], torch.as_tensor(dense))
     m = Learner(cfg).update(frag)

@@ -1,0 +1,78 @@
+"""The grid observation modes for a batch of environments, encoded together and kept compact.
+
+    grid_obs = GridObservations(walkers, "grid", width=entries_bound(bodies))   # envs in obs_mode "flat"
+    grid_obs.track(i)                      # after env i's reset (its body may have changed)
+    obs = grid_obs.observe(flat)           # flat (N, D) float32: every env's flat observation this step
+
+A sampler's N envs run in obs_mode "flat"; this builds what obs_mode "grid" or "flat+grid" would have
+returned for each of them, in one `bodies.grid_batch.GridBatch` pass instead of N single encodes, and with
+the body grid in its compact form ("body_grid.index", ".values", ".count": what fragments carry anyway;
+`learner.observations.obs_to_torch` densifies it for the model). The keys and values are those of
+`JSONWalker`'s own grid observation (tests/test_grid_batch.py holds the two to the same grids bit for bit):
+
+    "grid":      body_grid, motor_cells (N, M, 3) int64, motor_mask (N, M) int8, lidar (N, 10) float32
+    "flat+grid": flat (N, D) float32, body_grid
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from bodies.grid_batch import GridBatch
+from bodies.walker import LIDAR_RAYS
+
+GRID_KEYS = ("body_grid.index", "body_grid.values", "body_grid.count")
+
+
+class GridObservations:
+    def __init__(self, walkers: Sequence[Any], mode: str, width: int):
+        if mode not in ("grid", "flat+grid"):
+            raise ValueError(f"GridObservations is for obs_mode 'grid' or 'flat+grid', not {mode!r}")
+        self.walkers, self.mode = list(walkers), mode
+        first = self.walkers[0]
+        self.obs_size, self.max_motors = first.observation_space.shape[0], first.action_space.shape[0]
+        self.batch = GridBatch(first.grid_spec, len(self.walkers), self.obs_size, width, self.max_motors)
+        self._mask = np.zeros((len(self.walkers), self.max_motors), np.int8)
+        self._lidar = np.zeros((len(self.walkers), LIDAR_RAYS), np.intp)
+
+    @property
+    def grid_shape(self) -> tuple[int, int, int]:
+        return self.batch.spec.shape
+
+    def track(self, i: int) -> None:
+        """Take env i's current body (call after every reset of env i)."""
+        w = self.walkers[i]
+        layout = w.grid_layout
+        self.batch.set(i, layout)
+        self._mask[i] = layout.motor_mask
+        end = w.body.obs_size
+        self._lidar[i] = i * self.obs_size + np.arange(end - LIDAR_RAYS, end)
+
+    def observe(self, flat: np.ndarray) -> dict[str, np.ndarray]:
+        """The grid observation of every env's current state; `flat` (N, D) their flat observations."""
+        pose = self.batch.pose
+        for i, w in enumerate(self.walkers):
+            q = w.grid_pose()
+            pose[i, : len(q)] = q
+        sparse, motors = self.batch.encode(flat)
+        out = dict(zip(GRID_KEYS, (sparse.index, sparse.values, sparse.count)))
+        if self.mode == "flat+grid":
+            out["flat"] = flat.copy()
+        else:
+            out.update(motor_cells=motors, motor_mask=self._mask.copy(), lidar=flat.take(self._lidar))
+        return out
+
+    def observe_one(self, i: int, flat: np.ndarray) -> dict[str, np.ndarray]:
+        """Env i's grid observation (dense body grid, as the env itself would give it), e.g. of the final
+        state of an episode before the reset that changes the slot's body."""
+        w = self.walkers[i]
+        layout = w.grid_layout
+        q = np.append(np.asarray(w.grid_pose()), 1.0)
+        grid, motors = layout.encode(q, flat)
+        if self.mode == "flat+grid":
+            return {"flat": flat.copy(), "body_grid": grid}
+        end = w.body.obs_size
+        return {"body_grid": grid, "motor_cells": motors, "motor_mask": layout.motor_mask.copy(),
+                "lidar": flat[end - LIDAR_RAYS:end].copy()}

@@ -1,0 +1,121 @@
+"""The batched encoder (bodies.grid_batch) and the sampler's grid observations (learner.grid_obs) give the
+same grids, bit for bit, as each environment's own single encode."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bodies import load_body
+from bodies.grid import BodyGrid, GridSpec, entries_bound
+from bodies.grid_batch import GridBatch
+from bodies.grid_sparse import densify, to_sparse
+from bodies.walker import JSONWalker
+from learner.config import load_config
+from learner.observations import obs_to_torch
+from learner.sampler import Sampler
+
+MIX = ["bipedal", "humanoid", "centipede", "dog", "raptor", "humanoid-feet"]
+
+
+def _bits(a):
+    return np.ascontiguousarray(a).view(np.uint32)
+
+
+def _envs(names, **kw):
+    bodies = [load_body(n) for n in names]
+    pad_obs, pad_act = max(b.obs_size for b in bodies), max(b.action_size for b in bodies)
+    envs = [JSONWalker(body=b, pad_obs=pad_obs, pad_action=pad_act, **kw) for b in bodies]
+    return bodies, envs, pad_obs, pad_act
+
+
+def test_batch_matches_single_encodes_across_bodies_and_body_changes():
+    bodies, envs, pad_obs, pad_act = _envs(MIX)
+    batch = GridBatch(GridSpec(), len(envs), pad_obs, entries_bound(bodies), pad_act)
+    for i, e in enumerate(envs):
+        e.reset(seed=i)
+        batch.set(i, e.grid_layout)
+    rng = np.random.default_rng(0)
+    shared = swaps = 0
+    for t in range(150):
+        for i, e in enumerate(envs):
+            _, _, term, trunc, _ = e.step(rng.uniform(-1, 1, pad_act).astype(np.float32))
+            if term or trunc or (t % 40 == 39 and i == 0):  # and a body change mid-run
+                e.reset(seed=t, options={"body": bodies[(i + t) % len(bodies)]})
+                batch.set(i, e.grid_layout)
+                swaps += 1
+        for i, e in enumerate(envs):
+            q = e.grid_pose()
+            batch.pose[i, : len(q)] = q
+        sparse, motors = batch.encode(np.stack([e._obs for e in envs]))
+        assert sparse.index.shape == (len(envs), batch.width) and sparse.index.dtype == np.int16
+        dense = densify(sparse)
+        for i, e in enumerate(envs):
+            grid, cells = e.grid_layout.encode(e.grid_layout.read(e._grid_parts), e._obs)
+            np.testing.assert_array_equal(_bits(dense[i]), _bits(grid))
+            np.testing.assert_array_equal(motors[i], cells)
+            shared += len(np.unique(sparse.index[i, : sparse.count[i]])) < sparse.count[i]
+            torch_dense = obs_to_torch(
+                {"body_grid.index": sparse.index[i:i + 1], "body_grid.values": sparse.values[i:i + 1],
+                 "body_grid.count": sparse.count[i:i + 1]}, grid_shape=grid.shape)["body_grid"][0].numpy()
+            np.testing.assert_array_equal(_bits(torch_dense), _bits(grid))
+    assert swaps >= 3 and shared > 0  # slots changed body, and cells with several writers occurred
+
+
+def test_lone_negative_zero_and_means_agree_with_the_single_encode():
+    """-0.0 written alone stays -0.0; colliding writers are averaged alike in both encoders."""
+    body = load_body("humanoid")
+    layout = BodyGrid(body)
+    batch = GridBatch(layout.spec, 2, body.obs_size, layout.max_entries, layout.max_motors)
+    batch.set(0, layout)
+    batch.set(1, layout)
+    rng = np.random.default_rng(1)
+    q = layout.rest_poses()
+    features = rng.normal(size=(2, body.obs_size)).astype(np.float32)
+    features[0, :layout.n_features] = -0.0
+    batch.pose[:, : len(q) - 1] = q[:-1]
+    dense = densify(batch.encode(features)[0])
+    for i in range(2):
+        grid = layout.encode(q, features[i])[0]
+        np.testing.assert_array_equal(_bits(dense[i]), _bits(grid))
+    assert (_bits(dense[0]) == 0x80000000).any()  # some -0.0 survived
+    canonical = to_sparse(dense)
+    assert canonical.count.max() <= layout.max_entries
+
+
+def test_bad_slots_are_refused_with_the_body_named():
+    small, big = load_body("bipedal"), load_body("centipede")
+    batch = GridBatch(GridSpec(), 2, big.obs_size, BodyGrid(small).max_entries, 4)
+    with pytest.raises(ValueError, match="centipede.*grid entries"):
+        batch.set(0, BodyGrid(big))
+    with pytest.raises(ValueError, match="laid out on"):
+        batch.set(0, BodyGrid(small, {"width": 16}))
+    batch.set(0, BodyGrid(small))
+    with pytest.raises(RuntimeError, match=r"slots \[1\] have no body"):
+        batch.encode(np.zeros((2, big.obs_size), np.float32))
+    batch.set(1, BodyGrid(small))
+    with pytest.raises(ValueError, match="shape"):
+        batch.encode(np.zeros((2, 3), np.float32))
+
+
+@pytest.mark.parametrize("mode", ["grid", "flat+grid"])
+def test_sampler_grid_observations_are_the_env_grid_mode(mode):
+    """The sampler's envs run flat and their grids are batch-encoded: what a model sees is what the env's
+    own obs_mode would have given (same keys, dtypes, and grids bit for bit)."""
+    cfg = load_config(None, [f"env.obs_mode={mode}", "env.num_envs=3", "env.bodies=[bipedal, humanoid, dog]",
+                             "model.name=" + ("flatmlp" if mode == "flat+grid" else "cnn"), "algo.fragment_length=4"])
+    sampler = Sampler(cfg, seed=2)
+    for _ in range(3):
+        sampler.sample()
+        walkers = [e.unwrapped for e in sampler.envs]
+        assert all(w.obs_mode == "flat" for w in walkers)
+        dense = obs_to_torch(sampler.obs, grid_shape=sampler.grid_shape)
+        for i, w in enumerate(walkers):
+            own = sampler.grids.observe_one(i, sampler.flat[i])
+            space = JSONWalker(body=w.body, obs_mode=mode, pad_obs=w.observation_space.shape[0],
+                               pad_action=w.action_space.shape[0]).observation_space
+            assert set(own) == set(space.spaces)
+            assert space.contains({k: dense[k][i].numpy() for k in own})
+            for k, v in own.items():
+                np.testing.assert_array_equal(dense[k][i].numpy().view(np.uint8), v.view(np.uint8), err_msg=k)
