@@ -1,18 +1,21 @@
 """What the body grid costs: encoder time against the env's own step, and bytes per transition, side by side.
 
-    python benchmarks/grid_speed.py [--steps 2000] [--rounds 5]
+    python benchmarks/grid_speed.py [--steps 2000] [--rounds 5] [--envs 16]
 
 For each body (the canonical bipedal, paper-style bipedals with 1, 4 and 12 hull segments from the
-randomizer, the humanoid), every round runs the same seeded random actions through
-  - JSONWalker with obs_mode="flat" (the env's own step), timing, after each step, the grid encoder alone
-    (`BodyGrid.read` + `encode` on that state: what grid mode adds per step), and
-  - JSONWalker with obs_mode="grid" (the whole step with the grid observation),
+randomizer, the humanoid, and a mix of 16 paper-bipedal train bodies), every round runs the same seeded
+random actions through
+  - one JSONWalker with obs_mode="flat" (the env's own step), timing, after each step, the single-grid
+    encoder alone (`BodyGrid.read` + `encode`: what the env's own obs_mode="grid" adds per step);
+  - one JSONWalker with obs_mode="grid" (the whole step with the dense grid observation);
+  - `--envs` JSONWalkers in obs_mode="flat" stepped one after the other as a sampler steps them, timing
+    the steps and then `learner.grid_obs.GridObservations.observe` (reading every env's pose and encoding
+    all grids in one `GridBatch` pass, compact): the grid modes' cost in training, per env step;
 one after the other, so machine noise hits them alike. Times are per-step medians (a preempted step does
 not count); the table gives medians over rounds, and of the per-round ratios (min..max in brackets).
-"hot encoder" is the same encoder on one state in a tight loop, caches warm: what a micro-benchmark shows.
 Bytes per transition: the grid observation dense (body_grid 46 KB + motor cells, mask, lidar) against the
-compact form of `bodies.grid_sparse.to_sparse` (mean non-zero entries, and padded to the
-body's fixed width `entries_bound`, as fragments ship it).
+compact form (mean non-zero entries of the canonical `to_sparse` form, and the fixed width the sampler's
+fragments ship: `entries_bound` of the bodies, 6 bytes an entry).
 """
 
 from __future__ import annotations
@@ -28,16 +31,43 @@ from rich.table import Table
 from bodies import load_body
 from bodies.grid import entries_bound
 from bodies.grid_sparse import to_sparse
+from bodies.datasets import load_dataset
 from bodies.randomizer import bipedal
 from bodies.walker import JSONWalker
+from learner.grid_obs import GridObservations
 
 
-def bodies_to_measure():
-    out = {"bipedal (canonical)": load_body("bipedal")}
+def bodies_to_measure(n_envs: int) -> dict[str, list]:
+    """Name -> the bodies of the batch (one body repeated, or a mix); the single-env runs use the first."""
+    out = {"bipedal (canonical)": [load_body("bipedal")]}
     for n in (1, 4, 12):
-        out[f"{n} segment{'s' if n > 1 else ''}"] = load_body(bipedal(np.random.default_rng(n), n_segments=n)[0])
-    out["humanoid"] = load_body("humanoid")
-    return out
+        out[f"{n} segment{'s' if n > 1 else ''}"] = [load_body(bipedal(np.random.default_rng(n), n_segments=n)[0])]
+    out["humanoid"] = [load_body("humanoid")]
+    out["paper-bipedal mix"] = load_dataset("paper-bipedal").train[::4][:n_envs]
+    return {k: (v * n_envs)[:n_envs] for k, v in out.items()}
+
+
+def run_batch(envs: list[JSONWalker], grid_obs: GridObservations, actions: np.ndarray, seed: int
+              ) -> tuple[float, float]:
+    """(median seconds per env of stepping all envs, of encoding all their grids) over the steps."""
+    flat = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
+    for i in range(len(envs)):
+        grid_obs.track(i)
+    step, enc = np.empty(len(actions)), np.empty(len(actions))
+    clock = time.perf_counter
+    for t, acts in enumerate(actions):
+        t0 = clock()
+        for i, e in enumerate(envs):
+            o, _, terminated, truncated, _ = e.step(acts[i])
+            if terminated or truncated:
+                o = e.reset()[0]
+                grid_obs.track(i)
+            flat[i] = o
+        t1 = clock()
+        grid_obs.observe(flat)
+        t2 = clock()
+        step[t], enc[t] = (t1 - t0) / len(envs), (t2 - t1) / len(envs)
+    return float(np.median(step)), float(np.median(enc))
 
 
 def run_flat(env: JSONWalker, actions: np.ndarray, seed: int) -> tuple[float, float, list[int]]:
@@ -76,18 +106,6 @@ def run_grid(env: JSONWalker, actions: np.ndarray, seed: int) -> float:
     return float(np.median(step))
 
 
-def hot_encoder_seconds(env: JSONWalker, repeat: int = 50) -> float:
-    """The encoder on one state in a tight loop (caches warm): a lower bound, for comparison."""
-    layout, parts, obs = env._grid, env._grid_parts, env._obs
-    best = float("inf")
-    for _ in range(100):
-        t0 = time.perf_counter()
-        for _ in range(repeat):
-            layout.encode(layout.read(parts), obs)
-        best = min(best, (time.perf_counter() - t0) / repeat)
-    return best
-
-
 def transition_bytes(env: JSONWalker, width: int, nnz: float) -> tuple[int, float, int]:
     """(dense, compact at the mean count, compact at the fixed width) bytes of one grid observation."""
     obs, _ = env.reset(seed=0)
@@ -102,43 +120,64 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--envs", type=int, default=16, help="envs per batch (a sampler's num_envs)")
     args = parser.parse_args()
 
-    bodies = bodies_to_measure()
-    flat_envs = {k: JSONWalker(body=b, render_grid=True) for k, b in bodies.items()}  # render_grid: builds the layout
-    grid_envs = {k: JSONWalker(body=b, obs_mode="grid") for k, b in bodies.items()}
+    bodies = bodies_to_measure(args.envs)
+    flat_envs = {k: JSONWalker(body=b[0], render_grid=True) for k, b in bodies.items()}  # render_grid: the layout
+    grid_envs = {k: JSONWalker(body=b[0], obs_mode="grid") for k, b in bodies.items()}
+    batches = {}
+    for k, bs in bodies.items():
+        pad_obs, pad_act = max(b.obs_size for b in bs), max(b.action_size for b in bs)
+        envs = [JSONWalker(body=b, pad_obs=pad_obs, pad_action=pad_act) for b in bs]
+        batches[k] = (envs, GridObservations(envs, "grid", entries_bound(bs)))
     rng = np.random.default_rng(0)
-    res: dict[str, dict[str, list[float]]] = {k: {"step": [], "enc": [], "grid": [], "nnz": []} for k in bodies}
-    for r in range(args.rounds):
+    res: dict[str, dict[str, list[float]]] = {k: {"step": [], "enc": [], "grid": [], "nnz": [], "bstep": [],
+                                                  "benc": []} for k in bodies}
+    from rich.progress import track
+
+    for r in track(range(args.rounds), description="rounds"):
         for name in bodies:
-            actions = rng.uniform(-1, 1, (args.steps, flat_envs[name].action_space.shape[0])).astype(np.float32)
+            n_act = flat_envs[name].action_space.shape[0]
+            actions = rng.uniform(-1, 1, (args.steps, n_act)).astype(np.float32)
             step_s, enc_s, counts = run_flat(flat_envs[name], actions, seed=r)
             grid_s = run_grid(grid_envs[name], actions, seed=r)
-            res[name]["step"].append(step_s)
-            res[name]["enc"].append(enc_s)
-            res[name]["grid"].append(grid_s)
-            res[name]["nnz"] += counts
+            envs, grid_obs = batches[name]
+            b_actions = rng.uniform(-1, 1, (args.steps // 4, args.envs, envs[0].action_space.shape[0]))
+            bstep_s, benc_s = run_batch(envs, grid_obs, b_actions.astype(np.float32), seed=r)
+            m = res[name]
+            m["step"].append(step_s)
+            m["enc"].append(enc_s)
+            m["grid"].append(grid_s)
+            m["nnz"] += counts
+            m["bstep"].append(bstep_s)
+            m["benc"].append(benc_s)
 
-    table = Table(title=f"grid cost per step, random actions, {args.rounds} rounds x {args.steps} steps, one process")
-    for col in ("body", "parts (rep.)", "flat step us", "encoder us", "encoder / step", "hot encoder us",
-                "grid-mode step us", "grid / flat step", "nnz (mean)", "bytes dense", "bytes compact",
-                "compact, fixed width"):
+    table = Table(title=f"grid cost per env step, random actions, {args.rounds} rounds x {args.steps} steps "
+                        f"(batched: {args.envs} envs x {args.steps // 4} steps), one process")
+    for col in ("body", "parts (rep.)", "flat step us", "single encoder us", "single / step",
+                "grid-mode step / flat", f"batched ({args.envs} envs) us per env", "batched / step",
+                "nnz (mean)", "bytes dense", "bytes compact", "as shipped (fixed width)"):
         table.add_column(col, justify="left" if col == "body" else "right")
-    for name, body in bodies.items():
-        m = res[name]
-        ratio_enc = [e / s for e, s in zip(m["enc"], m["step"])]
-        ratio_grid = [g / s for g, s in zip(m["grid"], m["step"])]
+
+    def ratio(num: list[float], den: list[float]) -> str:
+        r = [a / b for a, b in zip(num, den)]
+        return f"{statistics.median(r):.1%} ({min(r):.1%}..{max(r):.1%})"
+
+    for name, bs in bodies.items():
+        m, body = res[name], bs[0]
         nnz = float(np.mean(m["nnz"]))
-        width = entries_bound([body])
+        width = entries_bound(bs)
         dense, compact, fixed = transition_bytes(grid_envs[name], width, nnz)
-        table.add_row(name, f"{len(body.parts)} ({len(body.reported_parts)})",
+        mixed = len({b.name for b in bs}) > 1
+        table.add_row(name, f"{len(body.parts)} ({len(body.reported_parts)})" + (" ..." if mixed else ""),
                       f"{statistics.median(m['step']) * 1e6:.0f}", f"{statistics.median(m['enc']) * 1e6:.1f}",
-                      f"{statistics.median(ratio_enc):.1%} ({min(ratio_enc):.1%}..{max(ratio_enc):.1%})",
-                      f"{hot_encoder_seconds(flat_envs[name]) * 1e6:.1f}",
-                      f"{statistics.median(m['grid']) * 1e6:.0f}", f"{statistics.median(ratio_grid):.3f}",
+                      ratio(m["enc"], m["step"]),
+                      f"{statistics.median([g / s for g, s in zip(m['grid'], m['step'])]):.3f}",
+                      f"{statistics.median(m['benc']) * 1e6:.1f}", ratio(m["benc"], m["bstep"]),
                       f"{nnz:.0f}", f"{dense:,}", f"{compact:,.0f} ({dense / compact:.0f}x)",
-                      f"{fixed:,} (K={width})")
-    Console(width=220).print(table)
+                      f"{fixed:,} (K={width}, {dense / fixed:.0f}x)")
+    Console(width=240).print(table)
 
 
 if __name__ == "__main__":

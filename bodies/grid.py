@@ -264,6 +264,7 @@ class BodyGrid:
         # for any key order).
         self.pose_parts: tuple[int, ...] = tuple(sorted(need, key=lambda i: (i != index["Hull"], body.parts[i].name)))
         row = {part: r for r, part in enumerate(self.pose_parts)}
+        self._init_kinematics(index)
         n_rows = len(self.pose_parts)
 
         def group(depth: int) -> int:
@@ -358,31 +359,90 @@ class BodyGrid:
         self.motor_mask = np.zeros(self.max_motors, np.int8)
         self.motor_mask[:n_m] = 1
 
+    def _init_kinematics(self, index: dict[str, int]) -> None:
+        """The joint tree from the Hull: each part's Hull-relative position as a linear map of the rotations
+        (cos, sin) of the parts on its path, through the joints' anchors (part B's origin is its joint's
+        world anchor minus R(angle_B) anchor_B, the anchor being part A's origin plus R(angle_A) anchor_A).
+        The tree is grown breadth first, parts and joints taken in name order, so it is the same for any
+        key order of the body file."""
+        body = self.body
+        joints = sorted([*body.hinges, *body.welds], key=lambda j: j.name)
+        parent: dict[int, tuple[int, tuple[float, float], tuple[float, float]]] = {}  # part: (from, l_from, l_part)
+        level, seen = [index["Hull"]], {index["Hull"]}
+        while level:
+            nxt = []
+            for part in level:
+                for j in joints:
+                    a, b = index[j.body_a], index[j.body_b]
+                    for here, there, l_here, l_there in ((a, b, j.anchor_a, j.anchor_b), (b, a, j.anchor_b, j.anchor_a)):
+                        if here == part and there not in seen:
+                            seen.add(there)
+                            parent[there] = (here, (l_here[0] / SCALE, l_here[1] / SCALE),
+                                             (l_there[0] / SCALE, l_there[1] / SCALE))
+                            nxt.append(there)
+            level = sorted(nxt, key=lambda i: body.parts[i].name)
+        paths = {}
+        for part in self.pose_parts:
+            path, at = [], part
+            while at in parent:
+                path.append(at)
+                at = parent[at][0]
+            paths[part] = path[::-1]
+        extra = sorted({p for path in paths.values() for p in path} | {parent[p][0] for path in paths.values()
+                                                                       for p in path} - set(self.pose_parts),
+                       key=lambda i: body.parts[i].name)
+        self.angle_parts: tuple[int, ...] = self.pose_parts + tuple(extra)  # parts whose angle `read` takes
+        k_of = {part: k for k, part in enumerate(self.angle_parts)}
+        terms_per_row = []
+        for part in self.pose_parts:
+            coef: dict[int, list[float]] = {}  # angle part: [dx per cos, dx per sin, dy per cos, dy per sin]
+            for child in paths[part]:
+                up, (lx, ly), (bx, by) = parent[child]
+                for k, (x, y), sign in ((k_of[up], (lx, ly), 1.0), (k_of[child], (bx, by), -1.0)):
+                    c = coef.setdefault(k, [0.0, 0.0, 0.0, 0.0])
+                    c[0] += sign * x
+                    c[1] -= sign * y
+                    c[2] += sign * y
+                    c[3] += sign * x
+            terms_per_row.append([(2 * k + i, c[i], c[2 + i]) for k, c in sorted(coef.items()) for i in (0, 1)])
+        t = max([len(terms) for terms in terms_per_row] + [1])
+        r = len(self.pose_parts) + 1  # a spare row: a (T, 1) sum would be pairwise, not in order
+        self.kin_index = np.zeros((t, r), np.intp)
+        self.kin_coef = np.zeros((2, t, r))
+        for j, terms in enumerate(terms_per_row):
+            for i, (src, cx, cy) in enumerate(terms):
+                self.kin_index[i, j], self.kin_coef[0, i, j], self.kin_coef[1, i, j] = src, cx, cy
+
     # -- per step ----------------------------------------------------------------------------------------
 
     def read(self, parts: Sequence[Any]) -> np.ndarray:
-        """The pose vector of the Box2D bodies `parts` (the environment's parts at `pose_parts`, in that
-        order, the Hull first): `read_pose`, then a 1."""
-        out = self.read_pose(parts)
-        out.append(1.0)
-        return np.array(out)
+        """The pose vector of the Box2D bodies `parts` (the environment's parts at `angle_parts`, in that
+        order, the Hull first): `pose_of(read_rotations(parts))`."""
+        return self.pose_of(np.array(self.read_rotations(parts)))
 
-    def read_pose(self, parts: Sequence[Any]) -> list[float]:
-        """dx, dy (metres from the Hull's origin), cos and sin of the angle of each Box2D body in `parts`
-        (the environment's parts at `pose_parts`, in that order, the Hull first). Offsets beyond
-        `self.limit` metres (or NaN: a physics blow-up) are fenced to it."""
-        position, angle, lim = _position, _angle, self.limit
-        hull = parts[0]
-        p, a = position(hull), angle(hull)
-        hx, hy = p.x, p.y
-        out = [0.0, 0.0, cos(a), sin(a)]
-        for b in parts[1:]:
-            p, a = position(b), angle(b)
-            x, y = p.x - hx, p.y - hy
-            if not (-lim < x < lim and -lim < y < lim):
-                x, y = _fence(x, lim), _fence(y, lim)
-            out += (x, y, cos(a), sin(a))
+    @staticmethod
+    def read_rotations(parts: Sequence[Any]) -> list[float]:
+        """cos and sin of the angle of each Box2D body in `parts` (the environment's parts at `angle_parts`):
+        all the grid reads of Box2D per step (positions follow from them, `pose_of`)."""
+        angle = _angle
+        out: list[float] = []
+        for b in parts:
+            a = angle(b)
+            out += (cos(a), sin(a))
         return out
+
+    def pose_of(self, rotations: np.ndarray) -> np.ndarray:
+        """The pose vector (dx, dy, cos, sin per pose row, then a 1) of `rotations` (`read_rotations`):
+        positions through the joint tree (`kinematics`), so anchors A and B of a joint coincide exactly
+        (Box2D lets them drift apart by its position tolerance, millimetres)."""
+        dx, dy = kinematics(rotations, self.kin_index, self.kin_coef)
+        n = len(self.pose_parts)
+        q = np.empty(4 * n + 1)
+        rows = q[:-1].reshape(n, 4)
+        rows[:, 0], rows[:, 1] = dx[:n], dy[:n]
+        rows[:, 2:] = rotations[: 2 * n].reshape(n, 2)
+        q[-1] = 1.0
+        return q
 
     def encode(self, q: np.ndarray, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The body grid (C, H, W) float32 and the motor cells (max_motors, 3) int64 of one step.
@@ -454,6 +514,13 @@ class BodyGrid:
         return self.encode(self.rest_poses(), self.rest_features())
 
 
+def kinematics(rotations: np.ndarray, index: np.ndarray, coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Hull-relative (dx, dy) in metres of the rows of `index` / `coef` (`BodyGrid.kin_index`, `kin_coef`):
+    sums, in term order, of coefficient times cos or sin of a part's angle."""
+    x = rotations.take(index)
+    return (x * coef[0]).sum(0), (x * coef[1]).sum(0)
+
+
 def coordinates(q: np.ndarray, index: np.ndarray, coef: np.ndarray, clamp: np.ndarray) -> np.ndarray:
     """Floored, clamped cell coordinates (int64; v ones times W) of pose vector(s) `q` (flattened) by the
     maps of `BodyGrid`: ((q[i0] c0 + q[i1] c1) + q[i2] c2) + c3 per row, looked up in `clamp`."""
@@ -493,13 +560,7 @@ def entry_values(pos: np.ndarray, values: np.ndarray, scratch: np.ndarray, occup
     return mean.astype(np.float32)
 
 
-def _fence(x: float, limit: float) -> float:
-    return limit if x != x else max(-limit, min(limit, x))  # NaN (x != x) to the far edge
-
-
-# Box2D's own accessors behind `body.position` and `body.angle`, without the property indirection (read()
-# runs every step for every part).
-_position = _Box2D.b2Body___GetPosition
+# Box2D's own accessor behind `body.angle`, without the property indirection (read every step for every part).
 _angle = _Box2D.b2Body___GetAngle
 
 

@@ -2,7 +2,7 @@
 
     batch = GridBatch(spec, n_envs=16, obs_size=24, width=entries_bound(bodies))
     batch.set(i, env.grid_layout)                    # when env i's body changes (at reset)
-    batch.pose[i, :k] = env.grid_pose()              # every step, for every env: k = 4 * len(pose_parts)
+    batch.rotations[i, :k] = env.grid_rotations()    # every step, for every env: k = 2 * len(angle_parts)
     sparse, motor_cells = batch.encode(flat_obs)     # SparseGrids (n_envs, width) and (n_envs, M, 3)
 
 What it is for: a sampler steps N environments and then needs N grids. Encoding them one at a time costs
@@ -12,10 +12,12 @@ the whole batch, so the per-grid cost falls with N. And the result comes out com
 dense grids are never written, zeroed or scanned for non-zeros; densify them where a model needs them
 (`learner.grids.densify` on the policy's device, `bodies.grid_sparse.densify` in numpy).
 
-How: the slots' static maps (`BodyGrid`: which pose entries and coefficients make each cell coordinate,
+How: the slots' static maps (`BodyGrid`: the joint tree that gives positions from rotations, which pose
+entries and coefficients make each cell coordinate,
 which coordinates make each entry's flat position, which flat-observation entry each write reads) are
 concatenated, with each slot's offsets, into one set of index arrays, rebuilt when a slot changes body.
-A step is then the single-grid arithmetic of `BodyGrid.encode` (`coordinates`, `positions`) over all the
+A step is then the single-grid arithmetic of `BodyGrid.pose_of` and `encode` (`kinematics`,
+`coordinates`, `positions`) over all the
 slots' entries at once, one `group_means` over every write and occupancy entry of the batch (sorted, so
 each grid's entries come out in ascending position, as `to_sparse` lists them), and one scatter into the
 padded compact arrays. The means are those of `BodyGrid.encode` bit for bit: the same coordinates, the same
@@ -26,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bodies.grid import BodyGrid, GridSpec, coordinates, entry_values, positions
+from bodies.grid import BodyGrid, GridSpec, coordinates, entry_values, kinematics, positions
 from bodies.grid_sparse import SparseGrids, index_dtype
 
 
@@ -35,16 +37,16 @@ class GridBatch:
 
     `obs_size` is the width of the flat observations passed to `encode` (padded, as the sampler's envs give
     them); `width` the fixed number of entries per compact grid (at least the largest `BodyGrid.max_entries`
-    of the bodies; `set` refuses a body that could need more); `max_motors` the motor slots per grid. `pose`
-    is the (n_envs, P) matrix the caller fills before `encode`: slot i's first `4 * len(layout.pose_parts)`
-    entries from `BodyGrid.read_pose` (dx, dy, cos, sin per pose part), growing P when a bigger body comes.
+    of the bodies; `set` refuses a body that could need more); `max_motors` the motor slots per grid.
+    `rotations` is the (n_envs, A) matrix the caller fills before `encode`: slot i's first
+    `2 * len(layout.angle_parts)` entries from `BodyGrid.read_rotations` (A grows when a bigger body comes).
     """
 
     def __init__(self, spec: GridSpec, n_envs: int, obs_size: int, width: int, max_motors: int):
         self.spec, self.n, self.obs_size, self.width = spec, int(n_envs), int(obs_size), int(width)
         self.max_motors = int(max_motors)
         self.layouts: list[BodyGrid | None] = [None] * self.n
-        self.pose = np.zeros((self.n, 1))  # grows with the bodies; the last column is read as a constant 1
+        self.rotations = np.zeros((self.n, 2))
         self._dirty = True
 
     def set(self, i: int, layout: BodyGrid) -> None:
@@ -56,11 +58,11 @@ class GridBatch:
                              f"the batch's width {self.width}")
         if layout.n_motors > self.max_motors:
             raise ValueError(f"body '{layout.body.name}' has {layout.n_motors} motors, the batch {self.max_motors}")
-        p = 4 * len(layout.pose_parts) + 1
-        if p > self.pose.shape[1]:
-            grown = np.zeros((self.n, p))
-            grown[:, : self.pose.shape[1] - 1] = self.pose[:, :-1]
-            self.pose = grown
+        a = 2 * len(layout.angle_parts)
+        if a > self.rotations.shape[1]:
+            grown = np.zeros((self.n, a))
+            grown[:, : self.rotations.shape[1]] = self.rotations
+            self.rotations = grown
             self._dirty = True
         if layout is not self.layouts[i]:
             self.layouts[i] = layout
@@ -71,13 +73,27 @@ class GridBatch:
         missing = [i for i, x in enumerate(self.layouts) if x is None]
         if missing:
             raise RuntimeError(f"grid batch slots {missing} have no body")
-        p, size, k = self.pose.shape[1], self.spec.size, self.width
-        self.pose[:, -1] = 1.0
+        size, k, a = self.spec.size, self.width, self.rotations.shape[1]
+        p = 4 * max(len(g.pose_parts) for g in self.layouts) + 1
+        self._pose = np.zeros((self.n, p))
+        self._pose[:, -1] = 1.0
+        t = max(g.kin_index.shape[0] for g in self.layouts)
+        ki, kc, dxy, cs, cs_src = ([] for _ in range(5))
         ci, cc, ec, eb, offset, src, writes, occ, dest, mpos, mcoord = ([] for _ in range(11))
         rows = entries = 0
         self._count = np.zeros(self.n, np.int32)
         template = np.zeros((self.n, self.max_motors, 3), np.int64)
         for i, g in enumerate(self.layouts):
+            n_rows = len(g.pose_parts)
+            index = np.zeros((t, n_rows), np.intp)
+            index[: g.kin_index.shape[0]] = g.kin_index[:, :n_rows]
+            ki.append(index + i * a)
+            coef = np.zeros((2, t, n_rows))
+            coef[:, : g.kin_index.shape[0]] = g.kin_coef[:, :, :n_rows]
+            kc.append(coef)
+            dxy.append(i * p + 4 * np.arange(n_rows))
+            cs.append((i * p + 4 * np.arange(n_rows)[:, None] + [2, 3]).ravel())
+            cs_src.append(i * a + np.arange(2 * n_rows))
             e = g.max_entries
             index = g.coord_index.copy()
             index[:3] += i * p
@@ -98,6 +114,9 @@ class GridBatch:
             mcoord.append((g.motor_coords + rows).ravel())
             rows += g.coord_index.shape[1]
             entries += e
+        self._kin_index, self._kin_coef = np.concatenate(ki, 1), np.concatenate(kc, 2)
+        self._dx_pos = np.concatenate(dxy)
+        self._cs_pos, self._cs_src = np.concatenate(cs), np.concatenate(cs_src)
         self._coord_index, self._coord_coef = np.concatenate(ci, 1), np.concatenate(cc, 1)
         self._entry_cell, self._entry_base = np.concatenate(ec, 1), np.concatenate(eb)
         self._slot_offset, self._dest = np.concatenate(offset), np.concatenate(dest)
@@ -112,13 +131,18 @@ class GridBatch:
 
     def encode(self, flat_obs: np.ndarray) -> tuple[SparseGrids, np.ndarray]:
         """The compact grids (n_envs, width) and motor cells (n_envs, max_motors, 3) int64 of the slots'
-        current poses (`self.pose`) and flat observations `flat_obs` (n_envs, obs_size)."""
+        current rotations (`self.rotations`) and flat observations `flat_obs` (n_envs, obs_size)."""
         if self._dirty:
             self._build()
         flat_obs = np.asarray(flat_obs)
         if flat_obs.shape != (self.n, self.obs_size):
             raise ValueError(f"flat observations of shape {flat_obs.shape}, expected {(self.n, self.obs_size)}")
-        t = coordinates(self.pose.ravel(), self._coord_index, self._coord_coef, self._clamp)
+        rotations, pose = self.rotations.ravel(), self._pose.reshape(-1)
+        dx, dy = kinematics(rotations, self._kin_index, self._kin_coef)
+        pose[self._dx_pos] = dx
+        pose[self._dx_pos + 1] = dy
+        pose[self._cs_pos] = rotations.take(self._cs_src)
+        t = coordinates(pose, self._coord_index, self._coord_coef, self._clamp)
         pos = positions(t, self._entry_cell, self._entry_base)
         values = self._values
         values[self._write_slots] = flat_obs.ravel().take(self._sources)

@@ -94,7 +94,7 @@ def grid_state(body: Body, spec: GridSpec, steps: int = 0, seed: int = 0) -> tup
         _, _, terminated, truncated, _ = env.step(env.action_space.sample())
         if terminated or truncated:
             break
-    q = layout.read([env.parts[i] for i in layout.pose_parts])
+    q = layout.read([env.parts[i] for i in layout.angle_parts])
     grid, motors = layout.encode(q, env._obs)
     return posed_body(body, env.parts), layout, q, grid, motors
 

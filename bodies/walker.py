@@ -289,7 +289,7 @@ class JSONWalker(BipedalWalker):
         self._motor_joints = [j for j, h in zip(self.joints, body.hinges) if h.enable_motor]
         self._reported_joints = [(j, h.speed) for j, h in zip(self.joints, body.hinges) if h.report_state]
         self._reported_bodies = [self.parts[i] for i in self._reported_parts]
-        self._grid_parts = None if self._grid is None else [self.parts[i] for i in self._grid.pose_parts]
+        self._grid_parts = None if self._grid is None else [self.parts[i] for i in self._grid.angle_parts]
 
     def step(self, action: np.ndarray):
         assert self.hull is not None, "call reset() before step()"
@@ -361,13 +361,13 @@ class JSONWalker(BipedalWalker):
             self._grid = entry[1]
         return self._grid
 
-    def grid_pose(self) -> list[float]:
-        """The pose the grid encoder reads (`BodyGrid.read_pose`) of the current state: what
+    def grid_rotations(self) -> list[float]:
+        """What the grid encoder reads of the current state (`BodyGrid.read_rotations`): all that
         `bodies.grid_batch.GridBatch` needs of an env in obs_mode "flat" to encode its grid elsewhere."""
         layout = self.grid_layout
         if self._grid_parts is None:
-            self._grid_parts = [self.parts[i] for i in layout.pose_parts]
-        return layout.read_pose(self._grid_parts)
+            self._grid_parts = [self.parts[i] for i in layout.angle_parts]
+        return layout.read_rotations(self._grid_parts)
 
     def encode_grid(self) -> tuple[np.ndarray, np.ndarray]:
         """The body grid and motor cells of the current state (after reset or step; see bodies.grid)."""

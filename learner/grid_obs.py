@@ -52,10 +52,10 @@ class GridObservations:
 
     def observe(self, flat: np.ndarray) -> dict[str, np.ndarray]:
         """The grid observation of every env's current state; `flat` (N, D) their flat observations."""
-        pose = self.batch.pose
+        rotations = self.batch.rotations
         for i, w in enumerate(self.walkers):
-            q = w.grid_pose()
-            pose[i, : len(q)] = q
+            r = w.grid_rotations()
+            rotations[i, : len(r)] = r
         sparse, motors = self.batch.encode(flat)
         out = dict(zip(GRID_KEYS, (sparse.index, sparse.values, sparse.count)))
         if self.mode == "flat+grid":
@@ -69,8 +69,7 @@ class GridObservations:
         state of an episode before the reset that changes the slot's body."""
         w = self.walkers[i]
         layout = w.grid_layout
-        q = np.append(np.asarray(w.grid_pose()), 1.0)
-        grid, motors = layout.encode(q, flat)
+        grid, motors = layout.encode(layout.pose_of(np.array(w.grid_rotations())), flat)
         if self.mode == "flat+grid":
             return {"flat": flat.copy(), "body_grid": grid}
         end = w.body.obs_size

@@ -311,21 +311,29 @@ def _near_boundary(spec, xy, motor=False, tol=1e-5):
 
 @pytest.mark.parametrize("name", ["bipedal", "humanoid", "dog"])
 def test_points_and_motors_sit_where_box2d_puts_them(name):
-    """The encoder computes anchors from part poses; they agree with Box2D's own anchors (float32 inside)."""
+    """The encoder derives positions from the parts' angles through the joint tree: they are Box2D's own
+    positions and anchors up to Box2D's violation of its joints (which reaches decimetres for a few steps
+    after a reset's kick), and a joint's two anchors coincide exactly."""
     env = JSONWalker(body=name, obs_mode="grid")
     spec = env.grid_spec
+    n_rep = len(env.body.reported_parts)
+    worst = 0.0
     for env in _run(env, 80, 1):
         q = env._grid.read(env._grid_parts)
         grid, motors = env._grid.encode(q, env._obs)
         pts, mpts = _box2d_points(env)
-        np.testing.assert_allclose(env._grid.point_positions(q), pts, atol=2e-5)
-        np.testing.assert_allclose(env._grid.motor_positions(q), mpts, atol=2e-5)
-        ok = ~_near_boundary(spec, pts)
-        rows, cols = cell_of(spec, pts[:, 0], pts[:, 1])
+        ours, ours_m = env._grid.point_positions(q), env._grid.motor_positions(q)
+        gaps = sum(float(np.hypot(*(j.anchorA - j.anchorB))) for j in env.joints)  # Box2D's own joint errors
+        assert np.abs(ours - pts).max() <= gaps + 1e-4 and np.abs(ours_m - mpts).max() <= gaps + 1e-4
+        np.testing.assert_allclose(ours[n_rep::2], ours[n_rep + 1::2], atol=1e-12)
+        worst = max(worst, float(np.abs(ours - pts).max()))
+        ok = ~_near_boundary(spec, ours)
+        rows, cols = cell_of(spec, ours[:, 0], ours[:, 1])
         assert np.all(grid[GROUP * env._grid.point_depth[ok] + 9, rows[ok], cols[ok]] >= 1)
-        mr, mc = motor_cell_of(spec, mpts[:, 0], mpts[:, 1])
-        okm = ~_near_boundary(spec, mpts, motor=True)
+        mr, mc = motor_cell_of(spec, ours_m[:, 0], ours_m[:, 1])
+        okm = ~_near_boundary(spec, ours_m, motor=True)
         assert np.array_equal(motors[okm, 1], mr[okm]) and np.array_equal(motors[okm, 2], mc[okm])
+    assert worst > 1e-6  # positions come from the joint tree, not read back from Box2D
 
 
 def test_the_motor_map_reads_the_cell_at_each_joints_anchor():

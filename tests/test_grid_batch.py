@@ -46,8 +46,8 @@ def test_batch_matches_single_encodes_across_bodies_and_body_changes():
                 batch.set(i, e.grid_layout)
                 swaps += 1
         for i, e in enumerate(envs):
-            q = e.grid_pose()
-            batch.pose[i, : len(q)] = q
+            r = e.grid_rotations()
+            batch.rotations[i, : len(r)] = r
         sparse, motors = batch.encode(np.stack([e._obs for e in envs]))
         assert sparse.index.shape == (len(envs), batch.width) and sparse.index.dtype == np.int16
         dense = densify(sparse)
@@ -71,10 +71,12 @@ def test_lone_negative_zero_and_means_agree_with_the_single_encode():
     batch.set(0, layout)
     batch.set(1, layout)
     rng = np.random.default_rng(1)
-    q = layout.rest_poses()
+    angles = np.array([body.parts[i].angle for i in layout.angle_parts])
+    rotations = np.stack([np.cos(angles), np.sin(angles)], 1).ravel()
+    q = layout.pose_of(rotations)
     features = rng.normal(size=(2, body.obs_size)).astype(np.float32)
     features[0, :layout.n_features] = -0.0
-    batch.pose[:, : len(q) - 1] = q[:-1]
+    batch.rotations[:, : len(rotations)] = rotations
     dense = densify(batch.encode(features)[0])
     for i in range(2):
         grid = layout.encode(q, features[i])[0]
