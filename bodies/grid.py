@@ -33,7 +33,7 @@ and depths beyond the last group join it), ten channels each, at offset 10 * dep
 
 The feature values are exactly those of the flat observation (the same scaling: `2*angvel/FPS`,
 `0.3*vx*(VIEWPORT_W/SCALE)/FPS`, ..., `speed/Speed`), and only what the flat observation reports is written:
-parts and joints with `ReportState` true. Positions are recomputed every step, since the body moves relative
+parts and joints with `ReportState` true. Positions (see Positions below) change every step, since the body moves relative
 to the Hull. The occupancy channel counts points: a reported part's origin counts 1 and a reported joint 2
 (its anchors A and B), so a cell's occupancy is the number of sensor sites it holds (0 = empty).
 
@@ -72,14 +72,23 @@ are real; the model gathers `out[depth, row, col]` (learner.grids does it in tor
 A dense grid is 46 KB, of which a few dozen cells are non-zero: `bodies.grid_sparse` holds the compact
 form, and `bodies.grid_batch` encodes many environments' grids straight into it.
 
+## Positions
+
+The grid reads only the parts' angles from Box2D. Positions follow from them through the joint tree
+(grown breadth first from the Hull, in name order): a part's origin is its joint's anchor minus its
+rotated local anchor, the anchor being the parent's origin plus the parent's rotated local anchor. So a
+joint's anchors A and B coincide exactly, where Box2D lets them drift by its joint tolerance (and by up
+to decimetres for a few steps after a reset's kick); the grid shows the body as its joints define it.
+
 ## Speed
 
-Everything static is computed once per body (`BodyGrid`). Per step, `read` takes one Box2D position and angle
-per part it needs (joint anchors are computed from those rather than read from Box2D), and `encode` is a
-fixed sequence of about a dozen numpy calls whatever the body, with no Python loop over parts or cells:
-cell coordinates by one matrix product (they are affine in the parts' positions, cosines and sines), floor
-and clamp by one table lookup, flat indices by a second product, then one scatter; the average is taken
-only when some writers collide. `benchmarks/grid_speed.py` measures it against the env's own step.
+Everything static is computed once per body (`BodyGrid`). Per step, `read` takes one Box2D angle per part
+it needs, and the rest is a fixed sequence of numpy calls whatever the body, with no Python loop over parts
+or cells: positions by `kinematics` (linear in the rotations), cell coordinates by `coordinates` (affine
+in positions and rotations), floor and clamp by one table lookup, flat positions by `positions`, one
+scatter; means (`entry_values`) only when writers collide. The same calls over a whole batch of envs
+(`bodies.grid_batch.GridBatch`, what the sampler uses) cost a fraction per grid: `benchmarks/grid_speed.py`
+measures both against the env's own step.
 """
 
 from __future__ import annotations
@@ -198,7 +207,7 @@ class GridSpec:
         return (scale, offset)
 
 
-# -- the reference formulas (vectorised; the encoder computes the same in one matrix product) ---------------
+# -- the reference formulas (vectorised, plainly written; the encoder computes the same with its own maps) --
 
 
 def cell_of(spec: GridSpec, dx: Any, dy: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -237,14 +246,15 @@ class BodyGrid:
     """The static index maps of one body on one grid spec; `read` and `encode` run every step.
 
     Everything that does not change while the body moves is computed once, here: which Box2D parts to read
-    (`pose_parts`, indices into the body's parts), where each sensor point sits on its part, which channel
+    (`angle_parts`, indices into the body's parts; `pose_parts`, the first of them, are those whose pose the
+    grid uses), the joint tree, where each sensor point sits on its part, which channel
     every value goes to and which entry of the flat observation it comes from. Per step, `read` takes each
-    needed part's position and angle, and `encode` maps the poses to cell coordinates with one matrix product
-    (they are affine in the parts' positions, cosines and sines), floors and clamps them by a table lookup,
-    maps them to flat grid indices with a second product and scatters the values; only when two writers share
-    a channel and cell does it take means (an `np.add.at` of value + 1j, real part over imaginary part).
+    needed part's angle and derives positions through the joint tree, and `encode` maps the poses to cell
+    coordinates (affine in the parts' positions, cosines and sines), floors and clamps them by a table lookup,
+    maps them to flat grid positions and scatters the values; only when two writers share a channel and cell
+    does it take means (`entry_values`: sums in writer-name order over counts).
 
-    A BodyGrid keeps a scratch accumulator: use one per environment (not shared between threads).
+    A BodyGrid keeps a scratch array: use one per environment (not shared between threads).
     """
 
     def __init__(self, body: Body, spec: GridSpec | Mapping[str, Any] | None = None, max_motors: int | None = None):
