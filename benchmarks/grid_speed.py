@@ -6,7 +6,7 @@ For each body (the canonical bipedal, paper-style bipedals with 1, 4 and 12 hull
 randomizer, the humanoid, and a mix of 16 paper-bipedal train bodies), every round runs the same seeded
 random actions through
   - one JSONWalker with obs_mode="flat" (the env's own step), timing, after each step, the single-grid
-    encoder alone (`BodyGrid.read` + `encode`: what the env's own obs_mode="grid" adds per step);
+    encoder alone (`JSONWalker.encode_grid`: what the env's own obs_mode="grid" adds per step);
   - one JSONWalker with obs_mode="grid" (the whole step with the dense grid observation);
   - `--envs` JSONWalkers in obs_mode="flat" stepped one after the other as a sampler steps them, timing
     the steps and then `learner.grid_obs.GridObservations.observe` (reading every env's pose and encoding
@@ -73,7 +73,6 @@ def run_batch(envs: list[JSONWalker], grid_obs: GridObservations, actions: np.nd
 def run_flat(env: JSONWalker, actions: np.ndarray, seed: int) -> tuple[float, float, list[int]]:
     """(median seconds of env.step, median seconds of the encoder, non-zero entries) for the flat env:
     per-step medians, so that the other processes' preemptions do not count."""
-    layout = env._grid
     env.reset(seed=seed)
     step, enc = np.empty(len(actions)), np.empty(len(actions))
     counts = []
@@ -82,7 +81,7 @@ def run_flat(env: JSONWalker, actions: np.ndarray, seed: int) -> tuple[float, fl
         t0 = clock()
         _, _, terminated, truncated, _ = env.step(a)
         t1 = clock()
-        grid, _ = layout.encode(layout.read(env._grid_parts), env._obs)
+        grid, _ = env.encode_grid()
         t2 = clock()
         step[i], enc[i] = t1 - t0, t2 - t1
         if i % 50 == 0:

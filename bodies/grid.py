@@ -368,6 +368,37 @@ class BodyGrid:
         self.motor_depth = np.array([group(m.depth) for m in motors], np.int64)
         self.motor_mask = np.zeros(self.max_motors, np.int8)
         self.motor_mask[:n_m] = 1
+        self._compose()
+
+    def _compose(self) -> None:
+        """The coordinate maps from the rotations directly (`rot_index`, `rot_coef`): the kinematics
+        substituted into the pose-vector maps, so a step's cell coordinates are one gather, product and sum
+        over the rotations vector (`read_rotations` and a trailing 1, at index `rot_size - 1`)."""
+        n_rows, t_kin = len(self.pose_parts), self.kin_index.shape[0]
+        self.rot_size = one = 2 * len(self.angle_parts) + 1
+
+        def of_pose_entry(j: int) -> list[tuple[int, float]]:  # pose-vector entry j as rotation terms
+            r, what = divmod(j, 4)
+            if r == n_rows:
+                return [(one - 1, 1.0)]
+            if what >= 2:
+                return [(2 * r + what - 2, 1.0)]
+            return [(int(self.kin_index[t, r]), float(self.kin_coef[what, t, r])) for t in range(t_kin)
+                    if self.kin_coef[what, t, r] != 0.0]
+
+        rows = []
+        for i in range(self.coord_index.shape[1]):
+            coef: dict[int, float] = {}
+            for j, c in zip(self.coord_index[:, i], self.coord_coef[:, i]):
+                for m, w in of_pose_entry(int(j)):
+                    coef[m] = coef.get(m, 0.0) + float(c) * w
+            rows.append(sorted(coef.items()))  # ascending index: the constant (bias) comes last
+        t = max([len(r) for r in rows] + [1])
+        self.rot_index = np.full((t, max(len(rows), 2)), one - 1, np.intp)  # padding: 0 x the constant
+        self.rot_coef = np.zeros((t, max(len(rows), 2)))  # (at least 2 columns: a (T, 1) sum is pairwise)
+        for i, terms in enumerate(rows):
+            for k, (m, w) in enumerate(terms):
+                self.rot_index[k, i], self.rot_coef[k, i] = m, w
 
     def _init_kinematics(self, index: dict[str, int]) -> None:
         """The joint tree from the Hull: each part's Hull-relative position as a linear map of the rotations
@@ -455,12 +486,21 @@ class BodyGrid:
         return q
 
     def encode(self, q: np.ndarray, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The body grid (C, H, W) float32 and the motor cells (max_motors, 3) int64 of one step.
+        """The body grid (C, H, W) float32 and the motor cells (max_motors, 3) int64 of a pose.
 
-        `q` is a pose vector (`read`, `poses`); `features` the flat observation, of which the first
-        `n_features` entries are read (reported parts' 5 numbers, then reported joints' 2).
+        `q` is a pose vector (`read`, `poses`: any positions, e.g. a part placed off the grid); `features`
+        the flat observation, of which the first `n_features` entries are read (reported parts' 5 numbers,
+        then reported joints' 2). An environment's step uses `encode_rotations` (the same grid, by the
+        composed maps).
         """
-        t = coordinates(q, self.coord_index, self.coord_coef, self.clamp)
+        return self._encode(coordinates(q, self.coord_index, self.coord_coef, self.clamp), features)
+
+    def encode_rotations(self, rotations: np.ndarray, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`encode` of the pose that `rotations` (`read_rotations`, then a 1: `rot_size` entries) gives: the
+        arithmetic of the environment's grid observation and of `bodies.grid_batch.GridBatch`, bit for bit."""
+        return self._encode(rotation_coordinates(rotations, self.rot_index, self.rot_coef, self.clamp), features)
+
+    def _encode(self, t: np.ndarray, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         pos = positions(t, self.entry_cell, self.entry_base)
         kf = self.n_writes
         writes = pos[:kf]
@@ -529,6 +569,16 @@ def kinematics(rotations: np.ndarray, index: np.ndarray, coef: np.ndarray) -> tu
     sums, in term order, of coefficient times cos or sin of a part's angle."""
     x = rotations.take(index)
     return (x * coef[0]).sum(0), (x * coef[1]).sum(0)
+
+
+def rotation_coordinates(rotations: np.ndarray, index: np.ndarray, coef: np.ndarray, clamp: np.ndarray
+                         ) -> np.ndarray:
+    """Floored, clamped cell coordinates (int64; v ones times W) straight from rotation vector(s)
+    (flattened) by `BodyGrid.rot_index` / `rot_coef`: per row, the sum in term order of coefficient times
+    entry, looked up in `clamp`."""
+    x = rotations.take(index)
+    x *= coef
+    return clamp.take(x.sum(0).astype(np.int64), mode="clip")
 
 
 def coordinates(q: np.ndarray, index: np.ndarray, coef: np.ndarray, clamp: np.ndarray) -> np.ndarray:

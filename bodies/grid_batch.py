@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bodies.grid import BodyGrid, GridSpec, coordinates, entry_values, kinematics, positions
+from bodies.grid import BodyGrid, GridSpec, entry_values, positions, rotation_coordinates
 from bodies.grid_sparse import SparseGrids, index_dtype
 
 
@@ -39,14 +39,15 @@ class GridBatch:
     them); `width` the fixed number of entries per compact grid (at least the largest `BodyGrid.max_entries`
     of the bodies; `set` refuses a body that could need more); `max_motors` the motor slots per grid.
     `rotations` is the (n_envs, A) matrix the caller fills before `encode`: slot i's first
-    `2 * len(layout.angle_parts)` entries from `BodyGrid.read_rotations` (A grows when a bigger body comes).
+    `2 * len(layout.angle_parts)` entries from `BodyGrid.read_rotations` (A grows when a bigger body comes;
+    the last column is a constant 1).
     """
 
     def __init__(self, spec: GridSpec, n_envs: int, obs_size: int, width: int, max_motors: int):
         self.spec, self.n, self.obs_size, self.width = spec, int(n_envs), int(obs_size), int(width)
         self.max_motors = int(max_motors)
         self.layouts: list[BodyGrid | None] = [None] * self.n
-        self.rotations = np.zeros((self.n, 2))
+        self.rotations = np.ones((self.n, 1))  # grows with the bodies; the last column stays 1
         self._dirty = True
 
     def set(self, i: int, layout: BodyGrid) -> None:
@@ -58,10 +59,10 @@ class GridBatch:
                              f"the batch's width {self.width}")
         if layout.n_motors > self.max_motors:
             raise ValueError(f"body '{layout.body.name}' has {layout.n_motors} motors, the batch {self.max_motors}")
-        a = 2 * len(layout.angle_parts)
-        if a > self.rotations.shape[1]:
-            grown = np.zeros((self.n, a))
-            grown[:, : self.rotations.shape[1]] = self.rotations
+        if layout.rot_size > self.rotations.shape[1]:
+            grown = np.zeros((self.n, layout.rot_size))
+            grown[:, : self.rotations.shape[1] - 1] = self.rotations[:, :-1]
+            grown[:, -1] = 1.0
             self.rotations = grown
             self._dirty = True
         if layout is not self.layouts[i]:
@@ -74,32 +75,21 @@ class GridBatch:
         if missing:
             raise RuntimeError(f"grid batch slots {missing} have no body")
         size, k, a = self.spec.size, self.width, self.rotations.shape[1]
-        p = 4 * max(len(g.pose_parts) for g in self.layouts) + 1
-        self._pose = np.zeros((self.n, p))
-        self._pose[:, -1] = 1.0
-        t = max(g.kin_index.shape[0] for g in self.layouts)
-        ki, kc, dxy, cs, cs_src = ([] for _ in range(5))
+        t = max(g.rot_index.shape[0] for g in self.layouts)
         ci, cc, ec, eb, offset, src, writes, occ, dest, mpos, mcoord = ([] for _ in range(11))
         rows = entries = 0
         self._count = np.zeros(self.n, np.int32)
         template = np.zeros((self.n, self.max_motors, 3), np.int64)
         for i, g in enumerate(self.layouts):
-            n_rows = len(g.pose_parts)
-            index = np.zeros((t, n_rows), np.intp)
-            index[: g.kin_index.shape[0]] = g.kin_index[:, :n_rows]
-            ki.append(index + i * a)
-            coef = np.zeros((2, t, n_rows))
-            coef[:, : g.kin_index.shape[0]] = g.kin_coef[:, :, :n_rows]
-            kc.append(coef)
-            dxy.append(i * p + 4 * np.arange(n_rows))
-            cs.append((i * p + 4 * np.arange(n_rows)[:, None] + [2, 3]).ravel())
-            cs_src.append(i * a + np.arange(2 * n_rows))
+            r = g.coord_index.shape[1]  # the layout's coordinate rows (its rot maps may hold a spare column)
+            index = np.full((t, r), i * a + a - 1, np.intp)  # padding terms: 0 x the constant
+            index[: g.rot_index.shape[0]] = np.where(g.rot_index[:, :r] == g.rot_size - 1, i * a + a - 1,
+                                                     g.rot_index[:, :r] + i * a)
+            coef = np.zeros((t, r))
+            coef[: g.rot_index.shape[0]] = g.rot_coef[:, :r]
             e = g.max_entries
-            index = g.coord_index.copy()
-            index[:3] += i * p
-            index[3] = i * p + p - 1  # the slot's constant 1
             ci.append(index)
-            cc.append(g.coord_coef)
+            cc.append(coef)
             ec.append(g.entry_cell + rows)
             eb.append(g.entry_base)
             offset.append(np.full(e, i * size))
@@ -114,9 +104,6 @@ class GridBatch:
             mcoord.append((g.motor_coords + rows).ravel())
             rows += g.coord_index.shape[1]
             entries += e
-        self._kin_index, self._kin_coef = np.concatenate(ki, 1), np.concatenate(kc, 2)
-        self._dx_pos = np.concatenate(dxy)
-        self._cs_pos, self._cs_src = np.concatenate(cs), np.concatenate(cs_src)
         self._coord_index, self._coord_coef = np.concatenate(ci, 1), np.concatenate(cc, 1)
         self._entry_cell, self._entry_base = np.concatenate(ec, 1), np.concatenate(eb)
         self._slot_offset, self._dest = np.concatenate(offset), np.concatenate(dest)
@@ -137,12 +124,7 @@ class GridBatch:
         flat_obs = np.asarray(flat_obs)
         if flat_obs.shape != (self.n, self.obs_size):
             raise ValueError(f"flat observations of shape {flat_obs.shape}, expected {(self.n, self.obs_size)}")
-        rotations, pose = self.rotations.ravel(), self._pose.reshape(-1)
-        dx, dy = kinematics(rotations, self._kin_index, self._kin_coef)
-        pose[self._dx_pos] = dx
-        pose[self._dx_pos + 1] = dy
-        pose[self._cs_pos] = rotations.take(self._cs_src)
-        t = coordinates(pose, self._coord_index, self._coord_coef, self._clamp)
+        t = rotation_coordinates(self.rotations.ravel(), self._coord_index, self._coord_coef, self._clamp)
         pos = positions(t, self._entry_cell, self._entry_base)
         values = self._values
         values[self._write_slots] = flat_obs.ravel().take(self._sources)

@@ -371,7 +371,10 @@ class JSONWalker(BipedalWalker):
 
     def encode_grid(self) -> tuple[np.ndarray, np.ndarray]:
         """The body grid and motor cells of the current state (after reset or step; see bodies.grid)."""
-        return self._grid.encode(self._grid.read(self._grid_parts), self._obs)
+        layout = self.grid_layout
+        rotations = self.grid_rotations()
+        rotations.append(1.0)
+        return layout.encode_rotations(np.array(rotations), self._obs)
 
     def _grid_observation(self, obs: np.ndarray | None) -> dict[str, np.ndarray]:
         """The grid modes' observation from the flat one (None after a physics blow-up: all zero)."""
@@ -379,7 +382,7 @@ class JSONWalker(BipedalWalker):
             grid = np.zeros(self.grid_spec.shape, np.float32)
             motors = np.zeros((self.action_space.shape[0], 3), np.int64)
         else:
-            grid, motors = self._grid.encode(self._grid.read(self._grid_parts), obs)
+            grid, motors = self.encode_grid()
         if self.obs_mode == "flat+grid":
             return {"flat": self._obs.copy(), "body_grid": grid}
         n = self.body.obs_size

@@ -69,7 +69,7 @@ class GridObservations:
         state of an episode before the reset that changes the slot's body."""
         w = self.walkers[i]
         layout = w.grid_layout
-        grid, motors = layout.encode(layout.pose_of(np.array(w.grid_rotations())), flat)
+        grid, motors = layout.encode_rotations(np.array(w.grid_rotations() + [1.0]), flat)
         if self.mode == "flat+grid":
             return {"flat": flat.copy(), "body_grid": grid}
         end = w.body.obs_size

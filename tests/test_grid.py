@@ -274,6 +274,19 @@ def test_encoder_matches_the_plain_reference_in_the_env(name):
     assert collisions > 0  # both ways of combining were exercised
 
 
+@pytest.mark.parametrize("name", ["bipedal", "dog", "centipede"])
+def test_the_composed_rotation_maps_give_the_pose_maps_grid(name):
+    """encode_rotations (the env's path: rotations straight to cells) equals encode of the pose vector."""
+    env = JSONWalker(body=name, obs_mode="grid")
+    for env in _run(env, 60, 5):
+        layout = env._grid
+        rotations = np.array(layout.read_rotations(env._grid_parts))
+        grid, motors = layout.encode(layout.pose_of(rotations), env._obs)
+        rgrid, rmotors = layout.encode_rotations(np.append(rotations, 1.0), env._obs)
+        np.testing.assert_array_equal(rgrid.view(np.uint32), grid.view(np.uint32))
+        np.testing.assert_array_equal(rmotors, motors)
+
+
 def test_random_poses_match_the_reference():
     """Poses far from any walking posture (many collisions, parts off the grid) still follow the rule."""
     body = load_body("centipede")

@@ -52,7 +52,7 @@ def test_batch_matches_single_encodes_across_bodies_and_body_changes():
         assert sparse.index.shape == (len(envs), batch.width) and sparse.index.dtype == np.int16
         dense = densify(sparse)
         for i, e in enumerate(envs):
-            grid, cells = e.grid_layout.encode(e.grid_layout.read(e._grid_parts), e._obs)
+            grid, cells = e.encode_grid()  # the env's own grid observation
             np.testing.assert_array_equal(_bits(dense[i]), _bits(grid))
             np.testing.assert_array_equal(motors[i], cells)
             shared += len(np.unique(sparse.index[i, : sparse.count[i]])) < sparse.count[i]
@@ -73,13 +73,13 @@ def test_lone_negative_zero_and_means_agree_with_the_single_encode():
     rng = np.random.default_rng(1)
     angles = np.array([body.parts[i].angle for i in layout.angle_parts])
     rotations = np.stack([np.cos(angles), np.sin(angles)], 1).ravel()
-    q = layout.pose_of(rotations)
     features = rng.normal(size=(2, body.obs_size)).astype(np.float32)
     features[0, :layout.n_features] = -0.0
     batch.rotations[:, : len(rotations)] = rotations
     dense = densify(batch.encode(features)[0])
     for i in range(2):
-        grid = layout.encode(q, features[i])[0]
+        grid = layout.encode_rotations(np.append(rotations, 1.0), features[i])[0]
+        np.testing.assert_array_equal(_bits(layout.encode(layout.pose_of(rotations), features[i])[0]), _bits(grid))
         np.testing.assert_array_equal(_bits(dense[i]), _bits(grid))
     assert (_bits(dense[0]) == 0x80000000).any()  # some -0.0 survived
     canonical = to_sparse(dense)
