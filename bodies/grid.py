@@ -361,6 +361,11 @@ class BodyGrid:
         self.motor_template[:n_m, 0] = [group(m.depth) for m in motors]
         self.motor_coords = np.array([[2 * n + i for i in range(n_m)], [2 * n + n_m + i for i in range(n_m)]],
                                      np.intp).reshape(2, -1)
+        # The same as one gather from the coordinates followed by the depth groups 0, 1, ...
+        self._motor_index = np.full((self.max_motors, 3), 2 * n + 2 * n_m, np.intp)  # padding: depth 0, a 0
+        self._motor_index[:n_m, 0] += self.motor_template[:n_m, 0]
+        self._motor_index[:n_m, 1:] = self.motor_coords.T
+        self._depths = np.arange(spec.depths)
         self._ones = np.ones(n, np.float32)
         self._scratch = np.zeros(spec.size, np.intp)
         self._size, self._shape = spec.size, spec.shape
@@ -511,9 +516,7 @@ class BodyGrid:
         else:
             grid[writes] = entry_values(writes, values.astype(np.float64), self._scratch)
         np.add.at(grid, pos[kf:], self._ones)  # occupancy
-        motors = self.motor_template.copy()
-        motors[: self.n_motors, 1:] = t.take(self.motor_coords).T
-        return grid.reshape(self._shape), motors
+        return grid.reshape(self._shape), np.concatenate((t, self._depths)).take(self._motor_index)
 
     def poses(self, dx: Any, dy: Any, angle: Any) -> np.ndarray:
         """A pose vector from arrays over `pose_parts`: Hull-relative positions (metres, fenced to
@@ -600,15 +603,15 @@ def positions(t: np.ndarray, cell: np.ndarray, base: np.ndarray) -> np.ndarray:
     return y[0]
 
 
-def entry_values(pos: np.ndarray, values: np.ndarray, scratch: np.ndarray, occupancy: np.ndarray | None = None
-                 ) -> np.ndarray:
+def entry_values(pos: np.ndarray, values: np.ndarray, scratch: np.ndarray, occupancy: np.ndarray | None = None,
+                 entries: np.ndarray | None = None) -> np.ndarray:
     """The float32 value each entry (`pos`, float64 `values`) leaves in the grid: the mean of all entries at
     its position, summed in entry order (a lone entry's value exactly, -0.0 included), or, for entries
     flagged in `occupancy`, their count. Entries sharing a position get the same value, so writing them all
     (`grid[pos] = result`) is correct. `scratch` is an intp array longer than the largest position (any
-    contents: only the entries at `pos` are written, then read)."""
+    contents: only the entries at `pos` are written, then read); `entries` is `arange(len(pos))` if given."""
     n = len(pos)
-    scratch[pos] = np.arange(n)
+    scratch[pos] = np.arange(n) if entries is None else entries
     group = scratch[pos]  # one entry of each position stands for all of them
     counts = np.bincount(group, minlength=n).take(group)
     mean = np.bincount(group, weights=values, minlength=n).take(group)

@@ -76,10 +76,10 @@ class GridBatch:
             raise RuntimeError(f"grid batch slots {missing} have no body")
         size, k, a = self.spec.size, self.width, self.rotations.shape[1]
         t = max(g.rot_index.shape[0] for g in self.layouts)
-        ci, cc, ec, eb, offset, src, writes, occ, dest, mpos, mcoord = ([] for _ in range(11))
+        ci, cc, ec, eb, offset, src, writes, occ, dest = ([] for _ in range(9))
         rows = entries = 0
         self._count = np.zeros(self.n, np.int32)
-        template = np.zeros((self.n, self.max_motors, 3), np.int64)
+        motor_index = []  # into the coordinates followed by the depth groups 0, 1, ...: (depth, row, col) per slot
         for i, g in enumerate(self.layouts):
             r = g.coord_index.shape[1]  # the layout's coordinate rows (its rot maps may hold a spare column)
             index = np.full((t, r), i * a + a - 1, np.intp)  # padding terms: 0 x the constant
@@ -99,9 +99,10 @@ class GridBatch:
             dest.append(i * k + np.arange(e))
             self._count[i] = e
             m = g.n_motors
-            template[i, :m, 0] = g.motor_template[:m, 0]
-            mpos.append(((i * self.max_motors + np.arange(m)) * 3 + np.array([[1], [2]])).ravel())
-            mcoord.append((g.motor_coords + rows).ravel())
+            slots = np.full((self.max_motors, 3), -1 - self.spec.depths, np.intp)  # padding: depth 0's entry, a 0
+            slots[:m, 0] = g.motor_template[:m, 0] - 1 - self.spec.depths
+            slots[:m, 1:] = (g.motor_coords + rows).T
+            motor_index.append(slots)
             rows += g.coord_index.shape[1]
             entries += e
         self._coord_index, self._coord_coef = np.concatenate(ci, 1), np.concatenate(cc, 1)
@@ -110,8 +111,10 @@ class GridBatch:
         self._sources, self._write_slots = np.concatenate(src), np.concatenate(writes)
         self._values = np.ones(entries)  # occupancy entries stay 1
         self._occupancy = np.concatenate(occ)
-        self._motor_template, self._motor_pos = template, np.concatenate(mpos)
-        self._motor_coords = np.concatenate(mcoord)
+        self._motor_index = np.stack(motor_index)
+        self._motor_index[self._motor_index < 0] += rows + 1 + self.spec.depths  # depth d: entry rows + d
+        self._depths = np.arange(self.spec.depths)
+        self._entries = np.arange(entries)
         self._clamp = self.layouts[0].clamp
         self._scratch = np.zeros(self.n * size, np.intp)
         self._dirty = False
@@ -128,12 +131,11 @@ class GridBatch:
         pos = positions(t, self._entry_cell, self._entry_base)
         values = self._values
         values[self._write_slots] = flat_obs.ravel().take(self._sources)
-        value = entry_values(pos + self._slot_offset, values, self._scratch, self._occupancy)
+        value = entry_values(pos + self._slot_offset, values, self._scratch, self._occupancy, self._entries)
         index = np.zeros(self.n * self.width, index_dtype(self.spec.size))
         out = np.zeros(self.n * self.width, np.float32)
         index[self._dest] = pos
         out[self._dest] = value
-        motors = self._motor_template.copy()
-        motors.reshape(-1)[self._motor_pos] = t.take(self._motor_coords)
+        motors = np.concatenate((t, self._depths)).take(self._motor_index)
         return (SparseGrids(index.reshape(self.n, -1), out.reshape(self.n, -1), self._count.copy(), self.spec.shape),
                 motors)

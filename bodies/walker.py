@@ -361,13 +361,18 @@ class JSONWalker(BipedalWalker):
             self._grid = entry[1]
         return self._grid
 
-    def grid_rotations(self) -> list[float]:
-        """What the grid encoder reads of the current state (`BodyGrid.read_rotations`): all that
-        `bodies.grid_batch.GridBatch` needs of an env in obs_mode "flat" to encode its grid elsewhere."""
+    @property
+    def grid_parts(self) -> list[Any]:
+        """The Box2D bodies the grid reads this episode (the parts at `grid_layout.angle_parts`)."""
         layout = self.grid_layout
         if self._grid_parts is None:
             self._grid_parts = [self.parts[i] for i in layout.angle_parts]
-        return layout.read_rotations(self._grid_parts)
+        return self._grid_parts
+
+    def grid_rotations(self) -> list[float]:
+        """What the grid encoder reads of the current state (`BodyGrid.read_rotations`): all that
+        `bodies.grid_batch.GridBatch` needs of an env in obs_mode "flat" to encode its grid elsewhere."""
+        return self.grid_layout.read_rotations(self.grid_parts)
 
     def encode_grid(self) -> tuple[np.ndarray, np.ndarray]:
         """The body grid and motor cells of the current state (after reset or step; see bodies.grid)."""

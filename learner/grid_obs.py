@@ -36,6 +36,8 @@ class GridObservations:
         self.batch = GridBatch(first.grid_spec, len(self.walkers), self.obs_size, width, self.max_motors)
         self._mask = np.zeros((len(self.walkers), self.max_motors), np.int8)
         self._lidar = np.zeros((len(self.walkers), LIDAR_RAYS), np.intp)
+        self._reads: list[tuple[Any, list[Any], int]] = [(None, [], 0)] * len(self.walkers)
+        self._pads: list[list[float]] = []
 
     @property
     def grid_shape(self) -> tuple[int, int, int]:
@@ -46,16 +48,20 @@ class GridObservations:
         w = self.walkers[i]
         layout = w.grid_layout
         self.batch.set(i, layout)
+        self._reads[i] = (layout.read_rotations, w.grid_parts, 2 * len(layout.angle_parts))
+        width = self.batch.rotations.shape[1]  # the batch's rotation rows: slot entries, padding, a 1
+        self._pads = [[0.0] * (width - 1 - k) + [1.0] for _, _, k in self._reads]
         self._mask[i] = layout.motor_mask
         end = w.body.obs_size
         self._lidar[i] = i * self.obs_size + np.arange(end - LIDAR_RAYS, end)
 
     def observe(self, flat: np.ndarray) -> dict[str, np.ndarray]:
         """The grid observation of every env's current state; `flat` (N, D) their flat observations."""
-        rotations = self.batch.rotations
-        for i, w in enumerate(self.walkers):
-            r = w.grid_rotations()
-            rotations[i, : len(r)] = r
+        rows: list[float] = []
+        for (read, parts, _), pad in zip(self._reads, self._pads):
+            rows += read(parts)
+            rows += pad
+        self.batch.rotations = np.array(rows).reshape(len(self._pads), -1)
         sparse, motors = self.batch.encode(flat)
         out = dict(zip(GRID_KEYS, (sparse.index, sparse.values, sparse.count)))
         if self.mode == "flat+grid":
