@@ -26,6 +26,7 @@ import torch
 from bodies import Body
 from learner.config import EnvConfig
 from learner.envs import EnvSizes, make_env
+from learner.grid_obs import GridObservations
 from learner.models import Policy
 from learner.observations import obs_to_torch
 
@@ -109,12 +110,17 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     env_cfg = EnvConfig(hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode,
                         pad_obs=sizes.obs, pad_action=sizes.action)
     n = max(1, min(num_envs, len(pairs)))
-    envs = [make_env(env_cfg, bodies[0], sizes) for _ in range(n)]
+    envs = [make_env(env_cfg, bodies[0], sizes, flat=True) for _ in range(n)]
+    grids = None  # grid modes: all envs' grids encoded in one batch, as the sampler does (the same grids)
+    if obs_mode != "flat":
+        from bodies.grid import entries_bound
+
+        grids = GridObservations([e.unwrapped for e in envs], obs_mode, entries_bound(bodies))
     returns = [0.0] * len(pairs)
     lengths = [0] * len(pairs)
     job = [-1] * n                       # which pair each env is running
     next_pair = 0
-    obs: list[dict[str, np.ndarray] | None] = [None] * n
+    flat = np.zeros((n, sizes.obs), np.float32)  # finished envs observe zeros
     motors = np.zeros(n, int)
 
     def start(i: int) -> None:
@@ -123,8 +129,9 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
             job[i] = -1
             return
         b, seed = pairs[next_pair]
-        o, _ = envs[i].reset(seed=int(seed), options={"body": bodies[b]})
-        obs[i] = o if isinstance(o, dict) else {"flat": o}
+        flat[i], _ = envs[i].reset(seed=int(seed), options={"body": bodies[b]})
+        if grids is not None:
+            grids.track(i)
         motors[i] = bodies[b].action_size
         job[i] = next_pair
         next_pair += 1
@@ -133,10 +140,9 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
         start(i)
     state = policy.initial_state(n, device)
     starts = np.ones(n, bool)
-    blank = {k: np.zeros_like(v) for k, v in obs[0].items()}
     while any(j >= 0 for j in job):
-        batch = {k: np.stack([(o if o is not None else blank)[k] for o in obs]) for k in blank}
-        obs_t = obs_to_torch(batch, device)
+        batch = {"flat": flat.copy()} if grids is None else grids.observe(flat)
+        obs_t = obs_to_torch(batch, device, None if grids is None else grids.grid_shape)
         obs_t["action_mask"] = torch.as_tensor(np.arange(sizes.action)[None] < motors[:, None], device=device)
         step = policy.act(obs_t, state, torch.as_tensor(starts, device=device), deterministic=True)
         state = step.state
@@ -153,9 +159,9 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
                     progress(1)
                 start(i)
                 if job[i] < 0:
-                    obs[i] = None
+                    flat[i] = 0.0
             else:
-                obs[i] = o if isinstance(o, dict) else {"flat": o}
+                flat[i] = o
     for env in envs:
         env.close()
     return EvalResult([b.name for b in bodies], list(pairs), returns, lengths)

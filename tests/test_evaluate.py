@@ -57,3 +57,35 @@ def test_a_body_that_does_not_fit_is_an_error(setup):
     policy, _, _ = setup
     with pytest.raises(ValueError, match="does not fit"):
         evaluate(policy, resolve_bodies("centipede"), [(0, 0)], max_episode_steps=5)
+
+
+def test_grid_mode_evaluation_is_the_envs_own_grid_mode():
+    """evaluate() encodes the grids of its envs in one batch; one env in obs_mode="grid", stepped by hand
+    with the same policy, gives the same returns bit for bit."""
+    import numpy as np
+
+    from bodies.walker import JSONWalker
+    from learner.observations import obs_to_torch
+
+    cfg = load_config(None, ["env.bodies=[bipedal, dog]", "env.obs_mode=grid", "model.name=cnn",
+                             "model.channels=[4, 4]"])
+    torch.manual_seed(1)
+    policy = build_policy(cfg).eval()
+    bodies = resolve_bodies(cfg.env.bodies)
+    pairs = evaluation_pairs(bodies, episodes=1, seed=300)
+    got = evaluate(policy, bodies, pairs, max_episode_steps=40, num_envs=1, obs_mode="grid")
+    spec = policy.spec
+    for (b, seed), ret in zip(pairs, got.returns):
+        env = JSONWalker(body=bodies[b], obs_mode="grid", pad_obs=spec.obs_dim, pad_action=spec.action_dim)
+        obs, _ = env.reset(seed=seed)
+        state, total, start = policy.initial_state(1, "cpu"), 0.0, True
+        for _ in range(40):
+            obs_t = obs_to_torch({k: np.asarray(v)[None] for k, v in obs.items()})
+            obs_t["action_mask"] = torch.as_tensor(np.arange(spec.action_dim)[None] < bodies[b].action_size)
+            step = policy.act(obs_t, state, torch.tensor([start]), deterministic=True)
+            state, start = step.state, False
+            obs, r, term, _, _ = env.step(np.clip(step.actions.numpy()[0], -1, 1))
+            total += float(r)
+            if term:
+                break
+        assert total == ret
