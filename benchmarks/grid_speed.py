@@ -29,7 +29,7 @@ from rich.console import Console
 from rich.table import Table
 
 from bodies import load_body
-from bodies.grid import entries_bound
+from bodies.grid_layout import entries_bound
 from bodies.grid_sparse import to_sparse
 from bodies.datasets import load_dataset
 from bodies.randomizer import bipedal

@@ -28,7 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from bodies.grid import BodyGrid, GridSpec, entry_values, positions, rotation_coordinates
+from bodies.grid import GridSpec
+from bodies.grid_layout import BodyGrid, entry_values, positions, rotation_coordinates
 from bodies.grid_sparse import SparseGrids, index_dtype
 
 

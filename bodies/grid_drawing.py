@@ -17,7 +17,8 @@ from typing import Any
 import numpy as np
 
 from bodies.body import Body
-from bodies.grid import CHANNELS, SCALE, BodyGrid, GridSpec
+from bodies.grid import CHANNELS, SCALE, GridSpec
+from bodies.grid_layout import BodyGrid
 
 DEPTH_COLORS = ((0.12, 0.47, 0.71), (1.0, 0.5, 0.05))  # depth group 0 (front) blue, 1 (back) orange
 MOTOR_COLOR = (0.84, 0.15, 0.16)

@@ -82,7 +82,8 @@ from gymnasium.utils import EzPickle
 
 from bodies.body import Body, Fixture
 from bodies.geometry import is_centred_box
-from bodies.grid import BodyGrid, GridSpec, grid_spaces
+from bodies.grid import GridSpec, grid_spaces
+from bodies.grid_layout import BodyGrid
 from bodies.loader import load_body
 
 FINISH_X = (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP
@@ -351,7 +352,7 @@ class JSONWalker(BipedalWalker):
 
     @property
     def grid_layout(self) -> BodyGrid:
-        """The current body's static grid maps (`bodies.grid.BodyGrid`, built once per body and kept)."""
+        """The current body's static grid maps (`bodies.grid_layout.BodyGrid`, built once per body and kept)."""
         if self._grid is None or self._grid.body is not self.body:
             cache = self.__dict__.setdefault("_grid_layouts", {})
             entry = cache.get(id(self.body))

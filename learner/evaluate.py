@@ -113,7 +113,7 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     envs = [make_env(env_cfg, bodies[0], sizes, flat=True) for _ in range(n)]
     grids = None  # grid modes: all envs' grids encoded in one batch, as the sampler does (the same grids)
     if obs_mode != "flat":
-        from bodies.grid import entries_bound
+        from bodies.grid_layout import entries_bound
 
         grids = GridObservations([e.unwrapped for e in envs], obs_mode, entries_bound(bodies))
     returns = [0.0] * len(pairs)

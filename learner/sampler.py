@@ -55,7 +55,7 @@ class Sampler:
         self.grids: GridObservations | None = None
         self.grid_shape: tuple[int, int, int] | None = None
         if cfg.env.obs_mode != "flat":
-            from bodies.grid import entries_bound
+            from bodies.grid_layout import entries_bound
 
             self.grid_width = entries_bound(self.bodies)
             self.grids = GridObservations([e.unwrapped for e in self.envs], cfg.env.obs_mode, self.grid_width)

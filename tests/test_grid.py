@@ -12,7 +12,8 @@ from gymnasium.envs.box2d.bipedal_walker import SCALE
 
 import bodies
 from bodies import load_body
-from bodies.grid import GROUP, BodyGrid, GridSpec, cell_of, entries_bound, motor_cell_of, motor_cell_centres
+from bodies.grid import GROUP, GridSpec, cell_of, motor_cell_of, motor_cell_centres
+from bodies.grid_layout import BodyGrid, entries_bound
 from bodies.grid_sparse import SparseGrids, densify, to_sparse
 from bodies.walker import JSONWalker
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from bodies import load_body
-from bodies.grid import BodyGrid, GridSpec, entries_bound
+from bodies.grid import GridSpec
+from bodies.grid_layout import BodyGrid, entries_bound
 from bodies.grid_batch import GridBatch
 from bodies.grid_sparse import densify, to_sparse
 from bodies.walker import JSONWalker
