@@ -8,6 +8,7 @@ observation and of actuated joints in the action vector.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from types import MappingProxyType
 from typing import Any, Mapping
 
@@ -109,25 +110,25 @@ class Body:
                 return p
         raise KeyError(name)
 
-    @property
+    @cached_property  # bodies are immutable; environments ask every step
     def motors(self) -> tuple[Hinge, ...]:
         """Actuated joints, in action order."""
         return tuple(h for h in self.hinges if h.enable_motor)
 
-    @property
+    @cached_property  # bodies are immutable; environments ask every step
     def reported_parts(self) -> tuple[Part, ...]:
         return tuple(p for p in self.parts if p.report_state)
 
-    @property
+    @cached_property  # bodies are immutable; environments ask every step
     def reported_hinges(self) -> tuple[Hinge, ...]:
         return tuple(h for h in self.hinges if h.report_state)
 
-    @property
+    @cached_property  # bodies are immutable; environments ask every step
     def obs_size(self) -> int:
         """Length of the flat observation: 5 per reported part, 2 per reported joint, 10 lidar."""
         return 5 * len(self.reported_parts) + 2 * len(self.reported_hinges) + 10
 
-    @property
+    @cached_property  # bodies are immutable; environments ask every step
     def action_size(self) -> int:
         return len(self.motors)
 
