@@ -39,9 +39,9 @@ to the Hull. The occupancy channel counts points: a reported part's origin count
 
 **Several writers of one cell** (same channel, same cell: two parts of one depth group whose origins share a
 cell, two joints' anchors, ...) are averaged: each channel holds the mean of its writers' values, and the
-occupancy channel says how many points were combined (a lone writer's value is stored exactly; a mean is
-taken in float64 and rounded to float32). The sum runs in the order of the writers' *names*, not the file's
-key order, so the grid is bitwise the same whatever the key order of the body file.
+occupancy channel says how many points were combined (a lone writer's value is stored exactly, a -0.0 as
++0.0; a mean is taken in float64 and rounded to float32). The sum runs in the order of the writers' *names*,
+not the file's key order, so the grid is bitwise the same whatever the key order of the body file.
 
 ## Motor space
 

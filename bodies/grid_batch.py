@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bodies.grid import GridSpec
+from bodies.grid import _REACH, GridSpec
 from bodies.grid_layout import BodyGrid, entry_values, positions, rotation_coordinates
 from bodies.grid_sparse import SparseGrids, index_dtype
 
@@ -71,53 +71,53 @@ class GridBatch:
             self._dirty = True
 
     def _build(self) -> None:
-        """Concatenate the slots' maps, each shifted by its slot's offsets."""
+        """Concatenate the slots' maps, each shifted by its slot's offsets. Every slot gets exactly `width`
+        entries: its body's writes and occupancy points, then padding entries, which read a coordinate
+        that is always 0 and group at one spare position past the last grid (so the compact arrays are
+        the entries themselves, reshaped)."""
         missing = [i for i, x in enumerate(self.layouts) if x is None]
         if missing:
             raise RuntimeError(f"grid batch slots {missing} have no body")
-        size, k, a = self.spec.size, self.width, self.rotations.shape[1]
-        t = max(g.rot_index.shape[0] for g in self.layouts)
-        ci, cc, ec, eb, offset, src, writes, occ, dest = ([] for _ in range(9))
-        rows = entries = 0
-        self._count = np.zeros(self.n, np.int32)
-        motor_index = []  # into the coordinates followed by the depth groups 0, 1, ...: (depth, row, col) per slot
+        size, k, a, d = self.spec.size, self.width, self.rotations.shape[1], self.spec.depths
+        terms = max(g.rot_index.shape[0] for g in self.layouts)
+        zero_row = sum(g.coord_index.shape[1] for g in self.layouts)  # an extra coordinate row, always 0
+        dump = self.n * size
+        index_, coef_, cell, base, offset, source, occupancy, real, motor_index = ([] for _ in range(9))
+        rows = 0
         for i, g in enumerate(self.layouts):
-            r = g.coord_index.shape[1]  # the layout's coordinate rows (its rot maps may hold a spare column)
-            index = np.full((t, r), i * a + a - 1, np.intp)  # padding terms: 0 x the constant
+            r, e, pad = g.coord_index.shape[1], g.max_entries, k - g.max_entries
+            index = np.full((terms, r), i * a + a - 1, np.intp)  # padding terms: 0 x the constant 1
             index[: g.rot_index.shape[0]] = np.where(g.rot_index[:, :r] == g.rot_size - 1, i * a + a - 1,
                                                      g.rot_index[:, :r] + i * a)
-            coef = np.zeros((t, r))
+            coef = np.zeros((terms, r))
             coef[: g.rot_index.shape[0]] = g.rot_coef[:, :r]
-            e = g.max_entries
-            ci.append(index)
-            cc.append(coef)
-            ec.append(g.entry_cell + rows)
-            eb.append(g.entry_base)
-            offset.append(np.full(e, i * size))
-            src.append(g.write_sources + i * self.obs_size)
-            writes.append(entries + np.arange(g.n_writes))
-            occ.append(np.arange(e) >= g.n_writes)
-            dest.append(i * k + np.arange(e))
-            self._count[i] = e
-            m = g.n_motors
-            slots = np.full((self.max_motors, 3), -1 - self.spec.depths, np.intp)  # padding: depth 0's entry, a 0
-            slots[:m, 0] = g.motor_template[:m, 0] - 1 - self.spec.depths
-            slots[:m, 1:] = (g.motor_coords + rows).T
+            index_.append(index)
+            coef_.append(coef)
+            cell.append(np.concatenate([g.entry_cell + rows, np.full((2, pad), zero_row)], 1))
+            base.append(np.concatenate([g.entry_base, np.zeros(pad, np.int64)]))
+            offset.append(np.concatenate([np.full(e, i * size), np.full(pad, dump)]))
+            source.append(np.concatenate([g.write_sources + i * self.obs_size, np.zeros(k - g.n_writes, np.intp)]))
+            occupancy.append(np.arange(k) >= g.n_writes)
+            real.append(np.arange(k) < e)
+            slots = np.full((self.max_motors, 3), zero_row, np.intp)  # padding: 0s
+            slots[: g.n_motors, 0] = zero_row + 1 + g.motor_template[: g.n_motors, 0]  # depth group d: entry d
+            slots[: g.n_motors, 1:] = (g.motor_coords + rows).T
             motor_index.append(slots)
-            rows += g.coord_index.shape[1]
-            entries += e
-        self._coord_index, self._coord_coef = np.concatenate(ci, 1), np.concatenate(cc, 1)
-        self._entry_cell, self._entry_base = np.concatenate(ec, 1), np.concatenate(eb)
-        self._slot_offset, self._dest = np.concatenate(offset), np.concatenate(dest)
-        self._sources, self._write_slots = np.concatenate(src), np.concatenate(writes)
-        self._values = np.ones(entries)  # occupancy entries stay 1
-        self._occupancy = np.concatenate(occ)
+            rows += r
+        index_.append(np.full((terms, 1), a - 1, np.intp))  # the zero row: _REACH, the first segment's 0
+        coef_.append(np.zeros((terms, 1)))
+        coef_[-1][0] = _REACH
+        self._coord_index, self._coord_coef = np.concatenate(index_, 1), np.concatenate(coef_, 1)
+        self._entry_cell, self._entry_base = np.concatenate(cell, 1), np.concatenate(base)
+        self._slot_offset, self._sources = np.concatenate(offset), np.concatenate(source)
+        self._occupancy, self._real = np.concatenate(occupancy), np.concatenate(real)
+        self._count = np.array([g.max_entries for g in self.layouts], np.int32)
         self._motor_index = np.stack(motor_index)
-        self._motor_index[self._motor_index < 0] += rows + 1 + self.spec.depths  # depth d: entry rows + d
-        self._depths = np.arange(self.spec.depths)
-        self._entries = np.arange(entries)
+        self._depths = np.arange(d)
+        self._entries = np.arange(self.n * k)
         self._clamp = self.layouts[0].clamp
-        self._scratch = np.zeros(self.n * size, np.intp)
+        self._scratch = np.zeros(dump + 1, np.intp)
+        self._itype = index_dtype(size)
         self._dirty = False
 
     def encode(self, flat_obs: np.ndarray) -> tuple[SparseGrids, np.ndarray]:
@@ -130,13 +130,10 @@ class GridBatch:
             raise ValueError(f"flat observations of shape {flat_obs.shape}, expected {(self.n, self.obs_size)}")
         t = rotation_coordinates(self.rotations.ravel(), self._coord_index, self._coord_coef, self._clamp)
         pos = positions(t, self._entry_cell, self._entry_base)
-        values = self._values
-        values[self._write_slots] = flat_obs.ravel().take(self._sources)
-        value = entry_values(pos + self._slot_offset, values, self._scratch, self._occupancy, self._entries)
-        index = np.zeros(self.n * self.width, index_dtype(self.spec.size))
-        out = np.zeros(self.n * self.width, np.float32)
-        index[self._dest] = pos
-        out[self._dest] = value
+        value = entry_values(pos + self._slot_offset, flat_obs.ravel().take(self._sources), self._scratch,
+                             self._occupancy, self._entries)
+        value = np.where(self._real, value, np.float32(0.0))
         motors = np.concatenate((t, self._depths)).take(self._motor_index)
-        return (SparseGrids(index.reshape(self.n, -1), out.reshape(self.n, -1), self._count.copy(), self.spec.shape),
-                motors)
+        sparse = SparseGrids(pos.astype(self._itype).reshape(self.n, -1), value.reshape(self.n, -1),
+                             self._count.copy(), self.spec.shape)
+        return sparse, motors

@@ -293,9 +293,9 @@ class BodyGrid:
         values = features.take(self.write_sources)
         grid = np.zeros(self._size, np.float32)
         if len(set(writes.tolist())) == kf:  # no two writers share a channel and cell: every value stands alone
-            grid[writes] = values
+            grid[writes] = values + np.float32(0.0)  # -0.0 as +0.0, as `entry_values` gives it
         else:
-            grid[writes] = entry_values(writes, values.astype(np.float64), self._scratch)
+            grid[writes] = entry_values(writes, values, self._scratch)
         np.add.at(grid, pos[kf:], self._ones)  # occupancy
         return grid.reshape(self._shape), np.concatenate((t, self._depths)).take(self._motor_index)
 
@@ -386,22 +386,22 @@ def positions(t: np.ndarray, cell: np.ndarray, base: np.ndarray) -> np.ndarray:
 
 def entry_values(pos: np.ndarray, values: np.ndarray, scratch: np.ndarray, occupancy: np.ndarray | None = None,
                  entries: np.ndarray | None = None) -> np.ndarray:
-    """The float32 value each entry (`pos`, float64 `values`) leaves in the grid: the mean of all entries at
-    its position, summed in entry order (a lone entry's value exactly, -0.0 included), or, for entries
-    flagged in `occupancy`, their count. Entries sharing a position get the same value, so writing them all
-    (`grid[pos] = result`) is correct. `scratch` is an intp array longer than the largest position (any
-    contents: only the entries at `pos` are written, then read); `entries` is `arange(len(pos))` if given."""
+    """The float32 value each entry (`pos`, `values`) leaves in the grid: the mean of all entries at its
+    position, summed in entry order in float64 (a lone entry's value exactly, but -0.0 as +0.0), or, for
+    entries flagged in `occupancy`, their count (their `values` are not read). Entries sharing a position
+    get the same value, so writing them all (`grid[pos] = result`) is correct. `scratch` is an intp array
+    longer than the largest position (any contents: only the entries at `pos` are written, then read);
+    `entries` is `arange(len(pos))` if given."""
     n = len(pos)
     scratch[pos] = np.arange(n) if entries is None else entries
-    group = scratch[pos]  # one entry of each position stands for all of them
-    counts = np.bincount(group, minlength=n).take(group)
-    mean = np.bincount(group, weights=values, minlength=n).take(group)
-    mean /= counts
-    lone = counts == 1
-    mean[lone] = values[lone]
+    group = scratch[pos]  # one entry of each position stands for all of them: per-group arrays are per entry
+    counts = np.bincount(group, minlength=n)
+    np.maximum(counts, 1, out=counts)  # entries that stand for no group: never read, but no 0 / 0
+    means = np.bincount(group, weights=values, minlength=n)
+    means /= counts
     if occupancy is not None:
-        mean[occupancy] = counts[occupancy]
-    return mean.astype(np.float32)
+        means = np.where(occupancy, counts, means)
+    return means.astype(np.float32).take(group)
 
 
 # Box2D's own accessor behind `body.angle`, without the property indirection (read every step for every part).

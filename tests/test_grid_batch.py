@@ -64,7 +64,8 @@ def test_batch_matches_single_encodes_across_bodies_and_body_changes():
 
 
 def test_lone_negative_zero_and_means_agree_with_the_single_encode():
-    """-0.0 written alone stays -0.0; colliding writers are averaged alike in both encoders."""
+    """Colliding writers are averaged alike in both encoders, and -0.0 readings are stored as +0.0 by both
+    (so they are no entries of the compact form)."""
     body = load_body("humanoid")
     layout = BodyGrid(body)
     batch = GridBatch(layout.spec, 2, body.obs_size, layout.max_entries, layout.max_motors)
@@ -81,9 +82,10 @@ def test_lone_negative_zero_and_means_agree_with_the_single_encode():
         grid = layout.encode_rotations(np.append(rotations, 1.0), features[i])[0]
         np.testing.assert_array_equal(_bits(layout.encode(layout.pose_of(rotations), features[i])[0]), _bits(grid))
         np.testing.assert_array_equal(_bits(dense[i]), _bits(grid))
-    assert (_bits(dense[0]) == 0x80000000).any()  # some -0.0 survived
+    assert not (_bits(dense) == 0x80000000).any()
     canonical = to_sparse(dense)
-    assert canonical.count.max() <= layout.max_entries
+    occupied = np.count_nonzero(dense[0][list(layout.spec.occupancy_channels)])
+    assert canonical.count[0] == occupied < canonical.count[1] <= layout.max_entries  # grid 0: occupancy only
 
 
 def test_bad_slots_are_refused_with_the_body_named():
