@@ -1,27 +1,27 @@
 """Encode the body grids of many environments at once, straight into the compact form.
 
-    batch = GridBatch(spec, n_envs=16, obs_size=24, width=entries_bound(bodies))
+    batch = GridBatch(spec, n_envs=16, obs_size=24, width=entries_bound(bodies), max_motors=4)
     batch.set(i, env.grid_layout)                    # when env i's body changes (at reset)
     batch.rotations[i, :k] = env.grid_rotations()    # every step, for every env: k = 2 * len(angle_parts)
     sparse, motor_cells = batch.encode(flat_obs)     # SparseGrids (n_envs, width) and (n_envs, M, 3)
 
-What it is for: a sampler steps N environments and then needs N grids. Encoding them one at a time costs
-a fixed ~15 numpy calls per grid, whatever the body (`BodyGrid.encode`); here the same calls run once for
-the whole batch, so the per-grid cost falls with N. And the result comes out compact, as fragments ship it
-(`bodies.grid_sparse.SparseGrids`, bit for bit what `to_sparse` of the dense grids gives), so the 46 KB
+What it is for: a sampler steps N environments and then needs N grids. One grid costs a fixed ~20 numpy
+calls whatever the body (`BodyGrid.encode_rotations`), each far dearer than the arithmetic it does; here
+the same calls run once for the whole batch, so the per-grid cost falls with N (`benchmarks/grid_speed.py`).
+And the result comes out compact, as fragments ship it (`bodies.grid_sparse.SparseGrids`), so the 46 KB
 dense grids are never written, zeroed or scanned for non-zeros; densify them where a model needs them
 (`learner.grids.densify` on the policy's device, `bodies.grid_sparse.densify` in numpy).
 
-How: the slots' static maps (`BodyGrid`: the joint tree that gives positions from rotations, which pose
-entries and coefficients make each cell coordinate,
-which coordinates make each entry's flat position, which flat-observation entry each write reads) are
-concatenated, with each slot's offsets, into one set of index arrays, rebuilt when a slot changes body.
-A step is then the single-grid arithmetic of `BodyGrid.pose_of` and `encode` (`kinematics`,
-`coordinates`, `positions`) over all the
-slots' entries at once, one `group_means` over every write and occupancy entry of the batch (sorted, so
-each grid's entries come out in ascending position, as `to_sparse` lists them), and one scatter into the
-padded compact arrays. The means are those of `BodyGrid.encode` bit for bit: the same coordinates, the same
-groups, summed in the same order.
+How: the slots' static maps (`BodyGrid`: the coefficients that make each cell coordinate from the
+rotations, the coordinates that make each entry's flat position, the flat-observation entry each write
+reads) are concatenated, with each slot's offsets, into one set of index arrays, rebuilt when a slot
+changes body. Every slot has exactly `width` entries: one per feature write and per occupancy point of its
+body, then padding. A step is the single-grid arithmetic (`rotation_coordinates`, `positions`,
+`entry_values`) over all the entries at once, and the entries are the compact form: a grid's entries come
+in its body's write order, a position appears once per writer (all with the same value), and feature
+values may be 0 (the canonical form, `to_sparse`, lists each non-zero position once, ascending; both
+densify to the same grid). The values are those of `BodyGrid.encode_rotations` bit for bit: the same
+coordinates, the same groups, summed in the same order.
 """
 
 from __future__ import annotations

@@ -111,15 +111,21 @@ class BodyGrid:
         # Floor and clamp in one lookup: coordinate x in (-REACH, REACH) cells is shifted into its own segment
         # of a table holding mul * clamp(floor(x), 0, top), one segment per kind of coordinate: u (top W-1),
         # v (top H-1, times W: a v coordinate comes out as the row's offset W * row), motor row and column.
-        # Offsets are fenced to half the reach (`limit`); a NaN coordinate (a NaN angle) reads entry 0, 0.
+        # Offsets stay within half the reach (`limit`): the joint tree bounds them (checked below), `poses`
+        # fences them; a NaN coordinate (a NaN angle) reads entry 0, 0.
         kinds = [(spec.width - 1, 1), (spec.height - 1, spec.width), (mh - 1, 1), (mw - 1, 1)]
         segments = sorted(set(kinds))  # the same table for every body
         of_row = [kinds[0]] * n + [kinds[1]] * n + [kinds[2]] * n_m + [kinds[3]] * n_m
         self.coord_index = np.array(index_rows, np.intp).reshape(-1, 4).T.copy()  # (4, R) into the pose vector
         self.coord_coef = np.array(coef_rows, np.float64).reshape(-1, 4).T.copy()  # (4, R)
         self.coord_coef[3] += [segments.index(kind) * 2 * _REACH + _REACH for kind in of_row]
-        self.limit = _REACH / 2 * spec.cell  # metres: read() and poses() fence offsets to +-limit
+        self.limit = _REACH / 2 * spec.cell  # metres: the largest offset from the Hull the table can take
         self.clamp = np.concatenate([mul * np.clip(np.arange(-_REACH, _REACH), 0, top) for top, mul in segments])
+        reach = max([self._reach[r] + float(np.hypot(lx, ly)) for r, lx, ly, *_ in points] +
+                    [self._reach[row[index[m.body_a]]] + float(np.hypot(*m.anchor_a)) / SCALE for m in motors] + [0.0])
+        if reach >= self.limit:
+            raise ValueError(f"body '{body.name}' ({body.source}) can reach {reach:.1f} m from its Hull through its "
+                             f"joints; a grid with {spec.cell:.4g} m cells takes at most {self.limit:.1f} m")
 
         # Writes: every feature in (channel, writer name) order, so that colliding writes are summed in name
         # order whatever the file's key order; each reads entry s of the flat observation.
@@ -215,6 +221,9 @@ class BodyGrid:
                 path.append(at)
                 at = parent[at][0]
             paths[part] = path[::-1]
+        # How far each pose part's origin can be from the Hull's: the lengths of the anchors on its path.
+        self._reach = [sum(float(np.hypot(*parent[c][1]) + np.hypot(*parent[c][2])) for c in paths[part])
+                       for part in self.pose_parts]
         extra = sorted({p for path in paths.values() for p in path} | {parent[p][0] for path in paths.values()
                                                                        for p in path} - set(self.pose_parts),
                        key=lambda i: body.parts[i].name)

@@ -573,3 +573,14 @@ def test_rest_features_match_the_env_before_it_moves():
     angles = [j.angle for j, h in zip(env.joints, env.body.hinges) if h.report_state]
     assert len(angles) > 4
     np.testing.assert_allclose(rest[5 * len(env.body.reported_parts)::2], angles, atol=1e-6)
+
+
+def test_a_grid_whose_table_the_body_could_overrun_is_refused():
+    """Cell coordinates are looked up in a table of +-1024 cells; a body whose joints could carry a part
+    beyond half of that (here: a grid of 2 mm cells) is an error naming it, not garbage cells."""
+    with pytest.raises(ValueError, match=r"body 'bipedal' .* can reach 2\.\d m from its Hull"):
+        BodyGrid(load_body("bipedal"), GridSpec(extent=0.05))
+    with pytest.raises(ValueError, match="can reach"):
+        JSONWalker(body="bipedal", obs_mode="grid", grid={"extent": 0.05})
+    centipede = BodyGrid(load_body("centipede"))
+    assert centipede.limit > 50 * max(centipede._reach)  # the default grid: room for the bundled bodies many times over
