@@ -383,7 +383,8 @@ def test_key_order_invariance_on_the_reference_humanoid():
     rest, _ = layout.rest()
     assert rest[list(GridSpec().occupancy_channels)].max() >= 3  # crowded cells: several writers combined
     rng = np.random.default_rng(0)
-    states = [(layout.read(e._grid_parts), e._obs.copy()) for e in _run(env, 60, 4)][::6]
+    states = [(layout.read(e._grid_parts), e._obs.copy(), np.append(layout.read_rotations(e._grid_parts), 1.0))
+              for e in _run(env, 60, 4)][::6]
     names = [f"{p.name}.{k}" for p in base.reported_parts for k in range(5)]
     names += [f"{h.name}.{k}" for h in base.reported_hinges for k in range(2)]
     for _ in range(4):
@@ -398,11 +399,15 @@ def test_key_order_invariance_on_the_reference_humanoid():
         order = [names.index(n) for n in pnames]
         np.testing.assert_array_equal(other.rest()[0].view(np.uint32), rest.view(np.uint32))
         motor_order = [[m.name for m in base.motors].index(m.name) for m in permuted.motors]
-        for q, obs in states:
+        assert [permuted.parts[i].name for i in other.angle_parts] == [base.parts[i].name for i in layout.angle_parts]
+        for q, obs, rotations in states:
             grid, motors = layout.encode(q, obs)
             pgrid, pmotors = other.encode(q, obs[order])
             np.testing.assert_array_equal(pgrid.view(np.uint32), grid.view(np.uint32))
             np.testing.assert_array_equal(pmotors, motors[motor_order])
+            rgrid, rmotors = other.encode_rotations(rotations, obs[order])  # the env's path
+            np.testing.assert_array_equal(rgrid.view(np.uint32), grid.view(np.uint32))
+            np.testing.assert_array_equal(rmotors, motors[motor_order])
 
 
 # -- compact form --------------------------------------------------------------------------------------------
