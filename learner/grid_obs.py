@@ -58,9 +58,13 @@ class GridObservations:
     def observe(self, flat: np.ndarray) -> dict[str, np.ndarray]:
         """The grid observation of every env's current state; `flat` (N, D) their flat observations."""
         rows: list[float] = []
-        for (read, parts, _), pad in zip(self._reads, self._pads):
+        for i, w in enumerate(self.walkers):
+            read, parts, _ = self._reads[i]
+            if w.grid_parts is not parts:  # reset without `track`: this episode's parts (and maybe body)
+                self.track(i)
+                read, parts, _ = self._reads[i]
             rows += read(parts)
-            rows += pad
+            rows += self._pads[i]
         self.batch.rotations = np.array(rows).reshape(len(self._pads), -1)
         sparse, motors = self.batch.encode(flat)
         out = dict(zip(GRID_KEYS, (sparse.index, sparse.values, sparse.count)))

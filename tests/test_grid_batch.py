@@ -123,3 +123,19 @@ def test_sampler_grid_observations_are_the_env_grid_mode(mode):
             assert space.contains({k: dense[k][i].numpy() for k in own})
             for k, v in own.items():
                 np.testing.assert_array_equal(dense[k][i].numpy().view(np.uint8), v.view(np.uint8), err_msg=k)
+
+
+def test_an_env_reset_behind_the_observer_s_back_is_picked_up():
+    """GridObservations notices a reset it was not told about (new Box2D parts, maybe a new body)."""
+    from learner.grid_obs import GridObservations
+
+    bodies, envs, pad_obs, _ = _envs(["bipedal", "dog"])
+    grid_obs = GridObservations(envs, "grid", entries_bound(bodies))
+    for i, e in enumerate(envs):
+        e.reset(seed=i)
+        grid_obs.track(i)
+    envs[0].reset(seed=5, options={"body": bodies[1]})  # no track(0)
+    flat = np.stack([e._obs for e in envs])
+    got = obs_to_torch(grid_obs.observe(flat), grid_shape=grid_obs.grid_shape)["body_grid"].numpy()
+    for i, e in enumerate(envs):
+        np.testing.assert_array_equal(_bits(got[i]), _bits(e.encode_grid()[0]))
