@@ -14,9 +14,9 @@ dense grids are never written, zeroed or scanned for non-zeros; densify them whe
 
 How: the slots' static maps (`BodyGrid`: the coefficients that make each cell coordinate from the
 rotations, the coordinates that make each entry's flat position, the flat-observation entry each write
-reads) are concatenated, with each slot's offsets, into one set of index arrays, rebuilt when a slot
-changes body. Every slot has exactly `width` entries: one per feature write and per occupancy point of its
-body, then padding. A step is the single-grid arithmetic (`rotation_coordinates`, `positions`,
+reads) live side by side, with each slot's offsets, in one set of index arrays with a fixed room per slot;
+a slot changing body rewrites its own room only. Every slot has exactly `width` entries: one per feature
+write and per occupancy point of its body, then padding. A step is the single-grid arithmetic (`rotation_coordinates`, `positions`,
 `entry_values`) over all the entries at once, and the entries are the compact form: a grid's entries come
 in its body's write order, a position appears once per writer (all with the same value), and feature
 values may be 0 (the canonical form, `to_sparse`, lists each non-zero position once, ascending; both
@@ -49,10 +49,12 @@ class GridBatch:
         self.max_motors = int(max_motors)
         self.layouts: list[BodyGrid | None] = [None] * self.n
         self.rotations = np.ones((self.n, 1))  # grows with the bodies; the last column stays 1
-        self._dirty = True
+        self._dims = (1, 1)  # coordinate rows and terms per slot (each slot's last row is always 0)
+        self._allocate()
 
     def set(self, i: int, layout: BodyGrid) -> None:
-        """Slot i encodes `layout`'s body from the next `encode` on."""
+        """Slot i encodes `layout`'s body from the next `encode` on (a few slice writes; every slot is
+        rewritten only when a body needs more room than any before)."""
         if layout.spec != self.spec:
             raise ValueError(f"body '{layout.body.name}' is laid out on {layout.spec}, the batch on {self.spec}")
         if layout.max_entries > self.width:
@@ -60,71 +62,82 @@ class GridBatch:
                              f"the batch's width {self.width}")
         if layout.n_motors > self.max_motors:
             raise ValueError(f"body '{layout.body.name}' has {layout.n_motors} motors, the batch {self.max_motors}")
-        if layout.rot_size > self.rotations.shape[1]:
-            grown = np.zeros((self.n, layout.rot_size))
+        self.layouts[i] = layout
+        rows, terms = layout.coord_index.shape[1] + 1, layout.rot_index.shape[0]
+        if rows > self._dims[0] or terms > self._dims[1] or layout.rot_size > self.rotations.shape[1]:
+            a = max(layout.rot_size, self.rotations.shape[1])
+            grown = np.zeros((self.n, a))
             grown[:, : self.rotations.shape[1] - 1] = self.rotations[:, :-1]
             grown[:, -1] = 1.0
             self.rotations = grown
-            self._dirty = True
-        if layout is not self.layouts[i]:
-            self.layouts[i] = layout
-            self._dirty = True
+            self._dims = (max(rows, self._dims[0]), max(terms, self._dims[1]))
+            self._allocate()
+            for k, other in enumerate(self.layouts):
+                if other is not None:
+                    self._fill(k, other)
+        else:
+            self._fill(i, layout)
 
-    def _build(self) -> None:
-        """Concatenate the slots' maps, each shifted by its slot's offsets. Every slot gets exactly `width`
-        entries: its body's writes and occupancy points, then padding entries, which read a coordinate
-        that is always 0 and group at one spare position past the last grid (so the compact arrays are
-        the entries themselves, reshaped)."""
-        missing = [i for i, x in enumerate(self.layouts) if x is None]
-        if missing:
-            raise RuntimeError(f"grid batch slots {missing} have no body")
-        size, k, a, d = self.spec.size, self.width, self.rotations.shape[1], self.spec.depths
-        terms = max(g.rot_index.shape[0] for g in self.layouts)
-        zero_row = sum(g.coord_index.shape[1] for g in self.layouts)  # an extra coordinate row, always 0
-        dump = self.n * size
-        index_, coef_, cell, base, offset, source, occupancy, real, motor_index = ([] for _ in range(9))
-        rows = 0
-        for i, g in enumerate(self.layouts):
-            r, e, pad = g.coord_index.shape[1], g.max_entries, k - g.max_entries
-            index = np.full((terms, r), i * a + a - 1, np.intp)  # padding terms: 0 x the constant 1
-            index[: g.rot_index.shape[0]] = np.where(g.rot_index[:, :r] == g.rot_size - 1, i * a + a - 1,
-                                                     g.rot_index[:, :r] + i * a)
-            coef = np.zeros((terms, r))
-            coef[: g.rot_index.shape[0]] = g.rot_coef[:, :r]
-            index_.append(index)
-            coef_.append(coef)
-            cell.append(np.concatenate([g.entry_cell + rows, np.full((2, pad), zero_row)], 1))
-            base.append(np.concatenate([g.entry_base, np.zeros(pad, np.int64)]))
-            offset.append(np.concatenate([np.full(e, i * size), np.full(pad, dump)]))
-            source.append(np.concatenate([g.write_sources + i * self.obs_size, np.zeros(k - g.n_writes, np.intp)]))
-            occupancy.append(np.arange(k) >= g.n_writes)
-            real.append(np.arange(k) < e)
-            slots = np.full((self.max_motors, 3), zero_row, np.intp)  # padding: 0s
-            slots[: g.n_motors, 0] = zero_row + 1 + g.motor_template[: g.n_motors, 0]  # depth group d: entry d
-            slots[: g.n_motors, 1:] = (g.motor_coords + rows).T
-            motor_index.append(slots)
-            rows += r
-        index_.append(np.full((terms, 1), a - 1, np.intp))  # the zero row: _REACH, the first segment's 0
-        coef_.append(np.zeros((terms, 1)))
-        coef_[-1][0] = _REACH
-        self._coord_index, self._coord_coef = np.concatenate(index_, 1), np.concatenate(coef_, 1)
-        self._entry_cell, self._entry_base = np.concatenate(cell, 1), np.concatenate(base)
-        self._slot_offset, self._sources = np.concatenate(offset), np.concatenate(source)
-        self._occupancy, self._real = np.concatenate(occupancy), np.concatenate(real)
-        self._count = np.array([g.max_entries for g in self.layouts], np.int32)
-        self._motor_index = np.stack(motor_index)
-        self._depths = np.arange(d)
-        self._entries = np.arange(self.n * k)
-        self._clamp = self.layouts[0].clamp
-        self._scratch = np.zeros(dump + 1, np.intp)
-        self._itype = index_dtype(size)
-        self._dirty = False
+    def _allocate(self) -> None:
+        """Arrays of fixed room per slot: `rows` coordinate rows of `terms` terms, `width` entries, and
+        `max_motors` motor slots. A slot's unused room reads its last coordinate row, always 0; its padding
+        entries group at one spare position past the last grid, and `_real` masks them to 0."""
+        (rows, terms), n, k = self._dims, self.n, self.width
+        self._dump = n * self.spec.size
+        self._coord_index = np.zeros((terms, n * rows), np.intp)
+        self._coord_coef = np.zeros((terms, n * rows))
+        self._entry_cell = np.zeros((2, n * k), np.intp)
+        self._entry_base = np.zeros(n * k, np.int64)
+        self._slot_offset = np.full(n * k, self._dump, np.int64)
+        self._sources = np.zeros(n * k, np.intp)
+        self._occupancy = np.zeros(n * k, bool)
+        self._real = np.zeros(n * k, bool)
+        self._count = np.zeros(n, np.int32)
+        self._motor_index = np.zeros((n, self.max_motors, 3), np.intp)
+        self._depths = np.arange(self.spec.depths)
+        self._entries = np.arange(n * k)
+        self._scratch = np.zeros(self._dump + 1, np.intp)
+        self._clamp = next(g for g in self.layouts if g is not None).clamp if any(self.layouts) else None
+        self._itype = index_dtype(self.spec.size)
+
+    def _fill(self, i: int, g: BodyGrid) -> None:
+        """Write slot i's room from `g`'s maps, shifted by the slot's offsets."""
+        (rows, terms), k, a = self._dims, self.width, self.rotations.shape[1]
+        r, e, t, kf = g.coord_index.shape[1], g.max_entries, g.rot_index.shape[0], g.n_writes
+        c0, e0, zero = i * rows, i * k, i * rows + rows - 1
+        one = i * a + a - 1  # the slot's constant 1
+        self._coord_index[:, c0: c0 + rows] = one  # unused terms and rows: 0 x the constant
+        self._coord_coef[:, c0: c0 + rows] = 0.0
+        self._coord_coef[0, zero] = _REACH  # the zero row: the table's first segment at 0
+        self._coord_index[:t, c0: c0 + r] = np.where(g.rot_index[:, :r] == g.rot_size - 1, one, g.rot_index[:, :r] + i * a)
+        self._coord_coef[:t, c0: c0 + r] = g.rot_coef[:, :r]
+        ents = slice(e0, e0 + k)
+        self._entry_cell[:, ents] = zero
+        self._entry_cell[:, e0: e0 + e] = g.entry_cell + c0
+        self._entry_base[ents] = 0
+        self._entry_base[e0: e0 + e] = g.entry_base
+        self._slot_offset[ents] = self._dump
+        self._slot_offset[e0: e0 + e] = i * self.spec.size
+        self._sources[ents] = 0
+        self._sources[e0: e0 + kf] = g.write_sources + i * self.obs_size
+        self._occupancy[ents] = False
+        self._occupancy[e0 + kf: e0 + e] = True
+        self._real[ents] = False
+        self._real[e0: e0 + e] = True
+        self._count[i] = e
+        m = g.n_motors
+        self._motor_index[i] = zero  # padding motor slots: 0s
+        self._motor_index[i, :m, 0] = self.n * rows + g.motor_template[:m, 0]  # depth group d: the tail's d
+        self._motor_index[i, :m, 1:] = (g.motor_coords + c0).T
+        if self._clamp is None:
+            self._clamp = g.clamp
 
     def encode(self, flat_obs: np.ndarray) -> tuple[SparseGrids, np.ndarray]:
         """The compact grids (n_envs, width) and motor cells (n_envs, max_motors, 3) int64 of the slots'
         current rotations (`self.rotations`) and flat observations `flat_obs` (n_envs, obs_size)."""
-        if self._dirty:
-            self._build()
+        missing = [i for i, x in enumerate(self.layouts) if x is None]
+        if missing:
+            raise RuntimeError(f"grid batch slots {missing} have no body")
         flat_obs = np.asarray(flat_obs)
         if flat_obs.shape != (self.n, self.obs_size):
             raise ValueError(f"flat observations of shape {flat_obs.shape}, expected {(self.n, self.obs_size)}")

@@ -35,7 +35,7 @@ class BodyGrid:
     maps them to flat grid positions and scatters the values; only when two writers share a channel and cell
     does it take means (`entry_values`: sums in writer-name order over counts).
 
-    A BodyGrid keeps a scratch array: use one per environment (not shared between threads).
+    A BodyGrid keeps a scratch array: do not share one between threads (the envs of one thread may).
     """
 
     def __init__(self, body: Body, spec: GridSpec | Mapping[str, Any] | None = None, max_motors: int | None = None):

@@ -53,6 +53,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 from typing import Any, Mapping
 
 import numpy as np
@@ -95,6 +96,8 @@ _VY = 0.3 * (VIEWPORT_H / SCALE) / FPS
 
 BodySource = "str | os.PathLike[str] | Mapping[str, Any] | Body"
 OBS_MODES = ("flat", "grid", "flat+grid")
+_LAYOUTS: dict[tuple, tuple[Body, BodyGrid]] = {}  # JSONWalker.grid_layout's cache (oldest dropped first)
+_MAX_LAYOUTS = 4096
 
 
 class _Contacts(contactListener):
@@ -352,13 +355,17 @@ class JSONWalker(BipedalWalker):
 
     @property
     def grid_layout(self) -> BodyGrid:
-        """The current body's static grid maps (`bodies.grid_layout.BodyGrid`, built once per body and kept)."""
+        """The current body's static grid maps (`bodies.grid_layout.BodyGrid`), built once per body, grid
+        spec and motor padding, and shared by the envs of this thread (a sampler's envs draw their bodies
+        from one list)."""
         if self._grid is None or self._grid.body is not self.body:
-            cache = self.__dict__.setdefault("_grid_layouts", {})
-            entry = cache.get(id(self.body))
+            key = (id(self.body), self.grid_spec, self.action_space.shape[0], threading.get_ident())
+            entry = _LAYOUTS.get(key)
             if entry is None or entry[0] is not self.body:
-                entry = cache[id(self.body)] = (self.body, BodyGrid(self.body, self.grid_spec,
-                                                                    max_motors=self.action_space.shape[0]))
+                if len(_LAYOUTS) >= _MAX_LAYOUTS:
+                    _LAYOUTS.pop(next(iter(_LAYOUTS)))
+                entry = _LAYOUTS[key] = (self.body, BodyGrid(self.body, self.grid_spec,
+                                                             max_motors=self.action_space.shape[0]))
             self._grid = entry[1]
         return self._grid
 
