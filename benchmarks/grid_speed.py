@@ -9,10 +9,13 @@ random actions through
     encoder alone (`JSONWalker.encode_grid`: what the env's own obs_mode="grid" adds per step);
   - one JSONWalker with obs_mode="grid" (the whole step with the dense grid observation);
   - `--envs` JSONWalkers in obs_mode="flat" stepped one after the other as a sampler steps them, timing
-    the steps and then `learner.grid_obs.GridObservations.observe` (reading every env's pose and encoding
-    all grids in one `GridBatch` pass, compact): the grid modes' cost in training, per env step;
+    the steps and then `learner.grid_obs.GridObservations.observe` (reading every env's rotations and
+    encoding all grids in one `GridBatch` pass, compact; with `track`, a slot taking a new episode's body,
+    on the encoder's side): the grid modes' cost in training, per env step. Episodes reset with a body
+    drawn from the batch's, as a sampler's do;
 one after the other, so machine noise hits them alike. Times are per-step medians (a preempted step does
-not count); the table gives medians over rounds, and of the per-round ratios (min..max in brackets).
+not count), for the batched runs means of the steps under 5x the median (so resets count); the table gives
+medians over rounds, and of the per-round ratios (min..max in brackets).
 Bytes per transition: the grid observation dense (body_grid 46 KB + motor cells, mask, lidar) against the
 compact form (mean non-zero entries of the canonical `to_sparse` form, and the fixed width the sampler's
 fragments ship: `entries_bound` of the bodies, 6 bytes an entry).
@@ -50,6 +53,8 @@ def bodies_to_measure(n_envs: int) -> dict[str, list]:
 def run_batch(envs: list[JSONWalker], grid_obs: GridObservations, actions: np.ndarray, seed: int
               ) -> tuple[float, float]:
     """(median seconds per env of stepping all envs, of encoding all their grids) over the steps."""
+    bodies = [e.body for e in envs]
+    rng = np.random.default_rng(seed)
     flat = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
     for i in range(len(envs)):
         grid_obs.track(i)
@@ -57,17 +62,28 @@ def run_batch(envs: list[JSONWalker], grid_obs: GridObservations, actions: np.nd
     clock = time.perf_counter
     for t, acts in enumerate(actions):
         t0 = clock()
+        tracking = resets = 0.0  # a slot taking a new episode's body counts as encoder time; resets not at all
         for i, e in enumerate(envs):
             o, _, terminated, truncated, _ = e.step(acts[i])
             if terminated or truncated:
-                o = e.reset()[0]
+                t_reset = clock()
+                o = e.reset(options={"body": bodies[rng.integers(len(bodies))]})[0]
+                t_track = clock()
                 grid_obs.track(i)
+                tracking += clock() - t_track
+                resets += t_track - t_reset
             flat[i] = o
         t1 = clock()
         grid_obs.observe(flat)
         t2 = clock()
-        step[t], enc[t] = (t1 - t0) / len(envs), (t2 - t1) / len(envs)
-    return float(np.median(step)), float(np.median(enc))
+        step[t], enc[t] = (t1 - t0 - tracking - resets) / len(envs), (t2 - t1 + tracking) / len(envs)
+    return _mean_unpreempted(step), _mean_unpreempted(enc)
+
+
+def _mean_unpreempted(x: np.ndarray) -> float:
+    """Mean of the steps not over 5x the median (those were preempted): unlike the median, it keeps the
+    occasional dearer step (a reset's `track`)."""
+    return float(np.mean(x[x <= 5 * np.median(x)]))
 
 
 def run_flat(env: JSONWalker, actions: np.ndarray, seed: int) -> tuple[float, float, list[int]]:

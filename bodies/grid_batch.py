@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from bodies.grid import _REACH, GridSpec
+from bodies.grid import GridSpec
 from bodies.grid_layout import BodyGrid, entry_values, positions, rotation_coordinates
 from bodies.grid_sparse import SparseGrids, index_dtype
 
@@ -49,7 +49,7 @@ class GridBatch:
         self.max_motors = int(max_motors)
         self.layouts: list[BodyGrid | None] = [None] * self.n
         self.rotations = np.ones((self.n, 1))  # grows with the bodies; the last column stays 1
-        self._dims = (1, 1)  # coordinate rows and terms per slot (each slot's last row is always 0)
+        self._dims = (spec.depths, 1)  # coordinate rows and terms per slot (the last `depths` rows: constants)
         self._allocate()
 
     def set(self, i: int, layout: BodyGrid) -> None:
@@ -60,10 +60,12 @@ class GridBatch:
         if layout.max_entries > self.width:
             raise ValueError(f"body '{layout.body.name}' can fill {layout.max_entries} grid entries, more than "
                              f"the batch's width {self.width}")
+        if self.spec.depths - 1 > layout.constant_top:
+            raise ValueError(f"{self.spec.depths} depth groups do not fit the coordinate table of {self.spec}")
         if layout.n_motors > self.max_motors:
             raise ValueError(f"body '{layout.body.name}' has {layout.n_motors} motors, the batch {self.max_motors}")
         self.layouts[i] = layout
-        rows, terms = layout.coord_index.shape[1] + 1, layout.rot_index.shape[0]
+        rows, terms = layout.coord_index.shape[1] + self.spec.depths, layout.rot_index.shape[0]
         if rows > self._dims[0] or terms > self._dims[1] or layout.rot_size > self.rotations.shape[1]:
             a = max(layout.rot_size, self.rotations.shape[1])
             grown = np.zeros((self.n, a))
@@ -80,7 +82,7 @@ class GridBatch:
 
     def _allocate(self) -> None:
         """Arrays of fixed room per slot: `rows` coordinate rows of `terms` terms, `width` entries, and
-        `max_motors` motor slots. A slot's unused room reads its last coordinate row, always 0; its padding
+        `max_motors` motor slots. A slot's unused room reads a coordinate that is always 0; its padding
         entries group at one spare position past the last grid, and `_real` masks them to 0."""
         (rows, terms), n, k = self._dims, self.n, self.width
         self._dump = n * self.spec.size
@@ -94,43 +96,58 @@ class GridBatch:
         self._real = np.zeros(n * k, bool)
         self._count = np.zeros(n, np.int32)
         self._motor_index = np.zeros((n, self.max_motors, 3), np.intp)
-        self._depths = np.arange(self.spec.depths)
+        self._images: dict[tuple, tuple[BodyGrid, tuple[np.ndarray, ...]]] = {}
         self._entries = np.arange(n * k)
         self._scratch = np.zeros(self._dump + 1, np.intp)
         self._clamp = next(g for g in self.layouts if g is not None).clamp if any(self.layouts) else None
         self._itype = index_dtype(self.spec.size)
 
     def _fill(self, i: int, g: BodyGrid) -> None:
-        """Write slot i's room from `g`'s maps, shifted by the slot's offsets."""
+        """Write slot i's room: `g`'s slot image for this batch's room, shifted by the slot's offsets."""
         (rows, terms), k, a = self._dims, self.width, self.rotations.shape[1]
-        r, e, t, kf = g.coord_index.shape[1], g.max_entries, g.rot_index.shape[0], g.n_writes
-        c0, e0, zero = i * rows, i * k, i * rows + rows - 1
-        one = i * a + a - 1  # the slot's constant 1
-        self._coord_index[:, c0: c0 + rows] = one  # unused terms and rows: 0 x the constant
-        self._coord_coef[:, c0: c0 + rows] = 0.0
-        self._coord_coef[0, zero] = _REACH  # the zero row: the table's first segment at 0
-        self._coord_index[:t, c0: c0 + r] = np.where(g.rot_index[:, :r] == g.rot_size - 1, one, g.rot_index[:, :r] + i * a)
-        self._coord_coef[:t, c0: c0 + r] = g.rot_coef[:, :r]
-        ents = slice(e0, e0 + k)
-        self._entry_cell[:, ents] = zero
-        self._entry_cell[:, e0: e0 + e] = g.entry_cell + c0
-        self._entry_base[ents] = 0
-        self._entry_base[e0: e0 + e] = g.entry_base
-        self._slot_offset[ents] = self._dump
-        self._slot_offset[e0: e0 + e] = i * self.spec.size
-        self._sources[ents] = 0
-        self._sources[e0: e0 + kf] = g.write_sources + i * self.obs_size
-        self._occupancy[ents] = False
-        self._occupancy[e0 + kf: e0 + e] = True
-        self._real[ents] = False
-        self._real[e0: e0 + e] = True
-        self._count[i] = e
-        m = g.n_motors
-        self._motor_index[i] = zero  # padding motor slots: 0s
-        self._motor_index[i, :m, 0] = self.n * rows + g.motor_template[:m, 0]  # depth group d: the tail's d
-        self._motor_index[i, :m, 1:] = (g.motor_coords + c0).T
+        key = (id(g), rows, terms, k, a, self.n, self.max_motors, self.obs_size)
+        image = self._images.get(key)
+        if image is None or image[0] is not g:
+            image = self._images[key] = (g, self._image(g))
+        ci, cc, cell, base, real, src, occ, motors = image[1]
+        c0, e0 = i * rows, i * k
+        self._coord_index[:, c0: c0 + rows] = ci + i * a
+        self._coord_coef[:, c0: c0 + rows] = cc
+        self._entry_cell[:, e0: e0 + k] = cell + c0
+        self._entry_base[e0: e0 + k] = base
+        self._slot_offset[e0: e0 + k] = np.where(real, i * self.spec.size, self._dump)
+        self._sources[e0: e0 + k] = src + i * self.obs_size
+        self._occupancy[e0: e0 + k] = occ
+        self._real[e0: e0 + k] = real
+        self._count[i] = g.max_entries
+        self._motor_index[i] = motors + c0
         if self._clamp is None:
             self._clamp = g.clamp
+
+    def _image(self, g: BodyGrid) -> tuple[np.ndarray, ...]:
+        """`g`'s maps laid out in one slot's room, relative to the slot (computed once per body and room).
+        The room's last `depths` coordinate rows are constants 0, 1, ...: padding entries and motor slots
+        read the 0, and a motor's depth group d reads the d."""
+        (rows, terms), k, a, d = self._dims, self.width, self.rotations.shape[1], self.spec.depths
+        r, e, t, kf, m = g.coord_index.shape[1], g.max_entries, g.rot_index.shape[0], g.n_writes, g.n_motors
+        zero = rows - d
+        ci = np.full((terms, rows), a - 1, np.intp)  # unused terms and rows: 0 x the constant 1
+        cc = np.zeros((terms, rows))
+        cc[0, zero:] = g.constant_bias + np.arange(d)  # the table reads back 0, 1, ...
+        ci[:t, :r] = np.where(g.rot_index[:, :r] == g.rot_size - 1, a - 1, g.rot_index[:, :r])
+        cc[:t, :r] = g.rot_coef[:, :r]
+        cell = np.full((2, k), zero, np.intp)
+        cell[:, :e] = g.entry_cell
+        base = np.zeros(k, np.int64)
+        base[:e] = g.entry_base
+        real = np.arange(k) < e
+        src = np.zeros(k, np.intp)  # occupancy and padding entries read the row's entry 0 (not used)
+        src[:kf] = g.write_sources
+        occ = (np.arange(k) >= kf) & real
+        motors = np.full((self.max_motors, 3), zero, np.intp)  # padding motor slots: 0s
+        motors[:m, 0] = zero + g.motor_template[:m, 0]
+        motors[:m, 1:] = g.motor_coords.T
+        return ci, cc, cell, base, real, src, occ, motors
 
     def encode(self, flat_obs: np.ndarray) -> tuple[SparseGrids, np.ndarray]:
         """The compact grids (n_envs, width) and motor cells (n_envs, max_motors, 3) int64 of the slots'
@@ -146,7 +163,7 @@ class GridBatch:
         value = entry_values(pos + self._slot_offset, flat_obs.ravel().take(self._sources), self._scratch,
                              self._occupancy, self._entries)
         value = np.where(self._real, value, np.float32(0.0))
-        motors = np.concatenate((t, self._depths)).take(self._motor_index)
+        motors = t.take(self._motor_index)
         sparse = SparseGrids(pos.astype(self._itype).reshape(self.n, -1), value.reshape(self.n, -1),
                              self._count.copy(), self.spec.shape)
         return sparse, motors

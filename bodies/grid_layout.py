@@ -119,6 +119,9 @@ class BodyGrid:
         self.coord_index = np.array(index_rows, np.intp).reshape(-1, 4).T.copy()  # (4, R) into the pose vector
         self.coord_coef = np.array(coef_rows, np.float64).reshape(-1, 4).T.copy()  # (4, R)
         self.coord_coef[3] += [segments.index(kind) * 2 * _REACH + _REACH for kind in of_row]
+        # A coordinate of value c + constant_bias reads c itself (0 <= c <= its top): a segment of mul 1.
+        unit = max((kind for kind in kinds if kind[1] == 1), key=lambda kind: kind[0])
+        self.constant_bias, self.constant_top = segments.index(unit) * 2 * _REACH + _REACH, unit[0]
         self.limit = _REACH / 2 * spec.cell  # metres: the largest offset from the Hull the table can take
         self.clamp = np.concatenate([mul * np.clip(np.arange(-_REACH, _REACH), 0, top) for top, mul in segments])
         reach = max([self._reach[r] + float(np.hypot(lx, ly)) for r, lx, ly, *_ in points] +

@@ -37,7 +37,8 @@ class GridObservations:
         self._mask = np.zeros((len(self.walkers), self.max_motors), np.int8)
         self._lidar = np.zeros((len(self.walkers), LIDAR_RAYS), np.intp)
         self._reads: list[tuple[Any, list[Any], int]] = [(None, [], 0)] * len(self.walkers)
-        self._pads: list[list[float]] = []
+        self._pads: list[list[float]] = [[] for _ in self.walkers]
+        self._width = 0
 
     @property
     def grid_shape(self) -> tuple[int, int, int]:
@@ -50,7 +51,11 @@ class GridObservations:
         self.batch.set(i, layout)
         self._reads[i] = (layout.read_rotations, w.grid_parts, 2 * len(layout.angle_parts))
         width = self.batch.rotations.shape[1]  # the batch's rotation rows: slot entries, padding, a 1
-        self._pads = [[0.0] * (width - 1 - k) + [1.0] for _, _, k in self._reads]
+        if self._width != width:  # the batch grew: every slot's padding changes
+            self._width = width
+            self._pads = [[0.0] * (width - 1 - k) + [1.0] for _, _, k in self._reads]
+        else:
+            self._pads[i] = [0.0] * (width - 1 - self._reads[i][2]) + [1.0]
         self._mask[i] = layout.motor_mask
         end = w.body.obs_size
         self._lidar[i] = i * self.obs_size + np.arange(end - LIDAR_RAYS, end)
