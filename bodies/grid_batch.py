@@ -97,6 +97,7 @@ class GridBatch:
         self._count = np.zeros(n, np.int32)
         self._motor_index = np.zeros((n, self.max_motors, 3), np.intp)
         self._images: dict[tuple, tuple[BodyGrid, tuple[np.ndarray, ...]]] = {}
+        self._pad_index: np.ndarray | None = None
         self._entries = np.arange(n * k)
         self._scratch = np.zeros(self._dump + 1, np.intp)
         self._clamp = next(g for g in self.layouts if g is not None).clamp if any(self.layouts) else None
@@ -121,6 +122,7 @@ class GridBatch:
         self._real[e0: e0 + k] = real
         self._count[i] = g.max_entries
         self._motor_index[i] = motors + c0
+        self._pad_index = None
         if self._clamp is None:
             self._clamp = g.clamp
 
@@ -162,7 +164,9 @@ class GridBatch:
         pos = positions(t, self._entry_cell, self._entry_base)
         value = entry_values(pos + self._slot_offset, flat_obs.ravel().take(self._sources), self._scratch,
                              self._occupancy, self._entries)
-        value = np.where(self._real, value, np.float32(0.0))
+        if self._pad_index is None:
+            self._pad_index = np.flatnonzero(~self._real)
+        value[self._pad_index] = 0.0  # padding entries
         motors = t.take(self._motor_index)
         sparse = SparseGrids(pos.astype(self._itype).reshape(self.n, -1), value.reshape(self.n, -1),
                              self._count.copy(), self.spec.shape)
