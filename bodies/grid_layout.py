@@ -374,13 +374,7 @@ def rotation_coordinates(rotations: np.ndarray, index: np.ndarray, coef: np.ndar
     entry, looked up in `clamp`."""
     x = rotations.take(index)
     x *= coef
-    if len(x) <= 8:  # the same sums as x.sum(0) (in order: rows are at least 2 wide), in fewer numpy calls
-        c = x[0].copy()
-        for row in x[1:]:
-            c += row
-    else:
-        c = x.sum(0)
-    return clamp.take(c.astype(np.int64), mode="clip")
+    return clamp.take(x.sum(0).astype(np.int64), mode="clip")  # sum(0) adds in row order (rows >= 2 wide)
 
 
 def coordinates(q: np.ndarray, index: np.ndarray, coef: np.ndarray, clamp: np.ndarray) -> np.ndarray:
