@@ -38,6 +38,8 @@ the end of *any* of its contacts, where JSONWalker reports contact while *some* 
 M = the action size, rows past the body's motors zero), `motor_mask` (M,) int8 and `lidar` (10,).
 `obs_mode="flat+grid"` gives a dict of `flat` (the flat vector above) and `body_grid` (for FlatMLP).
 `render_grid=True` overlays the occupied grid cells and the motor cells on "rgb_array" frames.
+Many envs are cheaper to encode together: in obs_mode "flat", `grid_layout` and `grid_rotations()` are
+all `bodies.grid_batch.GridBatch` needs (the sampler and evaluation do this, `learner.grid_obs`).
 
 ## Reward and episode end
 
