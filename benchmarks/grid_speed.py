@@ -9,7 +9,7 @@ random actions through
     encoder alone (`JSONWalker.encode_grid`: what the env's own obs_mode="grid" adds per step);
   - one JSONWalker with obs_mode="grid" (the whole step with the dense grid observation);
   - `--envs` JSONWalkers in obs_mode="flat" stepped one after the other as a sampler steps them, timing
-    the steps and then `learner.grid_obs.GridObservations.observe` (reading every env's rotations and
+    the steps and then `bodies.grid_observations.GridObservations.observe` (reading every env's rotations and
     encoding all grids in one `GridBatch` pass, compact; with `track`, a slot taking a new episode's body,
     on the encoder's side): the grid modes' cost in training, per env step. Episodes reset with a body
     drawn from the batch's, as a sampler's do;
@@ -37,7 +37,7 @@ from bodies.grid_sparse import to_sparse
 from bodies.datasets import load_dataset
 from bodies.randomizer import bipedal
 from bodies.walker import JSONWalker
-from learner.grid_obs import GridObservations
+from bodies.grid_observations import GridObservations
 
 
 def bodies_to_measure(n_envs: int) -> dict[str, list]:

@@ -20,4 +20,5 @@ __all__ = ["Body", "BodyError", "Dataset", "Fixture", "Hinge", "Part", "Weld", "
            "load_body", "load_dataset"]
 
 if "JSONWalker-v0" not in _gym.registry:
-    _gym.register("JSONWalker-v0", entry_point="bodies.walker:JSONWalker", max_episode_steps=1600)
+    _gym.register("JSONWalker-v0", entry_point="bodies.walker:JSONWalker", max_episode_steps=1600,
+                  vector_entry_point="bodies.vector:make_vector")

@@ -38,14 +38,17 @@ class GridBatch:
 
     `obs_size` is the width of the flat observations passed to `encode` (padded, as the sampler's envs give
     them); `width` the fixed number of entries per compact grid (at least the largest `BodyGrid.max_entries`
-    of the bodies; `set` refuses a body that could need more); `max_motors` the motor slots per grid.
+    of the bodies; `set` refuses a body that could need more, or with `grow` widens the batch for it);
+    `max_motors` the motor slots per grid.
     `rotations` is the (n_envs, A) matrix the caller fills before `encode`: slot i's first
     `2 * len(layout.angle_parts)` entries from `BodyGrid.read_rotations` (A grows when a bigger body comes;
     the last column is a constant 1).
     """
 
-    def __init__(self, spec: GridSpec, n_envs: int, obs_size: int, width: int, max_motors: int):
+    def __init__(self, spec: GridSpec, n_envs: int, obs_size: int, width: int, max_motors: int,
+                 grow: bool = False):
         self.spec, self.n, self.obs_size, self.width = spec, int(n_envs), int(obs_size), int(width)
+        self.grow = grow  # a body with more entries widens the batch (instead of an error)
         self.max_motors = int(max_motors)
         self.layouts: list[BodyGrid | None] = [None] * self.n
         self.rotations = np.ones((self.n, 1))  # grows with the bodies; the last column stays 1
@@ -57,6 +60,9 @@ class GridBatch:
         rewritten only when a body needs more room than any before)."""
         if layout.spec != self.spec:
             raise ValueError(f"body '{layout.body.name}' is laid out on {layout.spec}, the batch on {self.spec}")
+        wider = layout.max_entries > self.width and self.grow
+        if wider:
+            self.width = layout.max_entries
         if layout.max_entries > self.width:
             raise ValueError(f"body '{layout.body.name}' can fill {layout.max_entries} grid entries, more than "
                              f"the batch's width {self.width}")
@@ -66,7 +72,7 @@ class GridBatch:
             raise ValueError(f"body '{layout.body.name}' has {layout.n_motors} motors, the batch {self.max_motors}")
         self.layouts[i] = layout
         rows, terms = layout.coord_index.shape[1] + self.spec.depths, layout.rot_index.shape[0]
-        if rows > self._dims[0] or terms > self._dims[1] or layout.rot_size > self.rotations.shape[1]:
+        if wider or rows > self._dims[0] or terms > self._dims[1] or layout.rot_size > self.rotations.shape[1]:
             a = max(layout.rot_size, self.rotations.shape[1])
             grown = np.zeros((self.n, a))
             grown[:, : self.rotations.shape[1] - 1] = self.rotations[:, :-1]

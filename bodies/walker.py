@@ -39,7 +39,7 @@ M = the action size, rows past the body's motors zero), `motor_mask` (M,) int8 a
 `obs_mode="flat+grid"` gives a dict of `flat` (the flat vector above) and `body_grid` (for FlatMLP).
 `render_grid=True` overlays the occupied grid cells and the motor cells on "rgb_array" frames.
 Many envs are cheaper to encode together: in obs_mode "flat", `grid_layout` and `grid_rotations()` are
-all `bodies.grid_batch.GridBatch` needs (the sampler and evaluation do this, `learner.grid_obs`).
+all `bodies.grid_batch.GridBatch` needs (the sampler and evaluation do this, `bodies.grid_observations`).
 
 ## Reward and episode end
 
@@ -159,6 +159,16 @@ def _color(rgb: tuple[float, float, float]) -> tuple[int, int, int]:
     return tuple(int(round(255 * c)) for c in rgb)  # type: ignore[return-value]
 
 
+def observation_space(obs_mode: str, n_obs: int, n_act: int, spec: GridSpec) -> spaces.Space:
+    """A JSONWalker's observation space: `n_obs` flat entries, `n_act` motors, the grid of `spec`."""
+    flat = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
+    if obs_mode == "flat":
+        return flat
+    if obs_mode == "grid":
+        return spaces.Dict(grid_spaces(spec, n_act, LIDAR_RAYS))
+    return spaces.Dict({"flat": flat, "body_grid": grid_spaces(spec)["body_grid"]})
+
+
 class JSONWalker(BipedalWalker):
     __doc__ = __doc__
 
@@ -186,13 +196,7 @@ class JSONWalker(BipedalWalker):
         first = load_body(body)
         n_obs = pad_obs if pad_obs is not None else first.obs_size
         n_act = pad_action if pad_action is not None else first.action_size
-        flat = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
-        if obs_mode == "flat":
-            self.observation_space = flat
-        elif obs_mode == "grid":
-            self.observation_space = spaces.Dict(grid_spaces(self.grid_spec, n_act, LIDAR_RAYS))
-        else:
-            self.observation_space = spaces.Dict({"flat": flat, "body_grid": grid_spaces(self.grid_spec)["body_grid"]})
+        self.observation_space = observation_space(obs_mode, n_obs, n_act, self.grid_spec)
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
         self._n_obs = n_obs
         self._set_body(first)
@@ -376,6 +380,8 @@ class JSONWalker(BipedalWalker):
         """The Box2D bodies the grid reads this episode (the parts at `grid_layout.angle_parts`)."""
         layout = self.grid_layout
         if self._grid_parts is None:
+            if not self.parts:
+                raise RuntimeError("call reset() before reading the grid")
             self._grid_parts = [self.parts[i] for i in layout.angle_parts]
         return self._grid_parts
 

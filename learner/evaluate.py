@@ -26,7 +26,7 @@ import torch
 from bodies import Body
 from learner.config import EnvConfig
 from learner.envs import EnvSizes, make_env
-from learner.grid_obs import GridObservations
+from bodies.grid_observations import GridObservations
 from learner.models import Policy
 from learner.observations import obs_to_torch
 

@@ -12,7 +12,7 @@ each fragment records the recurrent state at its start, where episodes start, th
 values, and, for episodes cut by the time limit, the value of their final observation. Episodes that ended
 inside the fragment are summarised in `frag.episodes` (body id, return, length).
 
-In the grid observation modes the envs themselves run in obs_mode "flat" and `learner.grid_obs` encodes
+In the grid observation modes the envs themselves run in obs_mode "flat" and `bodies.grid_observations` encodes
 all N grids in one batched pass, straight into the compact form fragments carry (the same grids, bit for
 bit, as the envs' own grid mode: far cheaper than N single encodes plus N dense 46 KB copies).
 
@@ -29,7 +29,7 @@ import torch
 from learner.config import Config
 from learner.envs import EnvSizes, make_env, model_spec, resolve_bodies
 from learner.fragments import Fragment
-from learner.grid_obs import GridObservations
+from bodies.grid_observations import GridObservations
 from learner.models import Policy, build_model
 from learner.observations import compact, obs_to_torch
 

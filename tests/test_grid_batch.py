@@ -127,7 +127,7 @@ def test_sampler_grid_observations_are_the_env_grid_mode(mode):
 
 def test_an_env_reset_behind_the_observer_s_back_is_picked_up():
     """GridObservations notices a reset it was not told about (new Box2D parts, maybe a new body)."""
-    from learner.grid_obs import GridObservations
+    from bodies.grid_observations import GridObservations
 
     bodies, envs, pad_obs, _ = _envs(["bipedal", "dog"])
     grid_obs = GridObservations(envs, "grid", entries_bound(bodies))

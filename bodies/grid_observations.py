@@ -21,19 +21,20 @@ from typing import Any, Sequence
 import numpy as np
 
 from bodies.grid_batch import GridBatch
+from bodies.grid_sparse import SparseGrids, densify
 from bodies.walker import LIDAR_RAYS
 
 GRID_KEYS = ("body_grid.index", "body_grid.values", "body_grid.count")
 
 
 class GridObservations:
-    def __init__(self, walkers: Sequence[Any], mode: str, width: int):
+    def __init__(self, walkers: Sequence[Any], mode: str, width: int, grow: bool = False):
         if mode not in ("grid", "flat+grid"):
             raise ValueError(f"GridObservations is for obs_mode 'grid' or 'flat+grid', not {mode!r}")
         self.walkers, self.mode = list(walkers), mode
         first = self.walkers[0]
         self.obs_size, self.max_motors = first.observation_space.shape[0], first.action_space.shape[0]
-        self.batch = GridBatch(first.grid_spec, len(self.walkers), self.obs_size, width, self.max_motors)
+        self.batch = GridBatch(first.grid_spec, len(self.walkers), self.obs_size, width, self.max_motors, grow)
         self._mask = np.zeros((len(self.walkers), self.max_motors), np.int8)
         self._lidar = np.zeros((len(self.walkers), LIDAR_RAYS), np.intp)
         self._reads: list[tuple[Any, list[Any], int]] = [(None, [], 0)] * len(self.walkers)
@@ -77,6 +78,12 @@ class GridObservations:
             out["flat"] = flat.copy()
         else:
             out.update(motor_cells=motors, motor_mask=self._mask.copy(), lidar=flat.take(self._lidar))
+        return out
+
+    def dense(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """`observe`'s result with the body grids dense (N, C, H, W), as the envs' own obs_mode gives them."""
+        out = {k: v for k, v in obs.items() if k not in GRID_KEYS}
+        out["body_grid"] = densify(SparseGrids(*(obs[k] for k in GRID_KEYS), self.grid_shape))
         return out
 
     def observe_one(self, i: int, flat: np.ndarray) -> dict[str, np.ndarray]:

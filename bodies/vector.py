@@ -1,0 +1,58 @@
+"""JSONWalker's vector environment: gymnasium's SyncVectorEnv, with the grids of all envs encoded at once.
+
+    envs = gymnasium.make_vec("bodies:JSONWalker-v0", num_envs=16, body="dog", obs_mode="grid")
+    obs, info = envs.reset(seed=0)          # obs["body_grid"]: (16, 20, 24, 24) float32
+    obs, rewards, terminated, truncated, info = envs.step(envs.action_space.sample())
+
+`make_vec` comes here (the registered `vector_entry_point`). In obs_mode "flat" the result is a plain
+`SyncVectorEnv`. In the grid modes its envs run flat and `GridVectorEnv` turns their batched flat
+observations into the grid observations in one `bodies.grid_batch.GridBatch` pass: the same observations,
+bit for bit, as a SyncVectorEnv of envs in that obs_mode (`vectorization_mode="sync"`), for a fraction of the
+cost (`benchmarks/grid_speed.py`: one env's own grid encode is ~1.3x its flat step, a batch of 16 under 10%).
+Autoreset is SyncVectorEnv's (next step); bodies switched by `reset(options={"body": ...})` are followed.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import SyncVectorEnv, VectorObservationWrapper
+from gymnasium.vector.utils import batch_space
+
+from bodies.grid import GridSpec
+from bodies.grid_layout import entries_bound
+from bodies.grid_observations import GridObservations
+from bodies.walker import OBS_MODES, observation_space
+
+ENV_ID = "JSONWalker-v0"
+
+
+class GridVectorEnv(VectorObservationWrapper):
+    """A SyncVectorEnv of JSONWalkers in obs_mode "flat", observed in `obs_mode` "grid" or "flat+grid"."""
+
+    def __init__(self, env: SyncVectorEnv, obs_mode: str):
+        super().__init__(env)
+        walkers = [e.unwrapped for e in env.envs]
+        first = walkers[0]
+        self.grids = GridObservations(walkers, obs_mode, entries_bound([w.body for w in walkers], first.grid_spec),
+                                      grow=True)
+        self.single_observation_space = observation_space(obs_mode, first.observation_space.shape[0],
+                                                          first.action_space.shape[0], first.grid_spec)
+        self.observation_space = batch_space(self.single_observation_space, env.num_envs)
+
+    def observations(self, observations: np.ndarray) -> dict[str, np.ndarray]:
+        return self.grids.dense(self.grids.observe(observations))
+
+
+def make_vector(num_envs: int = 1, obs_mode: str = "flat", grid: GridSpec | dict | None = None,
+                **kwargs: Any) -> gym.vector.VectorEnv:
+    """`gymnasium.make_vec`'s constructor for JSONWalker: `kwargs` are JSONWalker's (and `max_episode_steps`)."""
+    if obs_mode not in OBS_MODES:
+        raise ValueError(f"obs_mode must be one of {', '.join(OBS_MODES)}, not {obs_mode!r}")
+    def one() -> gym.Env:
+        return gym.make(ENV_ID, obs_mode="flat", grid=grid, **kwargs)
+
+    env = SyncVectorEnv([one for _ in range(num_envs)])
+    return env if obs_mode == "flat" else GridVectorEnv(env, obs_mode)
