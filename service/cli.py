@@ -140,7 +140,7 @@ def _render(args: argparse.Namespace) -> int:
     if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
         raise ValueError(f"--out {args.out}: use a .gif or .mp4 file name")
     env = gym.make("bodies:JSONWalker-v0", body=args.body, hardcore=args.hardcore, render_mode="rgb_array",
-                   max_episode_steps=args.steps)
+                   max_episode_steps=args.steps, render_grid=args.grid_overlay)
     obs, _ = env.reset(seed=args.seed)
     if args.policy == "heuristic":
         from bodies.heuristic import HeuristicPolicy

@@ -72,6 +72,19 @@ def test_render_writes_an_episode_video(tmp_path):
     assert "40 steps" in res.stdout
 
 
+def test_render_grid_overlay_draws_on_the_frames(tmp_path):
+    frames = {}
+    for name, extra in (("plain", ()), ("grid", ("--grid-overlay",))):
+        out = tmp_path / f"{name}.gif"
+        res = jsonwalker("render", "--body", "dog", "--policy", "zero", "--steps", "3", "--out", str(out), *extra)
+        assert res.returncode == 0, res.stderr
+        gif = Image.open(out)
+        gif.seek(2)
+        frames[name] = np.asarray(gif.convert("RGB"), np.int16)
+    changed = np.abs(frames["grid"] - frames["plain"]).sum(-1) > 0
+    assert 0.001 < changed.mean() < 0.5  # cells and motor marks drawn, the scene still there
+
+
 def test_render_refuses_an_unknown_video_format(tmp_path):
     res = jsonwalker("render", "--out", str(tmp_path / "ep.avi"), "--steps", "5")
     assert res.returncode == 2 and ".gif or .mp4" in res.stderr
