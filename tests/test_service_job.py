@@ -73,6 +73,21 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     assert run.data.metrics["ledger/env_steps_trained"] == result.env_steps
 
 
+def test_a_grid_model_job_runs_end_to_end(ray_session, mlflow_store, tiny_job):
+    """obs_mode "grid": rollout actors ship compact grids (encoded in batch), the learner densifies them,
+    validation and the final table evaluate the CNN on batched grids too."""
+    cfg = load_config(CONFIG, tiny_job + ["env.obs_mode=grid", "model.name=cnn", "model.channels=[4, 4]",
+                                          "train.total_steps=512", "tracking.experiment=smoke-grid"])
+    result = Driver(cfg, progress=False).run()
+    assert result.status == "FINISHED" and result.env_steps >= 512
+    result.ledger.check()
+    assert result.ledger.steps["trained"] == result.env_steps and result.ledger.rejected == 0
+    run = mlflow.MlflowClient().get_run(result.run_id)
+    assert run.data.params["env.obs_mode"] == "grid" and run.data.params["model.name"] == "cnn"
+    assert run.data.metrics["bytes_per_transition"] < 2000  # compact grids (a dense one is 46 KB)
+    assert result.champion and "final/zero-shot/solved_fraction" in run.data.metrics
+
+
 def test_resources_fit_the_cluster_and_body_splits_follow_the_dataset():
     cfg = load_config(CONFIG)
     plan = plan_resources(cfg, {"CPU": 2.0})
