@@ -227,9 +227,8 @@ class BodyGrid:
         # How far each pose part's origin can be from the Hull's: the lengths of the anchors on its path.
         self._reach = [sum(float(np.hypot(*parent[c][1]) + np.hypot(*parent[c][2])) for c in paths[part])
                        for part in self.pose_parts]
-        extra = sorted({p for path in paths.values() for p in path} | {parent[p][0] for path in paths.values()
-                                                                       for p in path} - set(self.pose_parts),
-                       key=lambda i: body.parts[i].name)
+        on_paths = {p for path in paths.values() for p in path} | {parent[p][0] for path in paths.values() for p in path}
+        extra = sorted(on_paths - set(self.pose_parts), key=lambda i: body.parts[i].name)
         self.angle_parts: tuple[int, ...] = self.pose_parts + tuple(extra)  # parts whose angle `read` takes
         k_of = {part: k for k, part in enumerate(self.angle_parts)}
         terms_per_row = []
