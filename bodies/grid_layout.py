@@ -157,7 +157,7 @@ class BodyGrid:
         self._motor_index[:n_m, 1:] = self.motor_coords.T
         self._depths = np.arange(spec.depths)
         self._ones = np.ones(n, np.float32)
-        self._scratch = np.zeros(spec.size, np.intp)
+        self._scratch: np.ndarray | None = None  # for `entry_values`, made on the first collision (92 KB)
         self._size, self._shape = spec.size, spec.shape
 
         self.motor_depth = np.array([group(m.depth) for m in motors], np.int64)
@@ -306,6 +306,8 @@ class BodyGrid:
         if len(set(writes.tolist())) == kf:  # no two writers share a channel and cell: every value stands alone
             grid[writes] = values + np.float32(0.0)  # -0.0 as +0.0, as `entry_values` gives it
         else:
+            if self._scratch is None:
+                self._scratch = np.zeros(self.spec.size, np.intp)
             grid[writes] = entry_values(writes, values, self._scratch)
         np.add.at(grid, pos[kf:], self._ones)  # occupancy
         return grid.reshape(self._shape), np.concatenate((t, self._depths)).take(self._motor_index)

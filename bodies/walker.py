@@ -99,7 +99,7 @@ _VY = 0.3 * (VIEWPORT_H / SCALE) / FPS
 BodySource = "str | os.PathLike[str] | Mapping[str, Any] | Body"
 OBS_MODES = ("flat", "grid", "flat+grid")
 _LAYOUTS: dict[tuple, tuple[Body, BodyGrid]] = {}  # JSONWalker.grid_layout's cache (oldest dropped first)
-_MAX_LAYOUTS = 4096
+_MAX_LAYOUTS = 1024
 
 
 class _Contacts(contactListener):
