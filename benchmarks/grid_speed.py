@@ -10,7 +10,7 @@ random actions through
   - one JSONWalker with obs_mode="grid" (the whole step with the dense grid observation);
   - `--envs` JSONWalkers in obs_mode="flat" stepped one after the other as a sampler steps them, timing
     the steps and then `bodies.grid_observations.GridObservations.observe` (reading every env's rotations and
-    encoding all grids in one `GridBatch` pass, compact; with `track`, a slot taking a new episode's body,
+    encoding all grids in one `GridBatch` pass, compact; with taking a new episode's body into the batch,
     on the encoder's side): the grid modes' cost in training, per env step. Episodes reset with a body
     drawn from the batch's, as a sampler's do;
 one after the other, so machine noise hits them alike. Times are per-step medians (a preempted step does
@@ -52,37 +52,34 @@ def bodies_to_measure(n_envs: int) -> dict[str, list]:
 
 def run_batch(envs: list[JSONWalker], grid_obs: GridObservations, actions: np.ndarray, seed: int
               ) -> tuple[float, float]:
-    """(median seconds per env of stepping all envs, of encoding all their grids) over the steps."""
+    """(mean seconds per env of stepping all envs, of observing all their grids) over the unpreempted
+    steps. Resets are timed out of both; taking a new episode's body into the batch happens in `observe`,
+    so it counts as encoder time."""
     bodies = [e.body for e in envs]
     rng = np.random.default_rng(seed)
     flat = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
-    for i in range(len(envs)):
-        grid_obs.track(i)
     step, enc = np.empty(len(actions)), np.empty(len(actions))
     clock = time.perf_counter
     for t, acts in enumerate(actions):
         t0 = clock()
-        tracking = resets = 0.0  # a slot taking a new episode's body counts as encoder time; resets not at all
+        resets = 0.0
         for i, e in enumerate(envs):
             o, _, terminated, truncated, _ = e.step(acts[i])
             if terminated or truncated:
                 t_reset = clock()
                 o = e.reset(options={"body": bodies[rng.integers(len(bodies))]})[0]
-                t_track = clock()
-                grid_obs.track(i)
-                tracking += clock() - t_track
-                resets += t_track - t_reset
+                resets += clock() - t_reset
             flat[i] = o
         t1 = clock()
         grid_obs.observe(flat)
         t2 = clock()
-        step[t], enc[t] = (t1 - t0 - tracking - resets) / len(envs), (t2 - t1 + tracking) / len(envs)
+        step[t], enc[t] = (t1 - t0 - resets) / len(envs), (t2 - t1) / len(envs)
     return _mean_unpreempted(step), _mean_unpreempted(enc)
 
 
 def _mean_unpreempted(x: np.ndarray) -> float:
     """Mean of the steps not over 5x the median (those were preempted): unlike the median, it keeps the
-    occasional dearer step (a reset's `track`)."""
+    occasional dearer step (a new episode's body taken into the batch)."""
     return float(np.mean(x[x <= 5 * np.median(x)]))
 
 

@@ -1,7 +1,6 @@
 """The grid observation modes for a batch of environments, encoded together and kept compact.
 
     grid_obs = GridObservations(walkers, "grid", width=entries_bound(bodies))   # envs in obs_mode "flat"
-    grid_obs.track(i)                      # after env i's reset (its body may have changed)
     obs = grid_obs.observe(flat)           # flat (N, D) float32: every env's flat observation this step
 
 A sampler's N envs run in obs_mode "flat"; this builds what obs_mode "grid" or "flat+grid" would have
@@ -21,6 +20,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from bodies.grid_batch import GridBatch
+from bodies.grid_layout import BodyGrid
 from bodies.grid_sparse import SparseGrids, densify
 from bodies.walker import LIDAR_RAYS
 
@@ -28,6 +28,13 @@ GRID_KEYS = ("body_grid.index", "body_grid.values", "body_grid.count")
 
 
 class GridObservations:
+    """The grid observations of `walkers` (JSONWalkers in obs_mode "flat"), `mode` "grid" or "flat+grid".
+
+    `width` is the compact grids' fixed number of entries (`entries_bound` of the bodies; with `grow` a
+    bigger body widens it). An env's new episode (new Box2D parts, maybe a new body) is noticed by
+    `observe` itself, so callers only reset their envs.
+    """
+
     def __init__(self, walkers: Sequence[Any], mode: str, width: int, grow: bool = False):
         if mode not in ("grid", "flat+grid"):
             raise ValueError(f"GridObservations is for obs_mode 'grid' or 'flat+grid', not {mode!r}")
@@ -37,40 +44,39 @@ class GridObservations:
         self.batch = GridBatch(first.grid_spec, len(self.walkers), self.obs_size, width, self.max_motors, grow)
         self._mask = np.zeros((len(self.walkers), self.max_motors), np.int8)
         self._lidar = np.zeros((len(self.walkers), LIDAR_RAYS), np.intp)
-        self._reads: list[tuple[Any, list[Any], int]] = [(None, [], 0)] * len(self.walkers)
-        self._pads: list[list[float]] = [[] for _ in self.walkers]
+        self._parts: list[list[Any] | None] = [None] * len(self.walkers)  # the parts each slot reads
+        self._pads: list[list[float]] = [[] for _ in self.walkers]  # each slot's rotation-row padding, then 1
         self._width = 0
 
     @property
     def grid_shape(self) -> tuple[int, int, int]:
         return self.batch.spec.shape
 
-    def track(self, i: int) -> None:
-        """Take env i's current body (call after every reset of env i)."""
+    def _track(self, i: int) -> None:
+        """Take env i's current episode: its body's layout into the batch, the parts to read."""
         w = self.walkers[i]
         layout = w.grid_layout
         self.batch.set(i, layout)
-        self._reads[i] = (layout.read_rotations, w.grid_parts, 2 * len(layout.angle_parts))
+        self._parts[i] = w.grid_parts
         width = self.batch.rotations.shape[1]  # the batch's rotation rows: slot entries, padding, a 1
         if self._width != width:  # the batch grew: every slot's padding changes
             self._width = width
-            self._pads = [[0.0] * (width - 1 - k) + [1.0] for _, _, k in self._reads]
+            self._pads = [[0.0] * (width - 1 - 2 * len(p)) + [1.0] if p is not None else [] for p in self._parts]
         else:
-            self._pads[i] = [0.0] * (width - 1 - self._reads[i][2]) + [1.0]
+            self._pads[i] = [0.0] * (width - 1 - 2 * len(self._parts[i])) + [1.0]
         self._mask[i] = layout.motor_mask
         end = w.body.obs_size
         self._lidar[i] = i * self.obs_size + np.arange(end - LIDAR_RAYS, end)
 
     def observe(self, flat: np.ndarray) -> dict[str, np.ndarray]:
         """The grid observation of every env's current state; `flat` (N, D) their flat observations."""
-        rows: list[float] = []
         for i, w in enumerate(self.walkers):
-            read, parts, _ = self._reads[i]
-            if w.grid_parts is not parts:  # reset without `track`: this episode's parts (and maybe body)
-                self.track(i)
-                read, parts, _ = self._reads[i]
-            rows += read(parts)
-            rows += self._pads[i]
+            if w.grid_parts is not self._parts[i]:  # a new episode: new parts, maybe a new body (and room)
+                self._track(i)
+        rows: list[float] = []
+        for parts, pad in zip(self._parts, self._pads):
+            rows += BodyGrid.read_rotations(parts)
+            rows += pad
         self.batch.rotations = np.array(rows).reshape(len(self._pads), -1)
         sparse, motors = self.batch.encode(flat)
         out = dict(zip(GRID_KEYS, (sparse.index, sparse.values, sparse.count)))
@@ -86,14 +92,7 @@ class GridObservations:
         out["body_grid"] = densify(SparseGrids(*(obs[k] for k in GRID_KEYS), self.grid_shape))
         return out
 
-    def observe_one(self, i: int, flat: np.ndarray) -> dict[str, np.ndarray]:
-        """Env i's grid observation (dense body grid, as the env itself would give it), e.g. of the final
-        state of an episode before the reset that changes the slot's body."""
-        w = self.walkers[i]
-        layout = w.grid_layout
-        grid, motors = layout.encode_rotations(np.array(w.grid_rotations() + [1.0]), flat)
-        if self.mode == "flat+grid":
-            return {"flat": flat.copy(), "body_grid": grid}
-        end = w.body.obs_size
-        return {"body_grid": grid, "motor_cells": motors, "motor_mask": layout.motor_mask.copy(),
-                "lidar": flat[end - LIDAR_RAYS:end].copy()}
+    def observe_one(self, i: int) -> dict[str, np.ndarray]:
+        """Env i's grid observation alone (dense, `JSONWalker.grid_observation`), e.g. of the final state of
+        an episode before the reset that changes the slot's body."""
+        return self.walkers[i].grid_observation(self.mode)

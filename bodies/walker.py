@@ -397,17 +397,24 @@ class JSONWalker(BipedalWalker):
         rotations.append(1.0)
         return layout.encode_rotations(np.array(rotations), self._obs)
 
+    def grid_observation(self, mode: str | None = None) -> dict[str, np.ndarray]:
+        """The observation obs_mode `mode` ("grid" or "flat+grid"; default this env's) gives of the current
+        state, whatever this env's obs_mode."""
+        grid, motors = self.encode_grid()
+        return self._grid_dict(self.obs_mode if mode is None else mode, grid, motors)
+
     def _grid_observation(self, obs: np.ndarray | None) -> dict[str, np.ndarray]:
         """The grid modes' observation from the flat one (None after a physics blow-up: all zero)."""
-        if obs is None:
-            grid = np.zeros(self.grid_spec.shape, np.float32)
-            motors = np.zeros((self.action_space.shape[0], 3), np.int64)
-        else:
-            grid, motors = self.encode_grid()
-        if self.obs_mode == "flat+grid":
+        if obs is not None:
+            return self.grid_observation()
+        grid = np.zeros(self.grid_spec.shape, np.float32)
+        return self._grid_dict(self.obs_mode, grid, np.zeros((self.action_space.shape[0], 3), np.int64))
+
+    def _grid_dict(self, mode: str, grid: np.ndarray, motors: np.ndarray) -> dict[str, np.ndarray]:
+        if mode == "flat+grid":
             return {"flat": self._obs.copy(), "body_grid": grid}
         n = self.body.obs_size
-        return {"body_grid": grid, "motor_cells": motors, "motor_mask": self._grid.motor_mask.copy(),
+        return {"body_grid": grid, "motor_cells": motors, "motor_mask": self.grid_layout.motor_mask.copy(),
                 "lidar": self._obs[n - LIDAR_RAYS:n].copy()}
 
     def render(self):

@@ -8,7 +8,8 @@
 
 Episodes use the policy's mean action and start from a reset recurrent state; pair k of a body uses terrain
 seed `seed + k`, so every body is judged on the same terrains. The same policy, pairs and `num_envs`
-give the same numbers, bit for bit; another `num_envs` changes only the float rounding of batched inference. A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
+give the same numbers, bit for bit; another `num_envs` changes only the float rounding of batched
+inference. A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
 `success_rate` is the fraction of its episodes with return >= 300 (Gymnasium's threshold).
 """
 
@@ -24,9 +25,9 @@ import numpy as np
 import torch
 
 from bodies import Body
+from bodies.grid_observations import GridObservations
 from learner.config import EnvConfig
 from learner.envs import EnvSizes, make_env
-from bodies.grid_observations import GridObservations
 from learner.models import Policy
 from learner.observations import obs_to_torch
 
@@ -130,8 +131,6 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
             return
         b, seed = pairs[next_pair]
         flat[i], _ = envs[i].reset(seed=int(seed), options={"body": bodies[b]})
-        if grids is not None:
-            grids.track(i)
         motors[i] = bodies[b].action_size
         job[i] = next_pair
         next_pair += 1

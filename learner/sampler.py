@@ -26,10 +26,10 @@ import time
 import numpy as np
 import torch
 
+from bodies.grid_observations import GridObservations
 from learner.config import Config
 from learner.envs import EnvSizes, make_env, model_spec, resolve_bodies
 from learner.fragments import Fragment
-from bodies.grid_observations import GridObservations
 from learner.models import Policy, build_model
 from learner.observations import compact, obs_to_torch
 
@@ -82,8 +82,6 @@ class Sampler:
         self.body_ids[i] = k
         opts = {"body": self.bodies[k]} if len(self.bodies) > 1 else None
         obs, _ = self.envs[i].reset(seed=seed, options=opts)
-        if self.grids is not None:
-            self.grids.track(i)
         return obs
 
     def _observe(self) -> dict[str, np.ndarray]:
@@ -91,7 +89,7 @@ class Sampler:
         return {"flat": self.flat.copy()} if self.grids is None else self.grids.observe(self.flat)
 
     def _final_obs(self, i: int, flat: np.ndarray) -> dict[str, np.ndarray]:
-        return {"flat": flat} if self.grids is None else self.grids.observe_one(i, flat)
+        return {"flat": flat} if self.grids is None else self.grids.observe_one(i)
 
     def action_mask(self, body_ids: np.ndarray) -> np.ndarray:
         return np.arange(self.sizes.action)[None, :] < self._motors[body_ids][:, None]

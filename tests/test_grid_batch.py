@@ -116,7 +116,7 @@ def test_sampler_grid_observations_are_the_env_grid_mode(mode):
         assert all(w.obs_mode == "flat" for w in walkers)
         dense = obs_to_torch(sampler.obs, grid_shape=sampler.grid_shape)
         for i, w in enumerate(walkers):
-            own = sampler.grids.observe_one(i, sampler.flat[i])
+            own = sampler.grids.observe_one(i)
             space = JSONWalker(body=w.body, obs_mode=mode, pad_obs=w.observation_space.shape[0],
                                pad_action=w.action_space.shape[0]).observation_space
             assert set(own) == set(space.spaces)
@@ -125,16 +125,16 @@ def test_sampler_grid_observations_are_the_env_grid_mode(mode):
                 np.testing.assert_array_equal(dense[k][i].numpy().view(np.uint8), v.view(np.uint8), err_msg=k)
 
 
-def test_an_env_reset_behind_the_observer_s_back_is_picked_up():
-    """GridObservations notices a reset it was not told about (new Box2D parts, maybe a new body)."""
+def test_a_new_episode_is_picked_up_by_observe():
+    """GridObservations notices each env's new episode itself (new Box2D parts, here a new body too)."""
     from bodies.grid_observations import GridObservations
 
     bodies, envs, pad_obs, _ = _envs(["bipedal", "dog"])
     grid_obs = GridObservations(envs, "grid", entries_bound(bodies))
     for i, e in enumerate(envs):
         e.reset(seed=i)
-        grid_obs.track(i)
-    envs[0].reset(seed=5, options={"body": bodies[1]})  # no track(0)
+    grid_obs.observe(np.stack([e._obs for e in envs]))
+    envs[0].reset(seed=5, options={"body": bodies[1]})
     flat = np.stack([e._obs for e in envs])
     got = obs_to_torch(grid_obs.observe(flat), grid_shape=grid_obs.grid_shape)["body_grid"].numpy()
     for i, e in enumerate(envs):
