@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 
 from bodies.grid import GridSpec
-from bodies.grid_layout import BodyGrid, entry_values, positions, rotation_coordinates
+from bodies.grid_layout import BodyGrid, coordinate_table, entry_values, positions, rotation_coordinates
 from bodies.grid_sparse import SparseGrids, index_dtype
 
 
@@ -53,6 +53,7 @@ class GridBatch:
         self.layouts: list[BodyGrid | None] = [None] * self.n
         self.rotations = np.ones((self.n, 1))  # grows with the bodies; the last column stays 1
         self._dims = (spec.depths, 1)  # coordinate rows and terms per slot (the last `depths` rows: constants)
+        self._clamp = coordinate_table(spec)[2]
         self._allocate()
 
     def set(self, i: int, layout: BodyGrid) -> None:
@@ -89,7 +90,7 @@ class GridBatch:
     def _allocate(self) -> None:
         """Arrays of fixed room per slot: `rows` coordinate rows of `terms` terms, `width` entries, and
         `max_motors` motor slots. A slot's unused room reads a coordinate that is always 0; its padding
-        entries group at one spare position past the last grid, and `_real` masks them to 0."""
+        entries group at one spare position past the last grid and are set to 0 (`_pad_index`)."""
         (rows, terms), n, k = self._dims, self.n, self.width
         self._dump = n * self.spec.size
         self._coord_index = np.zeros((terms, n * rows), np.intp)
@@ -102,20 +103,18 @@ class GridBatch:
         self._real = np.zeros(n * k, bool)
         self._count = np.zeros(n, np.int32)
         self._motor_index = np.zeros((n, self.max_motors, 3), np.intp)
-        self._images: dict[tuple, tuple[BodyGrid, tuple[np.ndarray, ...]]] = {}
+        self._images: dict[int, tuple[BodyGrid, tuple[np.ndarray, ...]]] = {}
         self._pad_index: np.ndarray | None = None
         self._entries = np.arange(n * k)
         self._scratch = np.zeros(self._dump + 1, np.intp)
-        self._clamp = next(g for g in self.layouts if g is not None).clamp if any(self.layouts) else None
         self._itype = index_dtype(self.spec.size)
 
     def _fill(self, i: int, g: BodyGrid) -> None:
         """Write slot i's room: `g`'s slot image for this batch's room, shifted by the slot's offsets."""
-        (rows, terms), k, a = self._dims, self.width, self.rotations.shape[1]
-        key = (id(g), rows, terms, k, a, self.n, self.max_motors, self.obs_size)
-        image = self._images.get(key)
+        rows, k, a = self._dims[0], self.width, self.rotations.shape[1]
+        image = self._images.get(id(g))  # images are cleared with the room (`_allocate`)
         if image is None or image[0] is not g:
-            image = self._images[key] = (g, self._image(g))
+            image = self._images[id(g)] = (g, self._image(g))
         ci, cc, cell, base, real, src, occ, motors = image[1]
         c0, e0 = i * rows, i * k
         self._coord_index[:, c0: c0 + rows] = ci + i * a
@@ -129,8 +128,6 @@ class GridBatch:
         self._count[i] = g.max_entries
         self._motor_index[i] = motors + c0
         self._pad_index = None
-        if self._clamp is None:
-            self._clamp = g.clamp
 
     def _image(self, g: BodyGrid) -> tuple[np.ndarray, ...]:
         """`g`'s maps laid out in one slot's room, relative to the slot (computed once per body and room).

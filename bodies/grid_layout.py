@@ -83,11 +83,10 @@ class BodyGrid:
         # column of every motor. Each is affine in one pose row's (dx or dy, cos, sin):
         #   u = (x / cell + W/2) * mul + bias, x = dx + cos lx - sin ly;
         #   v = (H/2 - y / cell) * mul + bias, y = dy + sin lx + cos ly,
-        # computed as ((q[i0] c0 + q[i1] c1) + q[i2] c2) + c3 by `coordinates` (the same arithmetic in
-        # `encode` and in `bodies.grid_batch`, so both floor every coordinate alike).
+        # computed as ((q[i0] c0 + q[i1] c1) + q[i2] c2) + c3 by `coordinates`; `_compose` turns these maps
+        # into ones from the rotations, which `encode_rotations` and `bodies.grid_batch` share.
         inv = 1.0 / spec.cell
         scale, offset = spec.motor_centre
-        mh, mw = spec.motor_size
         const = 4 * n_rows  # the pose vector's trailing 1
         index_rows: list[tuple[int, int, int, int]] = []
         coef_rows: list[tuple[float, float, float, float]] = []
@@ -113,8 +112,7 @@ class BodyGrid:
         # v (top H-1, times W: a v coordinate comes out as the row's offset W * row), motor row and column.
         # Offsets stay within half the reach (`limit`): the joint tree bounds them (checked below), `poses`
         # fences them; a NaN coordinate (a NaN angle) reads entry 0, 0.
-        kinds = [(spec.width - 1, 1), (spec.height - 1, spec.width), (mh - 1, 1), (mw - 1, 1)]
-        segments = sorted(set(kinds))  # the same table for every body
+        kinds, segments, self.clamp = coordinate_table(spec)
         of_row = [kinds[0]] * n + [kinds[1]] * n + [kinds[2]] * n_m + [kinds[3]] * n_m
         self.coord_index = np.array(index_rows, np.intp).reshape(-1, 4).T.copy()  # (4, R) into the pose vector
         self.coord_coef = np.array(coef_rows, np.float64).reshape(-1, 4).T.copy()  # (4, R)
@@ -123,7 +121,6 @@ class BodyGrid:
         unit = max((kind for kind in kinds if kind[1] == 1), key=lambda kind: kind[0])
         self.constant_bias, self.constant_top = segments.index(unit) * 2 * _REACH + _REACH, unit[0]
         self.limit = _REACH / 2 * spec.cell  # metres: the largest offset from the Hull the table can take
-        self.clamp = np.concatenate([mul * np.clip(np.arange(-_REACH, _REACH), 0, top) for top, mul in segments])
         reach = max([self._reach[r] + float(np.hypot(lx, ly)) for r, lx, ly, *_ in points] +
                     [self._reach[row[index[m.body_a]]] + float(np.hypot(*m.anchor_a)) / SCALE for m in motors] + [0.0])
         if reach >= self.limit:
@@ -160,7 +157,6 @@ class BodyGrid:
         self._scratch: np.ndarray | None = None  # for `entry_values`, made on the first collision (92 KB)
         self._size, self._shape = spec.size, spec.shape
 
-        self.motor_depth = np.array([group(m.depth) for m in motors], np.int64)
         self.motor_mask = np.zeros(self.max_motors, np.int8)
         self.motor_mask[:n_m] = 1
         self._compose()
@@ -359,6 +355,15 @@ class BodyGrid:
     def rest(self) -> tuple[np.ndarray, np.ndarray]:
         """`encode` of the body at rest, as the file places it."""
         return self.encode(self.rest_poses(), self.rest_features())
+
+
+def coordinate_table(spec: GridSpec) -> tuple[list[tuple[int, int]], list[tuple[int, int]], np.ndarray]:
+    """(kinds u, v, motor row, motor column as (top, mul); the table's segments, sorted; the table): the
+    floor-and-clamp lookup of `BodyGrid`, the same for every body on `spec`."""
+    mh, mw = spec.motor_size
+    kinds = [(spec.width - 1, 1), (spec.height - 1, spec.width), (mh - 1, 1), (mw - 1, 1)]
+    segments = sorted(set(kinds))
+    return kinds, segments, np.concatenate([mul * np.clip(np.arange(-_REACH, _REACH), 0, top) for top, mul in segments])
 
 
 def kinematics(rotations: np.ndarray, index: np.ndarray, coef: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
