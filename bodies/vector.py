@@ -22,7 +22,6 @@ from gymnasium.vector import SyncVectorEnv, VectorObservationWrapper
 from gymnasium.vector.utils import batch_space
 
 from bodies.grid import GridSpec
-from bodies.grid_layout import entries_bound
 from bodies.grid_observations import GridObservations
 from bodies.walker import OBS_MODES, observation_space
 
@@ -36,8 +35,8 @@ class GridVectorEnv(VectorObservationWrapper):
         super().__init__(env)
         walkers = [e.unwrapped for e in env.envs]
         first = walkers[0]
-        self.grids = GridObservations(walkers, obs_mode, entries_bound([w.body for w in walkers], first.grid_spec),
-                                      grow=True)
+        width = max(w.grid_layout.max_entries for w in walkers)  # grows with a bigger body at a reset
+        self.grids = GridObservations(walkers, obs_mode, width, grow=True)
         self.single_observation_space = observation_space(obs_mode, first.observation_space.shape[0],
                                                           first.action_space.shape[0], first.grid_spec)
         self.observation_space = batch_space(self.single_observation_space, env.num_envs)
@@ -51,6 +50,7 @@ def make_vector(num_envs: int = 1, obs_mode: str = "flat", grid: GridSpec | dict
     """`gymnasium.make_vec`'s constructor for JSONWalker: `kwargs` are JSONWalker's (and `max_episode_steps`)."""
     if obs_mode not in OBS_MODES:
         raise ValueError(f"obs_mode must be one of {', '.join(OBS_MODES)}, not {obs_mode!r}")
+
     def one() -> gym.Env:
         return gym.make(ENV_ID, obs_mode="flat", grid=grid, **kwargs)
 
