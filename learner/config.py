@@ -82,7 +82,8 @@ class EvalConfig:
     bodies: Union[str, list[str]] = ""  # "" -> env.bodies
     episodes: int = 10                 # episodes per body (the (body, seed) pairs are fixed)
     every: int = 0                     # iterations between evaluations during training (0: only at the end)
-    seed: int = 1_000_000
+    seed: int = 1_000_000              # validation episodes: terrain seeds seed, seed + 1, ... per body
+    final_seed: int = 2_000_000        # final (multitask / zero-shot) episodes: a range of their own
 
 
 @dataclass
@@ -242,6 +243,11 @@ def validate(cfg: Config, source: str = "config") -> None:
          "service: worker counts, episodes and prefetch must be >= 1 (rollout_workers, fragments_per_update, "
          "max_policy_lag, eval_chunk >= 0)")
     need(min(sv.rollout_cpus, sv.learner_cpus, sv.validation_cpus) >= 0, "service.*_cpus must be >= 0")
+    ev = cfg.eval
+    valid_n = max(ev.episodes, sv.valid_episodes)
+    need(ev.final_seed >= ev.seed + valid_n or ev.final_seed + sv.final_episodes <= ev.seed,
+         f"eval.final_seed {ev.final_seed}: the final episodes' seeds [{ev.final_seed}, "
+         f"{ev.final_seed + sv.final_episodes}) overlap the validation seeds [{ev.seed}, {ev.seed + valid_n})")
 
 
 def to_dict(cfg: Config) -> dict[str, Any]:

@@ -2,11 +2,11 @@
 
 Input: the dense body grid `obs["body_grid"]` (T x N x C x H x W, C = 20 by default) and the motor-space index
 map `obs["motor_cells"]` (T x N x M x 3: depth, row, col of each action entry's motor; padding rows are
-masked by the action mask). The network maps the grid to three output grids of Q = 2 channels (one per
+cleared in `obs["motor_mask"]`). The network maps the grid to three output grids of Q = 2 channels (one per
 depth group) and H' x W' cells (23 x 23 with the paper's first kernel 4, padding 1): the action mean, the
 log std and the value. `gather_motors` reads motor i's mean and log std from the cell of its position in
-its depth channel; the value is the mean of the value grid over the body's motors' cells (the gathers
-are learner.grids'). So one network
+its depth channel; the value is the mean of the value grid over the body's motors' cells, those set in
+`obs["motor_mask"]` (the gathers are learner.grids'). So one network
 drives bodies with any number of motors: M only sizes the index map.
 
 Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
@@ -95,7 +95,7 @@ class GridPolicy(Policy):
         cells = obs["motor_cells"]
         mean = gather_motors(mean_g.view(shape), cells)
         log_std = gather_motors(std_g.view(shape), cells).clamp(self.cfg.log_std_min, self.cfg.log_std_max)
-        value = motor_value(value_g.view(shape), cells, obs.get("action_mask"))
+        value = motor_value(value_g.view(shape), cells, obs["motor_mask"])
         return mean, log_std, value
 
 

@@ -29,7 +29,7 @@ from bodies.grid_observations import GridObservations
 from learner.config import EnvConfig
 from learner.envs import EnvSizes, make_env
 from learner.models import Policy
-from learner.observations import obs_to_torch
+from learner.observations import obs_to_torch, with_flat_size
 
 SOLVED = 200.0
 SUCCESS = 300.0
@@ -123,6 +123,7 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     next_pair = 0
     flat = np.zeros((n, sizes.obs), np.float32)  # finished envs observe zeros
     motors = np.zeros(n, int)
+    obs_sizes = np.zeros(n, int)
 
     def start(i: int) -> None:
         nonlocal next_pair
@@ -132,6 +133,7 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
         b, seed = pairs[next_pair]
         flat[i], _ = envs[i].reset(seed=int(seed), options={"body": bodies[b]})
         motors[i] = bodies[b].action_size
+        obs_sizes[i] = bodies[b].obs_size
         job[i] = next_pair
         next_pair += 1
 
@@ -140,10 +142,10 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     state = policy.initial_state(n, device)
     starts = np.ones(n, bool)
     while any(j >= 0 for j in job):
-        batch = {"flat": flat.copy()} if grids is None else grids.observe(flat)
+        batch = with_flat_size({"flat": flat.copy()} if grids is None else grids.observe(flat), obs_sizes)
         obs_t = obs_to_torch(batch, device, None if grids is None else grids.grid_shape)
-        obs_t["action_mask"] = torch.as_tensor(np.arange(sizes.action)[None] < motors[:, None], device=device)
-        step = policy.act(obs_t, state, torch.as_tensor(starts, device=device), deterministic=True)
+        mask = torch.as_tensor(np.arange(sizes.action)[None] < motors[:, None], device=device)
+        step = policy.act(obs_t, state, torch.as_tensor(starts, device=device), mask, deterministic=True)
         state = step.state
         actions = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
         for i, env in enumerate(envs):

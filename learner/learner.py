@@ -8,7 +8,8 @@
 
 `update` accepts fragments sampled with any weights version: the loss weights them through the behaviour
 log-probs they carry, and `policy_lag` (this learner's version minus the fragment's) is reported. The
-observation normaliser is updated from the fragments' raw observations before each update.
+observation normaliser merges the fragments' raw observations after the update on them: the loss sees the
+statistics the data was sampled with (on-policy ratio exactly 1), the next version acts with the new ones.
 Counters: `version` (weights updates so far), `env_steps` (steps trained on), `iteration`.
 """
 
@@ -88,11 +89,11 @@ class Learner:
         start = time.perf_counter()
         self.policy.train()
         batch = to_batch(frag, self.device, self.policy.spec.grid_shape)
-        self.policy.update_normalizers(batch.obs)
         lr = self._lr()
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         metrics = ppo_update(self.policy, self.optimizer, batch, self.cfg.algo, self.generator)
+        self.policy.update_normalizers(batch.obs)
         self.policy.eval()
         lag = self.version - frag.versions
         self.version += 1

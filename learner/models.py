@@ -8,11 +8,16 @@ fragment (T = its length, starting from the state stored with it). Feed-forward 
 
     policy = build_model(cfg.model, ModelSpec(obs_dim=24, action_dim=4))
     state = policy.initial_state(n)                      # {} or {"h": ..., "c": ...}
-    step = policy.act(obs, state, starts)                # sampling: actions, logp, value, next state
+    step = policy.act(obs, state, starts, action_mask)   # sampling: actions, logp, value, next state
     out = policy.evaluate(obs, state, starts, actions, action_mask)   # training: logp, entropy, values
 
+`action_mask` (N x A or T x N x A, bool) says which action entries the envs' bodies have: log-probs and
+entropies sum over those only. It is an argument, never a key of the observation dict. What a model needs
+of the body's structure to compute its outputs is part of the observation: the grid models average their
+value over `obs["motor_mask"]`, the MLPs zero the padding of `obs["flat"]` past `obs["flat_size"]`.
+
 Observations are a dict of tensors (`learner.observations` turns a fragment's numpy arrays into them):
-"flat" (T x N x D) for the MLPs; the grid models read "body_grid" (T x N x C x H x W, dense) and the
+"flat" (T x N x D) and "flat_size" (T x N, the body's real entries; the rest is padding) for the MLPs; the grid models read "body_grid" (T x N x C x H x W, dense) and the
 motor-space index map "motor_cells". Normalisation lives inside the model (`obs_norm`, `value_norm`: running statistics as buffers,
 so they are part of the weights and of every checkpoint); the value head predicts the normalised return and
 `value` is in reward units.
@@ -35,7 +40,7 @@ import torch
 from torch import nn
 
 from learner.config import ModelConfig
-from learner.normalizer import RunningNorm
+from learner.normalizer import PaddedNorm, RunningNorm
 
 State = dict[str, torch.Tensor]
 
@@ -87,7 +92,7 @@ class Policy(nn.Module):
     def __init__(self, cfg: ModelConfig, spec: ModelSpec, normalize_obs: bool = True, normalize_value: bool = True):
         super().__init__()
         self.cfg, self.spec = cfg, spec
-        self.obs_norm = RunningNorm(spec.obs_dim, enabled=normalize_obs)
+        self.obs_norm: RunningNorm = PaddedNorm(spec.obs_dim, enabled=normalize_obs)
         self.value_norm = RunningNorm((), clip=0.0, enabled=normalize_value)
 
     def initial_state(self, n: int, device: torch.device | str | None = None) -> State:
@@ -99,25 +104,24 @@ class Policy(nn.Module):
         raise NotImplementedError
 
     def update_normalizers(self, obs: dict[str, torch.Tensor]) -> None:
-        """Learner only: merge the raw observations' statistics."""
-        self.obs_norm.update(obs["flat"])
+        """Learner only, after training on `obs`: merge the raw observations' statistics (so the data is
+        trained on with the statistics it was sampled with)."""
+        self.obs_norm.update(obs["flat"], obs["flat_size"])
 
     @torch.no_grad()
     def act(self, obs: dict[str, torch.Tensor], state: State, starts: torch.Tensor,
-            deterministic: bool = False) -> Step:
-        """One step for N envs: obs values are N x ..., starts N."""
+            action_mask: torch.Tensor | None = None, deterministic: bool = False) -> Step:
+        """One step for N envs: obs values are N x ..., starts N, action_mask N x A (None: all entries)."""
         mean, log_std, v, state = self.core({k: x.unsqueeze(0) for k, x in obs.items()}, state, starts.unsqueeze(0))
         mean, v = mean[0], v[0]
         log_std = log_std.expand_as(mean) if log_std.dim() == 1 else log_std[0]
         actions = mean if deterministic else mean + torch.randn_like(mean) * log_std.exp()
-        logp, _ = masked_normal(mean, log_std, actions, obs.get("action_mask"))
+        logp, _ = masked_normal(mean, log_std, actions, action_mask)
         return Step(actions, logp, self.value_norm.denormalize(v), state)
 
     def evaluate(self, obs: dict[str, torch.Tensor], state: State, starts: torch.Tensor,
                  actions: torch.Tensor, action_mask: torch.Tensor | None = None) -> Evaluation:
         """Whole sequences (T x N) from `state`: log-probs of `actions`, entropy and values, with gradients."""
-        if action_mask is not None:
-            obs = {**obs, "action_mask": action_mask}
         mean, log_std, v, _ = self.core(obs, state, starts)
         logp, ent = masked_normal(mean, log_std, actions, action_mask)
         return Evaluation(logp, ent, v, self.value_norm.denormalize(v.detach()), mean)
@@ -204,7 +208,7 @@ class MLPPolicy(Policy):
         return self.spec.obs_dim
 
     def features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        return self.obs_norm(obs["flat"])
+        return self.obs_norm(obs["flat"], obs["flat_size"])
 
     def initial_state(self, n: int, device: torch.device | str | None = None) -> State:
         if not self.recurrent:
@@ -240,7 +244,7 @@ class FlatMLPPolicy(MLPPolicy):
 
     def features(self, obs):
         grid = obs["body_grid"][..., list(self.spec.occupancy_channels), :, :]
-        return torch.cat([self.obs_norm(obs["flat"]), grid.flatten(-3)], -1)
+        return torch.cat([self.obs_norm(obs["flat"], obs["flat_size"]), grid.flatten(-3)], -1)
 
 
 def build_model(cfg: ModelConfig, spec: ModelSpec, normalize_obs: bool = True,

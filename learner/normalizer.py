@@ -56,3 +56,43 @@ class RunningNorm(nn.Module):
 
     def stats(self) -> dict[str, torch.Tensor]:
         return {"mean": self.mean.clone(), "var": self.var.clone(), "count": self.count.clone()}
+
+
+class PaddedNorm(RunningNorm):
+    """RunningNorm of zero-padded vectors (D,): entry i of a vector is real when i < its `size`.
+
+    Each entry has its own count and its statistics merge only the vectors in which it is real, so a body
+    with fewer entries does not drag the statistics of the others towards its padding zeros; on output,
+    the padding stays exactly 0 (a bare RunningNorm would give it -mean / std).
+    """
+
+    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8, enabled: bool = True):
+        super().__init__(dim, clip, eps, enabled)
+        self.register_buffer("count", torch.full((dim,), 1e-4, dtype=torch.float64))
+
+    def valid(self, x: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
+        """(..., D) bool: entries below each vector's size (`size` has x's leading dims)."""
+        return torch.arange(x.shape[-1], device=x.device) < size.unsqueeze(-1).to(x.device)
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor, size: torch.Tensor) -> None:
+        if not self.enabled:
+            return
+        valid = self.valid(x, size).reshape(-1, x.shape[-1]).to(torch.float64)
+        x = x.reshape(-1, x.shape[-1]).to(torch.float64) * valid
+        n = valid.sum(0)
+        if not n.any():
+            return
+        safe = n.clamp(min=1.0)
+        mean = x.sum(0) / safe
+        var = ((x - mean) * valid).pow(2).sum(0) / safe
+        delta = mean - self.mean
+        total = self.count + n
+        m2 = self.var * self.count + var * n + delta.pow(2) * self.count * n / total
+        seen = n > 0
+        self.mean.copy_(torch.where(seen, self.mean + delta * n / total, self.mean))
+        self.var.copy_(torch.where(seen, m2 / total, self.var))
+        self.count.copy_(total)
+
+    def forward(self, x: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
+        return torch.where(self.valid(x, size), super().forward(x), torch.zeros((), dtype=x.dtype, device=x.device))

@@ -1,9 +1,11 @@
 """Observations between numpy (envs, fragments) and torch (models), and the grid's compact transport.
 
 What a model reads, by env `obs_mode` (bodies.walker):
-- "flat": {"flat": D}
+- "flat": {"flat": D, "flat_size": ()}
 - "grid": {"body_grid": C x H x W, "motor_cells": M x 3, "motor_mask": M, "lidar": 10}
-- "flat+grid": {"flat": D, "body_grid": C x H x W}
+- "flat+grid": {"flat": D, "flat_size": (), "body_grid": C x H x W}
+"flat_size" (int16) is the body's own observation size: the entries past it are padding (`with_flat_size`
+adds it to what the envs give; the MLPs keep the padding at exactly zero through their normaliser).
 
 A dense body grid is 46 KB a step, nearly all zeros, so fragments carry it compactly: `compact` replaces
 "body_grid" (T x N x C x H x W) by "body_grid.index", "body_grid.values" and "body_grid.count" (the
@@ -18,6 +20,13 @@ import torch
 
 GRID = "body_grid"
 _PARTS = (f"{GRID}.index", f"{GRID}.values", f"{GRID}.count")
+
+
+def with_flat_size(obs: dict[str, np.ndarray], sizes: np.ndarray | int) -> dict[str, np.ndarray]:
+    """`obs` with "flat_size" (the bodies' real flat entries, shaped like the batch) where it has "flat"."""
+    if "flat" in obs:
+        obs["flat_size"] = np.broadcast_to(np.asarray(sizes, np.int16), obs["flat"].shape[:-1]).copy()
+    return obs
 
 
 def compact(obs: dict[str, np.ndarray], width: int) -> dict[str, np.ndarray]:

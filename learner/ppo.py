@@ -6,12 +6,14 @@
 The update, step by step (`ppo_update`):
 1. Re-evaluate the values of the whole fragment (and of the observation after it) with the current
    weights, from the fragment's stored recurrent start state; GAE over them. A step cut by the time limit
-   bootstraps from the behaviour value of its final observation (`bootstrap_values`); a terminated one does
-   not bootstrap. Rewards are first scaled (`reward_scale`) and clipped (`reward_clip`) if configured.
+   bootstraps from the behaviour value of its final observation (`bootstrap_values`, already in the scaled
+   units the value learns); a terminated one does not bootstrap. Rewards are first scaled (`reward_scale`)
+   and clipped (`reward_clip`) if configured.
 2. The value head learns normalised returns (`policy.value_norm`, updated with this batch's returns).
 3. Cut the batch into sequences: single steps for feed-forward models; for recurrent ones whole fragments
    per env (`bptt_length: 0`) or chunks of `bptt_length` steps starting from the recurrent state recomputed
-   in step 1. Shuffle the sequences into `minibatches`, for `epochs` epochs.
+   in step 1. Shuffle the sequences into `minibatches` (sizes differing by at most one, every sequence in
+   one of them), for `epochs` epochs.
 4. Per minibatch: ratio = exp(logp - behaviour logp). PPO: policy loss -min(ratio A, clip(ratio) A);
    A2C: -ratio A (no clipping; ratio = 1 on-policy, so its gradient is the policy gradient, and data of an
    older weights version is importance-weighted). Value loss: mean squared error of the normalised value
@@ -118,6 +120,15 @@ def _sequences(policy: Policy, batch: Batch, bptt: int) -> tuple[torch.Tensor, t
     return tt, ee, state
 
 
+def minibatch_indices(m: int, minibatches: int, generator: torch.Generator | None = None,
+                      device: torch.device | str = "cpu") -> list[torch.Tensor]:
+    """A shuffled split of sequences 0..m-1 into min(m, minibatches) parts whose sizes differ by at most one."""
+    if minibatches <= 1:
+        return [torch.arange(m, device=device)]
+    perm = torch.randperm(m, generator=generator).to(device)
+    return list(perm.tensor_split(min(m, minibatches)))
+
+
 def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, cfg: AlgoConfig,
                generator: torch.Generator | None = None) -> dict[str, float]:
     """One PPO (or A2C) update on `batch`; returns the metrics of the update (means over minibatches)."""
@@ -134,7 +145,7 @@ def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, c
         rewards = batch.rewards * cfg.reward_scale
         if cfg.reward_clip > 0:
             rewards = rewards.clamp(-cfg.reward_clip, cfg.reward_clip)
-        adv, returns = gae(rewards, values, next_value, batch.bootstrap_values * cfg.reward_scale,
+        adv, returns = gae(rewards, values, next_value, batch.bootstrap_values,
                            batch.terminated, batch.truncated, cfg.gamma, cfg.gae_lambda)
         # 2. normalised value targets
         policy.value_norm.update(returns)
@@ -151,16 +162,13 @@ def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, c
     obs = {k: take(v) for k, v in batch.obs.items()}
     seq = dict(actions=take(batch.actions), mask=take(batch.action_mask), logp=take(batch.logp),
                starts=take(batch.starts), adv=take(adv), target=take(target), old=take(old_head))
-    mb_size = max(1, m // minibatches)
     stats: dict[str, list[float]] = {k: [] for k in
                                      ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
                                       "grad_norm")}
     stop = False
     epochs_done = 0
     for _ in range(epochs):
-        perm = torch.randperm(m, generator=generator).to(tt.device) if minibatches > 1 else torch.arange(m, device=tt.device)
-        for start in range(0, m - mb_size + 1, mb_size):
-            idx = perm[start:start + mb_size]
+        for idx in minibatch_indices(m, minibatches, generator, tt.device):
             mb_obs = {k: v[:, idx] for k, v in obs.items()}
             mb_state = {k: v[idx] for k, v in seq_state.items()}
             out = policy.evaluate(mb_obs, mb_state, seq["starts"][:, idx], seq["actions"][:, idx],

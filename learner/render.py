@@ -16,7 +16,7 @@ from bodies import Body, load_body
 from learner.config import EnvConfig
 from learner.envs import EnvSizes, make_env
 from learner.models import Policy
-from learner.observations import obs_to_torch
+from learner.observations import obs_to_torch, with_flat_size
 
 
 @torch.no_grad()
@@ -38,9 +38,8 @@ def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_
     frames, ret, done = [env.render()], 0.0, False
     while not done:
         o = obs if isinstance(obs, dict) else {"flat": obs}
-        obs_t = obs_to_torch({k: np.asarray(v)[None] for k, v in o.items()})
-        obs_t["action_mask"] = mask
-        step = policy.act(obs_t, state, starts, deterministic=deterministic)
+        obs_t = obs_to_torch(with_flat_size({k: np.asarray(v)[None] for k, v in o.items()}, body.obs_size))
+        step = policy.act(obs_t, state, starts, mask, deterministic=deterministic)
         state, starts = step.state, torch.zeros(1, dtype=torch.bool)
         obs, reward, terminated, truncated, _ = env.step(np.clip(step.actions[0].numpy(), -1, 1))
         ret += float(reward)

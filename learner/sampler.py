@@ -31,7 +31,7 @@ from learner.config import Config
 from learner.envs import EnvSizes, make_env, model_spec, resolve_bodies
 from learner.fragments import Fragment
 from learner.models import Policy, build_model
-from learner.observations import compact, obs_to_torch
+from learner.observations import compact, obs_to_torch, with_flat_size
 
 
 class Sampler:
@@ -50,6 +50,7 @@ class Sampler:
         n = cfg.env.num_envs
         self.envs = [make_env(cfg.env, self.bodies[0], self.sizes, flat=True) for _ in range(n)]
         self._motors = np.array([b.action_size for b in self.bodies])
+        self._obs_sizes = np.array([b.obs_size for b in self.bodies])
         self.body_ids = np.zeros(n, np.int32)
         self.grid_width = 0  # fixed width of the compact grids (the most entries any of the bodies can have)
         self.grids: GridObservations | None = None
@@ -86,10 +87,12 @@ class Sampler:
 
     def _observe(self) -> dict[str, np.ndarray]:
         """The model's observation of every env's current state (`self.flat`, and the grids if any)."""
-        return {"flat": self.flat.copy()} if self.grids is None else self.grids.observe(self.flat)
+        obs = {"flat": self.flat.copy()} if self.grids is None else self.grids.observe(self.flat)
+        return with_flat_size(obs, self._obs_sizes[self.body_ids])
 
     def _final_obs(self, i: int, flat: np.ndarray) -> dict[str, np.ndarray]:
-        return {"flat": flat} if self.grids is None else self.grids.observe_one(i)
+        obs = {"flat": flat} if self.grids is None else self.grids.observe_one(i)
+        return with_flat_size(obs, self._obs_sizes[self.body_ids[i]])
 
     def action_mask(self, body_ids: np.ndarray) -> np.ndarray:
         return np.arange(self.sizes.action)[None, :] < self._motors[body_ids][:, None]
@@ -120,8 +123,8 @@ class Sampler:
                 obs_buf[k][t] = v
             starts[t], body_ids[t], masks[t] = self.starts, self.body_ids, mask
             obs_t = obs_to_torch(self.obs, self.device, self.grid_shape)
-            obs_t["action_mask"] = torch.as_tensor(mask, device=self.device)
-            step = self.policy.act(obs_t, self.state, torch.as_tensor(self.starts, device=self.device))
+            step = self.policy.act(obs_t, self.state, torch.as_tensor(self.starts, device=self.device),
+                                   torch.as_tensor(mask, device=self.device))
             self.state = step.state
             act = step.actions.cpu().numpy()
             actions[t], logp[t], values[t] = act, step.logp.cpu().numpy(), step.value.cpu().numpy()
@@ -167,10 +170,10 @@ class Sampler:
         obs = {k: np.stack([c[1][k] for c in cut]) for k in cut[0][1]}
         obs_t = obs_to_torch(obs, self.device, self.grid_shape)
         ids = np.array([c[2] for c in cut])
-        obs_t["action_mask"] = torch.as_tensor(self.action_mask(ids), device=self.device)
+        mask = torch.as_tensor(self.action_mask(ids), device=self.device)
         state = {k: v[idx] for k, v in self.state.items()}
         starts = torch.zeros(len(idx), dtype=torch.bool, device=self.device)
-        return self.policy.act(obs_t, state, starts, deterministic=True).value.cpu().numpy()
+        return self.policy.act(obs_t, state, starts, mask, deterministic=True).value.cpu().numpy()
 
     def close(self) -> None:
         for env in self.envs:

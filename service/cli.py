@@ -30,6 +30,8 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+from learner.config import EvalConfig
+
 
 def _bodies_list(args: argparse.Namespace) -> int:
     from bodies import list_bodies, load_body
@@ -315,7 +317,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="MLflow model URI (models:/NAME@ALIAS), run id, or .pt file")
     p.add_argument("--bodies", required=True, help="DATASET:SPLIT (e.g. paper-bipedal:test), body names or files")
     p.add_argument("--episodes", type=int, default=100, help="episodes per body (default 100)")
-    p.add_argument("--seed", type=int, default=1_000_000, help="terrain seed of each body's first episode")
+    p.add_argument("--seed", type=int, default=EvalConfig().final_seed,
+                   help="terrain seed of each body's first episode (default: the final evaluations' range)")
     p.add_argument("--steps", type=int, default=1600, help="episode step limit (default 1600)")
     p.add_argument("--hardcore", action="store_true")
     p.add_argument("--envs", type=int, default=16, help="envs stepped together (keep it fixed to compare results bit for bit)")

@@ -448,7 +448,7 @@ class Driver:
             from learner.tracking import checkpoint_from_model_uri
 
             weights = ray.put(checkpoint_from_model_uri(f"models:/{self.champion['model_id']}")["model"])
-        episodes, seed = self.cfg.service.final_episodes, self.cfg.eval.seed
+        episodes, seed = self.cfg.service.final_episodes, self.cfg.eval.final_seed
         self.pool.submit("final/multitask", weights, self.train_spec, episodes, seed, version=self.champion["model_id"])
         if self.test_spec:
             self.pool.submit("final/zero-shot", weights, self.test_spec, episodes, seed,

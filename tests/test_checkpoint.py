@@ -28,10 +28,10 @@ def test_save_load_gives_identical_outputs(tmp_path):
     path = save_checkpoint(learner.checkpoint(), tmp_path / "ckpt.pt")
     raw = torch.load(path, weights_only=True)  # framework-neutral content only
     assert set(raw) >= {"format", "config", "model", "normalizer", "optimizer", "step", "iteration", "version"}
-    assert raw["step"] == f1.env_steps and raw["normalizer"]["obs"]["count"] > f1.env_steps - 1
+    assert raw["step"] == f1.env_steps and raw["normalizer"]["obs"]["count"].min() > f1.env_steps - 1
     policy, c2 = policy_from_checkpoint(load_checkpoint(path))
     assert c2 == c
-    obs = {"flat": torch.as_tensor(f2.obs["flat"]), "action_mask": torch.as_tensor(f2.action_mask)}
+    obs = {"flat": torch.as_tensor(f2.obs["flat"]), "flat_size": torch.as_tensor(f2.obs["flat_size"])}
     state = {k: torch.as_tensor(v) for k, v in f2.state.items()}
     starts = torch.as_tensor(f2.starts)
     with torch.no_grad():

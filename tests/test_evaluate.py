@@ -81,8 +81,8 @@ def test_grid_mode_evaluation_is_the_envs_own_grid_mode():
         state, total, start = policy.initial_state(1, "cpu"), 0.0, True
         for _ in range(40):
             obs_t = obs_to_torch({k: np.asarray(v)[None] for k, v in obs.items()})
-            obs_t["action_mask"] = torch.as_tensor(np.arange(spec.action_dim)[None] < bodies[b].action_size)
-            step = policy.act(obs_t, state, torch.tensor([start]), deterministic=True)
+            mask = torch.as_tensor(np.arange(spec.action_dim)[None] < bodies[b].action_size)
+            step = policy.act(obs_t, state, torch.tensor([start]), mask, deterministic=True)
             state, start = step.state, False
             obs, r, term, _, _ = env.step(np.clip(step.actions.numpy()[0], -1, 1))
             total += float(r)

@@ -45,7 +45,9 @@ def episode_obs(body: str, mode: str, steps: int, seed: int = 0) -> dict[str, to
         out.append(obs if isinstance(obs, dict) else {"flat": obs})
         obs, *_ = env.step(env.action_space.sample())
     env.close()
-    return {k: torch.as_tensor(np.stack([o[k] for o in out]))[:, None] for k in out[0]}
+    size = bodies.load_body(body).obs_size
+    return {k: torch.as_tensor(np.stack([o[k] for o in out]))[:, None] for k in out[0]} | (
+        {"flat_size": torch.full((steps, 1), size, dtype=torch.int16)} if "flat" in out[0] else {})
 
 
 def mask_for(body: str, t: int) -> torch.Tensor:
@@ -71,8 +73,8 @@ def test_shapes_and_gradients_on_every_bundled_body(family):
         for name, p in model.named_parameters():
             assert p.grad is not None and torch.isfinite(p.grad).all(), (family, body, name)
         assert sum(float(p.grad.abs().sum()) > 0 for p in model.parameters()) >= 0.9 * len(list(model.parameters()))
-        step = model.act({k: v[0] for k, v in obs.items()} | {"action_mask": mask[0]}, model.initial_state(1),
-                         torch.ones(1, dtype=torch.bool))
+        step = model.act({k: v[0] for k, v in obs.items()}, model.initial_state(1),
+                         torch.ones(1, dtype=torch.bool), mask[0])
         assert step.actions.shape == (1, SIZES.action) and step.logp.shape == step.value.shape == (1,)
 
 
@@ -126,7 +128,7 @@ def test_model_reads_actions_and_value_at_the_motor_cells(family):
     obs = episode_obs("humanoid", "grid", 1)
     mask = mask_for("humanoid", 1)
     with torch.no_grad():
-        mean, log_std, value, _ = model.core(obs | {"action_mask": mask}, model.initial_state(1), torch.ones(1, 1, dtype=torch.bool))
+        mean, log_std, value, _ = model.core(obs, model.initial_state(1), torch.ones(1, 1, dtype=torch.bool))
     mean_g, std_g, value_g = (g[0] for g in grids["out"])
     cells = obs["motor_cells"][0, 0]
     n = int(mask.sum())
@@ -146,7 +148,6 @@ def test_recurrent_state_resets_at_episode_starts(family):
     t, k = 6, 3
     obs = episode_obs("raptor", MODE[family], t)
     mask = mask_for("raptor", t)
-    obs = obs | {"action_mask": mask}
     starts = torch.zeros(t, 1, dtype=torch.bool)
     starts[k] = True
     random_state = {n: torch.randn_like(v) for n, v in model.initial_state(1).items()}

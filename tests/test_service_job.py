@@ -19,7 +19,8 @@ CONFIG = ROOT / "configs" / "smoke.yaml"
 def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     cfg = load_config(CONFIG, tiny_job)
     lags = []
-    result = Driver(cfg, progress=False, on_update=lambda d, m: lags.append(m["policy_lag_max"])).run()
+    driver = Driver(cfg, progress=False, on_update=lambda d, m: lags.append(m["policy_lag_max"]))
+    result = driver.run()
     client = mlflow.MlflowClient()
 
     # the run: finished, config as params, training metrics per iteration
@@ -57,6 +58,9 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
         "results/results.md", "results/results.csv", "results/per_body.csv", "results/per_body.png"}
     local = mlflow.artifacts.download_artifacts(run_id=result.run_id, artifact_path="results", dst_path=str(tmp_path / "r"))
     rows = list(csv.DictReader(open(f"{local}/results.csv")))
+    # the final episodes run on terrains of their own, never the validation ones
+    final_seeds = {seed for r in driver.final.values() for _, seed in r.pairs}
+    assert final_seeds == set(range(cfg.eval.final_seed, cfg.eval.final_seed + cfg.service.final_episodes))
     assert [(r["split"], r["bodies"], r["episodes_per_body"]) for r in rows] == [("multitask", "2", "2"), ("zero-shot", "1", "2")]
     bodies = [r["body"] for r in csv.DictReader(open(f"{local}/per_body.csv"))]
     assert bodies == ["bipedal-s01-k0", "bipedal-s04-k3", "bipedal-s05-k0"]

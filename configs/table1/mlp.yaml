@@ -1,0 +1,44 @@
+# Table 1, row "MLP": the paper's MLP (256-256-128-128 LeakyReLU + LSTM 128, late fusion) on the 60
+# paper-bipedal train bodies, validated on the 30 valid bodies, tested zero-shot on the 30 test bodies.
+# The Table 1 recipe (the same algorithm and env-step budget in all four rows of configs/table1/): PPO with
+# GAE, 2 rollout actors x 16 envs x 256 steps = 8192 samples per update, 10 epochs of 4 minibatches of whole
+# sequences. One command makes the row (results/ in the run):
+#   jsonwalker train --config configs/table1/mlp.yaml
+env:
+  bodies: paper-bipedal:train
+  num_envs: 16                     # per rollout actor
+model:
+  name: mlp
+  hidden: [256, 256, 128, 128]
+  lstm: 128
+  init_log_std: -0.5
+algo:
+  name: ppo
+  fragment_length: 256
+  gamma: 0.99
+  gae_lambda: 0.95
+  lr: 3.0e-4
+  lr_schedule: linear
+  epochs: 10
+  minibatches: 4
+  clip: 0.2
+  vf_coef: 0.5
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+train:
+  total_steps: 8000000
+  checkpoint_every: 60             # iterations: a validated checkpoint every 491,520 env steps
+  threads: 2
+tracking:
+  experiment: table1
+  run_name: table1-mlp
+  register_as: table1-mlp
+service:
+  rollout_workers: 2
+  rollout_cpus: 0.5
+  learner_cpus: 0.5
+  validation_workers: 1
+  validation_cpus: 0.5
+  max_policy_lag: 2
+  valid_episodes: 5                # x 30 validation bodies per checkpoint
+  final_episodes: 100              # the champion on each of the 60 train and 30 test bodies (the paper)
