@@ -1,6 +1,7 @@
 """Body space and motor space: the grids that let one convolutional policy drive bodies of any shape.
 
     spec = GridSpec()                                  # 24 x 24 cells over 10.88 m, 2 depth groups: 20 channels
+    spec = GridSpec(lidar=True)                        # and the lidar channel: 21
     layout = BodyGrid(load_body("dog"), spec)          # bodies.grid_layout: the body's static maps (once)
     grid, motor_cells = layout.encode(layout.read(box2d_parts), flat_obs)   # every step (bodies.grid_layout)
     # or, with the environment doing it: JSONWalker(body="dog", obs_mode="grid")
@@ -43,6 +44,19 @@ occupancy channel says how many points were combined (a lone writer's value is s
 +0.0; a mean is taken in float64 and rounded to float32). The sum runs in the order of the writers' *names*,
 not the file's key order, so the grid is bitwise the same whatever the key order of the body file.
 
+With `GridSpec(lidar=True)` one more channel follows the depth groups' (index 10 * depths: channel 20 of
+21 by default, named "lidar", as the original paper code's 21st):
+
+    lidar                                                 1 in the cell of each lidar ray's hit point
+
+Each of the 10 lidar rays that hits terrain within its range (fraction < 1 in the flat observation) writes
+1.0 in the cell (`cell_of`, clamped alike) of its hit point relative to the Hull's origin: the ray's end
+point minus its start, the Hull's position, where the rays are cast (no extra Box2D reads). Several hits in
+one cell still write 1.0 (an indicator, no mean), rays that hit nothing write nothing, and hits count in no
+occupancy channel. The encoders take the hits as an argument (`JSONWalker.lidar_points()`); a grid encoded
+without them (a pose, the rest grid) has the channel empty. Off (the default), the grid is the 20 channels
+above, unchanged.
+
 ## Motor space
 
 A grid policy outputs an action grid of shape (Q, H', W') with Q = depths; motor i's action is read from the
@@ -70,7 +84,8 @@ are real; the model gathers `out[depth, row, col]` (learner.grids does it in tor
 ## Compact transport
 
 A dense grid is 46 KB, of which a few dozen cells are non-zero: `bodies.grid_sparse` holds the compact
-form, and `bodies.grid_batch` encodes many environments' grids straight into it.
+form, and `bodies.grid_batch` encodes many environments' grids straight into it (with the lidar channel,
+room for one entry per ray).
 
 ## Positions
 
@@ -100,6 +115,7 @@ from typing import Any, Mapping
 import numpy as np
 
 SCALE = 30.0  # pixels per metre (BipedalWalker's), as in bodies.walker
+LIDAR_RAYS = 10  # v3's lidar: rays cast from the Hull each step
 _REACH = 1024  # cells (464 m by default): the floor-and-clamp table's half width; offsets are fenced to half that
 
 CHANNELS = ("angle", "angular_velocity", "vx", "vy", "contact",
@@ -117,7 +133,8 @@ class GridSpec:
 
     `extent` is the grid's width in metres (cells are square, so its height is `extent * height / width`);
     `depths` the number of depth groups; `motor_layers` the (kernel, padding, stride) of the convolutions
-    that change the geometry between the body grid and the motor grid (size-preserving layers do not count).
+    that change the geometry between the body grid and the motor grid (size-preserving layers do not count);
+    `lidar` adds the lidar channel (the lidar rays' hit points) after the depth groups' channels.
     """
 
     width: int = 24
@@ -125,6 +142,7 @@ class GridSpec:
     extent: float = 10.88
     depths: int = 2
     motor_layers: tuple[tuple[int, int, int], ...] = ((4, 1, 1),)
+    lidar: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "motor_layers", tuple(tuple(int(v) for v in layer) for layer in self.motor_layers))
@@ -132,6 +150,9 @@ class GridSpec:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
                 raise ValueError(f"GridSpec.{name} must be a positive integer, not {v!r}")
+        if not isinstance(self.lidar, (bool, np.bool_)):
+            raise ValueError(f"GridSpec.lidar must be true or false, not {self.lidar!r}")
+        object.__setattr__(self, "lidar", bool(self.lidar))
         if not (isinstance(self.extent, (int, float)) and math.isfinite(self.extent) and self.extent > 0):
             raise ValueError(f"GridSpec.extent must be a positive number of metres, not {self.extent!r}")
         for layer in self.motor_layers:
@@ -162,6 +183,11 @@ class GridSpec:
 
     @property
     def channels(self) -> int:
+        return GROUP * self.depths + int(self.lidar)
+
+    @property
+    def lidar_channel(self) -> int:
+        """The lidar channel's index (with `lidar`): after every depth group's channels."""
         return GROUP * self.depths
 
     @property
@@ -178,7 +204,7 @@ class GridSpec:
         return tuple(GROUP * d + OCCUPANCY for d in range(self.depths))
 
     def channel_names(self) -> list[str]:
-        return [f"d{d}.{c}" for d in range(self.depths) for c in CHANNELS]
+        return [f"d{d}.{c}" for d in range(self.depths) for c in CHANNELS] + (["lidar"] if self.lidar else [])
 
     @property
     def motor_size(self) -> tuple[int, int]:
@@ -235,7 +261,7 @@ def motor_cell_centres(spec: GridSpec) -> tuple[np.ndarray, np.ndarray]:
     return dy, dx
 
 
-def grid_spaces(spec: GridSpec, max_motors: int | None = None, lidar: int = 10) -> dict[str, Any]:
+def grid_spaces(spec: GridSpec, max_motors: int | None = None, lidar: int = LIDAR_RAYS) -> dict[str, Any]:
     """The gymnasium spaces of a grid observation: `body_grid`, and with `max_motors` also `motor_cells`,
     `motor_mask` and `lidar` (as JSONWalker's obs_mode="grid" gives them)."""
     from gymnasium import spaces

@@ -4,6 +4,7 @@
     batch.set(i, env.grid_layout)                    # when env i's body changes (at reset)
     batch.rotations[i, :k] = env.grid_rotations()    # every step, for every env: k = 2 * len(angle_parts)
     sparse, motor_cells = batch.encode(flat_obs)     # SparseGrids (n_envs, width) and (n_envs, M, 3)
+    sparse, motor_cells = batch.encode(flat_obs, lidar)   # with the lidar channel: (n_envs, 10, 2) hit points
 
 What it is for: a sampler steps N environments and then needs N grids. One grid costs a fixed ~20 numpy
 calls whatever the body (`BodyGrid.encode_rotations`), each far dearer than the arithmetic it does; here
@@ -16,20 +17,22 @@ How: the slots' static maps (`BodyGrid`: the coefficients that make each cell co
 rotations, the coordinates that make each entry's flat position, the flat-observation entry each write
 reads) live side by side, with each slot's offsets, in one set of index arrays with a fixed room per slot;
 a slot changing body rewrites its own room only. Every slot has exactly `width` entries: one per feature
-write and per occupancy point of its body, then padding. A step is the single-grid arithmetic (`rotation_coordinates`, `positions`,
-`entry_values`) over all the entries at once, and the entries are the compact form: a grid's entries come
-in its body's write order, a position appears once per writer (all with the same value), and feature
-values may be 0 (the canonical form, `to_sparse`, lists each non-zero position once, ascending; both
-densify to the same grid). The values are those of `BodyGrid.encode_rotations` bit for bit: the same
-coordinates, the same groups, summed in the same order.
+write and per occupancy point of its body, then (with the lidar channel) one per lidar hit of this step,
+then padding; `count` covers the body's entries and the hits. A step is the single-grid arithmetic
+(`rotation_coordinates`, `positions`, `entry_values`, `lidar_positions`) over all the entries at once, and
+the entries are the compact form: a grid's entries come in its body's write order, a position appears once
+per writer (all with the same value), and feature values may be 0 (the canonical form, `to_sparse`, lists
+each non-zero position once, ascending; both densify to the same grid). The values are those of
+`BodyGrid.encode_rotations` bit for bit: the same coordinates, the same groups, summed in the same order.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from bodies.grid import GridSpec
-from bodies.grid_layout import BodyGrid, coordinate_table, entry_values, positions, rotation_coordinates
+from bodies.grid import LIDAR_RAYS, GridSpec
+from bodies.grid_layout import (BodyGrid, coordinate_table, entry_values, lidar_positions, positions,
+                                rotation_coordinates)
 from bodies.grid_sparse import SparseGrids, index_dtype
 
 
@@ -102,6 +105,7 @@ class GridBatch:
         self._occupancy = np.zeros(n * k, bool)
         self._real = np.zeros(n * k, bool)
         self._count = np.zeros(n, np.int32)
+        self._lidar_start = np.zeros(n, np.intp)  # where each slot's lidar entries start (after its body's)
         self._motor_index = np.zeros((n, self.max_motors, 3), np.intp)
         self._images: dict[int, tuple[BodyGrid, tuple[np.ndarray, ...]]] = {}
         self._pad_index: np.ndarray | None = None
@@ -125,7 +129,8 @@ class GridBatch:
         self._sources[e0: e0 + k] = src + i * self.obs_size
         self._occupancy[e0: e0 + k] = occ
         self._real[e0: e0 + k] = real
-        self._count[i] = g.max_entries
+        self._count[i] = g.n_entries
+        self._lidar_start[i] = e0 + g.n_entries
         self._motor_index[i] = motors + c0
         self._pad_index = None
 
@@ -134,7 +139,7 @@ class GridBatch:
         The room's last `depths` coordinate rows are constants 0, 1, ...: padding entries and motor slots
         read the 0, and a motor's depth group d reads the d."""
         (rows, terms), k, a, d = self._dims, self.width, self.rotations.shape[1], self.spec.depths
-        r, e, t, kf, m = g.coord_index.shape[1], g.max_entries, g.rot_index.shape[0], g.n_writes, g.n_motors
+        r, e, t, kf, m = g.coord_index.shape[1], g.n_entries, g.rot_index.shape[0], g.n_writes, g.n_motors
         zero = rows - d
         ci = np.full((terms, rows), a - 1, np.intp)  # unused terms and rows: 0 x the constant 1
         cc = np.zeros((terms, rows))
@@ -154,9 +159,11 @@ class GridBatch:
         motors[:m, 1:] = g.motor_coords.T
         return ci, cc, cell, base, real, src, occ, motors
 
-    def encode(self, flat_obs: np.ndarray) -> tuple[SparseGrids, np.ndarray]:
+    def encode(self, flat_obs: np.ndarray, lidar: np.ndarray | None = None) -> tuple[SparseGrids, np.ndarray]:
         """The compact grids (n_envs, width) and motor cells (n_envs, max_motors, 3) int64 of the slots'
-        current rotations (`self.rotations`) and flat observations `flat_obs` (n_envs, obs_size)."""
+        current rotations (`self.rotations`) and flat observations `flat_obs` (n_envs, obs_size); with the
+        lidar channel, `lidar` (n_envs, rays, 2) holds each env's lidar hit points as `BodyGrid.encode`
+        takes them (NaN: no hit)."""
         missing = [i for i, x in enumerate(self.layouts) if x is None]
         if missing:
             raise RuntimeError(f"grid batch slots {missing} have no body")
@@ -170,7 +177,17 @@ class GridBatch:
         if self._pad_index is None:
             self._pad_index = np.flatnonzero(~self._real)
         value[self._pad_index] = 0.0  # padding entries
+        count = self._count.copy()
+        if lidar is not None and self.spec.lidar:
+            lidar = np.asarray(lidar, np.float64)
+            if lidar.ndim != 3 or lidar.shape[0] != self.n or lidar.shape[1] > LIDAR_RAYS:
+                raise ValueError(f"lidar hit points of shape {lidar.shape}, expected ({self.n}, {LIDAR_RAYS}, 2)")
+            hit, cells = lidar_positions(self.spec, lidar)
+            entry = self._lidar_start[np.nonzero(hit)[0]] + (np.cumsum(hit, 1) - 1)[hit]  # hits packed per slot
+            pos[entry] = cells
+            value[entry] = 1.0
+            count += hit.sum(1, dtype=np.int32)
         motors = t.take(self._motor_index)
         sparse = SparseGrids(pos.astype(self._itype).reshape(self.n, -1), value.reshape(self.n, -1),
-                             self._count.copy(), self.spec.shape)
+                             count, self.spec.shape)
         return sparse, motors

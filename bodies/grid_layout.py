@@ -19,8 +19,8 @@ import numpy as np
 from Box2D import _Box2D
 
 from bodies.body import Body
-from bodies.grid import (_REACH, BODY_CHANNELS, GROUP, JOINT_A_CHANNELS, JOINT_B_CHANNELS, OCCUPANCY, SCALE,
-                         GridSpec)
+from bodies.grid import (_REACH, BODY_CHANNELS, GROUP, JOINT_A_CHANNELS, JOINT_B_CHANNELS, LIDAR_RAYS, OCCUPANCY,
+                         SCALE, GridSpec, cell_of)
 
 
 class BodyGrid:
@@ -33,7 +33,8 @@ class BodyGrid:
     needed part's angle and derives positions through the joint tree, and `encode` maps the poses to cell
     coordinates (affine in the parts' positions, cosines and sines), floors and clamps them by a table lookup,
     maps them to flat grid positions and scatters the values; only when two writers share a channel and cell
-    does it take means (`entry_values`: sums in writer-name order over counts).
+    does it take means (`entry_values`: sums in writer-name order over counts). With the spec's lidar channel,
+    the rays' hits given to `encode` are set to 1 in it (`lidar_positions`).
 
     A BodyGrid keeps a scratch array: do not share one between threads (the envs of one thread may).
     """
@@ -134,7 +135,8 @@ class BodyGrid:
             writes += [(GROUP * d + c, name, i, s) for c, s in zip(channels, sources)]
         writes.sort(key=lambda w: (w[0], w[1]))
         self.n_writes = kf = len(writes)
-        self.max_entries = kf + n  # an upper bound on a grid's non-zero entries (features and occupancy)
+        self.n_entries = kf + n  # the body's entries: features and occupancy
+        self.max_entries = kf + n + (LIDAR_RAYS if spec.lidar else 0)  # a bound on a grid's non-zero entries
         self.write_sources = np.array([w[3] for w in writes], np.intp)
         # Entries: every feature write, then every point's occupancy entry; the flat position of an entry is
         # channel*H*W + row*W + col = base + t[u] + t[v] (`entry_cell`: the u and v rows of its point).
@@ -278,22 +280,27 @@ class BodyGrid:
         q[-1] = 1.0
         return q
 
-    def encode(self, q: np.ndarray, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def encode(self, q: np.ndarray, features: np.ndarray, lidar: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
         """The body grid (C, H, W) float32 and the motor cells (max_motors, 3) int64 of a pose.
 
         `q` is a pose vector (`read`, `poses`: any positions, e.g. a part placed off the grid); `features`
         the flat observation, of which the first `n_features` entries are read (reported parts' 5 numbers,
-        then reported joints' 2). An environment's step uses `encode_rotations` (the same grid, by the
-        composed maps).
+        then reported joints' 2); `lidar` the lidar rays' hit points (rays, 2), metres from the Hull's
+        origin, NaN for rays that hit nothing (`JSONWalker.lidar_points`), read when the spec has the lidar
+        channel. An environment's step uses `encode_rotations` (the same grid, by the composed maps).
         """
-        return self._encode(coordinates(q, self.coord_index, self.coord_coef, self.clamp), features)
+        return self._encode(coordinates(q, self.coord_index, self.coord_coef, self.clamp), features, lidar)
 
-    def encode_rotations(self, rotations: np.ndarray, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def encode_rotations(self, rotations: np.ndarray, features: np.ndarray, lidar: np.ndarray | None = None
+                         ) -> tuple[np.ndarray, np.ndarray]:
         """`encode` of the pose that `rotations` (`read_rotations`, then a 1: `rot_size` entries) gives: the
         arithmetic of the environment's grid observation and of `bodies.grid_batch.GridBatch`, bit for bit."""
-        return self._encode(rotation_coordinates(rotations, self.rot_index, self.rot_coef, self.clamp), features)
+        return self._encode(rotation_coordinates(rotations, self.rot_index, self.rot_coef, self.clamp), features,
+                            lidar)
 
-    def _encode(self, t: np.ndarray, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _encode(self, t: np.ndarray, features: np.ndarray, lidar: np.ndarray | None
+                ) -> tuple[np.ndarray, np.ndarray]:
         pos = positions(t, self.entry_cell, self.entry_base)
         kf = self.n_writes
         writes = pos[:kf]
@@ -306,6 +313,8 @@ class BodyGrid:
                 self._scratch = np.zeros(self.spec.size, np.intp)
             grid[writes] = entry_values(writes, values, self._scratch)
         np.add.at(grid, pos[kf:], self._ones)  # occupancy
+        if lidar is not None and self.spec.lidar:
+            grid[lidar_positions(self.spec, lidar)[1]] = 1.0
         return grid.reshape(self._shape), np.concatenate((t, self._depths)).take(self._motor_index)
 
     def poses(self, dx: Any, dy: Any, angle: Any) -> np.ndarray:
@@ -420,6 +429,16 @@ def entry_values(pos: np.ndarray, values: np.ndarray, scratch: np.ndarray, occup
     if occupancy is not None:
         means = np.where(occupancy, counts, means)
     return means.astype(np.float32).take(group)
+
+
+def lidar_positions(spec: GridSpec, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(hit, positions) of lidar hit points (..., 2), metres from the Hull's origin: `hit` (...) marks the
+    rows without NaN (NaN: a ray that hit nothing), `positions` the flat grid positions of those hits' cells
+    (`cell_of`) in the lidar channel, in row order. `BodyGrid` and `GridBatch` share it: the same cells."""
+    points = np.asarray(points, np.float64)
+    hit = ~np.isnan(points).any(-1)
+    row, col = cell_of(spec, points[..., 0][hit], points[..., 1][hit])
+    return hit, (spec.lidar_channel * spec.height + row) * spec.width + col
 
 
 # Box2D's own accessor behind `body.angle`, without the property indirection (read every step for every part).

@@ -1,12 +1,13 @@
 """The grid observation modes for a batch of environments, encoded together and kept compact.
 
-    grid_obs = GridObservations(walkers, "grid", width=entries_bound(bodies))   # envs in obs_mode "flat"
+    grid_obs = GridObservations(walkers, "grid", width=entries_bound(bodies, spec))   # envs in obs_mode "flat"
     obs = grid_obs.observe(flat)           # flat (N, D) float32: every env's flat observation this step
 
 A sampler's N envs run in obs_mode "flat"; this builds what obs_mode "grid" or "flat+grid" would have
 returned for each of them, in one `bodies.grid_batch.GridBatch` pass instead of N single encodes, and with
 the body grid in its compact form ("body_grid.index", ".values", ".count": what fragments carry anyway;
-`learner.observations.obs_to_torch` densifies it for the model). The keys and values are those of
+`learner.observations.obs_to_torch` densifies it for the model). The grid spec is the envs' (`spec`, their
+`grid_spec`: with `lidar`, the rays' hits are read from the envs too). The keys and values are those of
 `JSONWalker`'s own grid observation (tests/test_grid_batch.py holds the two to the same grids bit for bit):
 
     "grid":      body_grid, motor_cells (N, M, 3) int64, motor_mask (N, M) int8, lidar (N, 10) float32
@@ -78,7 +79,8 @@ class GridObservations:
             rows += BodyGrid.read_rotations(parts)
             rows += pad
         self.batch.rotations = np.array(rows).reshape(len(self._pads), -1)
-        sparse, motors = self.batch.encode(flat)
+        lidar = np.stack([w.lidar_points() for w in self.walkers]) if self.batch.spec.lidar else None
+        sparse, motors = self.batch.encode(flat, lidar)
         out = dict(zip(GRID_KEYS, (sparse.index, sparse.values, sparse.count)))
         if self.mode == "flat+grid":
             out["flat"] = flat.copy()

@@ -2,6 +2,7 @@
 
     envs = gymnasium.make_vec("bodies:JSONWalker-v0", num_envs=16, body="dog", obs_mode="grid")
     obs, info = envs.reset(seed=0)          # obs["body_grid"]: (16, 20, 24, 24) float32
+    # grid=GridSpec(lidar=True) (or {"lidar": True}), for every env: (16, 21, 24, 24), the lidar channel last
     obs, rewards, terminated, truncated, info = envs.step(envs.action_space.sample())
 
 `make_vec` comes here (the registered `vector_entry_point`). In obs_mode "flat" the result is a plain

@@ -36,6 +36,9 @@ the end of *any* of its contacts, where JSONWalker reports contact while *some* 
 `GridSpec` or a dict of its fields; default 24 x 24 cells over 10.88 m, 20 channels): a dict with
 `body_grid` (C, H, W) float32, `motor_cells` (M, 3) int64 (depth, row, col of each motor in the motor grid,
 M = the action size, rows past the body's motors zero), `motor_mask` (M,) int8 and `lidar` (10,).
+With `grid={"lidar": True}` the body grid has a 21st channel, the lidar's: 1.0 in the cell of each ray's hit
+point (rays that hit terrain within range; `lidar_points()`, relative to the Hull's origin, as the rays
+are cast from it), as the original paper code's grid had.
 `obs_mode="flat+grid"` gives a dict of `flat` (the flat vector above) and `body_grid` (for FlatMLP).
 `render_grid=True` overlays the occupied grid cells and the motor cells on "rgb_array" frames.
 Many envs are cheaper to encode together: in obs_mode "flat", `grid_layout` and `grid_rotations()` are
@@ -85,12 +88,11 @@ from gymnasium.utils import EzPickle
 
 from bodies.body import Body, Fixture
 from bodies.geometry import is_centred_box
-from bodies.grid import GridSpec, grid_spaces
+from bodies.grid import LIDAR_RAYS, GridSpec, grid_spaces
 from bodies.grid_layout import BodyGrid
 from bodies.loader import load_body
 
 FINISH_X = (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP
-LIDAR_RAYS = 10
 _RAY_DX = [math.sin(1.5 * i / 10.0) * LIDAR_RANGE for i in range(LIDAR_RAYS)]
 _RAY_DY = [math.cos(1.5 * i / 10.0) * LIDAR_RANGE for i in range(LIDAR_RAYS)]
 _VX = 0.3 * (VIEWPORT_W / SCALE) / FPS
@@ -134,7 +136,8 @@ class _Contacts(contactListener):
 
 
 class _Ray(rayCastCallback):
-    """Closest terrain hit along one lidar ray (part fixtures, whose userData is set, are skipped)."""
+    """Closest terrain hit along one lidar ray (part fixtures, whose userData is set, are skipped): the ray
+    runs from `p1` (the Hull's position) to `p2`, the hit point or, with `fraction` 1, the ray's far end."""
 
     def ReportFixture(self, fixture: Any, point: Any, normal: Any, fraction: float) -> float:
         if fixture.userData is not None:
@@ -321,6 +324,8 @@ class JSONWalker(BipedalWalker):
         x, y = hull.position
         if not (math.isfinite(x) and math.isfinite(y)):
             self._obs[:] = 0.0
+            for ray in self.lidar:  # not cast: no hits
+                ray.fraction = 1.0
             obs = self._grid_observation(None) if self._grid_obs else self._obs.copy()
             return obs, -100.0, True, False, {"physics_diverged": True}
         state: list[float] = []
@@ -390,12 +395,24 @@ class JSONWalker(BipedalWalker):
         `bodies.grid_batch.GridBatch` needs of an env in obs_mode "flat" to encode its grid elsewhere."""
         return self.grid_layout.read_rotations(self.grid_parts)
 
+    def lidar_points(self) -> np.ndarray:
+        """(10, 2) float64: each lidar ray's hit point in metres from the Hull's origin (its end point minus
+        its start, the Hull's position), NaN for a ray that hit nothing within range (fraction 1): what the
+        grid's lidar channel shows (`GridSpec.lidar`)."""
+        out = np.full((LIDAR_RAYS, 2), np.nan)
+        for k, ray in enumerate(self.lidar):
+            if ray.fraction < 1.0:
+                (x1, y1), (x2, y2) = ray.p1, ray.p2
+                out[k] = (x2 - x1, y2 - y1)
+        return out
+
     def encode_grid(self) -> tuple[np.ndarray, np.ndarray]:
         """The body grid and motor cells of the current state (after reset or step; see bodies.grid)."""
         layout = self.grid_layout
         rotations = self.grid_rotations()
         rotations.append(1.0)
-        return layout.encode_rotations(np.array(rotations), self._obs)
+        lidar = self.lidar_points() if self.grid_spec.lidar else None
+        return layout.encode_rotations(np.array(rotations), self._obs, lidar)
 
     def grid_observation(self, mode: str | None = None) -> dict[str, np.ndarray]:
         """The observation obs_mode `mode` ("grid" or "flat+grid"; default this env's) gives of the current

@@ -28,6 +28,7 @@ class EnvConfig:
     max_episode_steps: int = 1600
     num_envs: int = 16                 # envs stepped together by one sampler (batched inference)
     obs_mode: str = "flat"             # "flat", or "grid" / "flat+grid" for the grid models
+    grid_lidar: bool = False           # grid modes: the body grid's lidar channel (21 channels; bodies.grid)
     pad_obs: int = 0                   # 0: the largest body's size (flat observation)
     pad_action: int = 0                # 0: the largest body's number of motors
     seed: int = 0                      # seeds the body/terrain stream of the sampler
@@ -120,6 +121,7 @@ class ServiceConfig:
     valid_episodes: int = 100          # per body, the same (body, seed) pairs for every checkpoint
     test_bodies: Union[str, list[str]] = "auto"   # auto: DATASET:test if env.bodies is DATASET:train, else none ("")
     final_episodes: int = 100          # the champion's episodes per train and test body at the end
+    multitask_bodies: Union[str, list[str]] = "auto"  # the final multitask table's bodies; auto: env.bodies
     eval_chunk: int = 0                # episodes per validation task; 0: one body's episodes
     champion_alias: str = "champion"   # registered model (tracking.register_as or the experiment) alias
 
@@ -231,6 +233,7 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(cfg.model.name in ("mlp", "flatmlp", "cnn", "resnet", "convlstm"), f"unknown model.name '{cfg.model.name}'")
     need(cfg.algo.name in ("ppo", "a2c"), f"unknown algo.name '{cfg.algo.name}' (ppo or a2c)")
     need(cfg.env.obs_mode in ("flat", "grid", "flat+grid"), f"unknown env.obs_mode '{cfg.env.obs_mode}'")
+    need(not cfg.env.grid_lidar or cfg.env.obs_mode != "flat", "env.grid_lidar needs a grid env.obs_mode")
     need(cfg.algo.lr_schedule in ("constant", "linear"), f"unknown algo.lr_schedule '{cfg.algo.lr_schedule}'")
     need(cfg.train.device in ("auto", "cpu", "cuda"), f"unknown train.device '{cfg.train.device}'")
     need(cfg.env.num_envs >= 1 and cfg.algo.fragment_length >= 1, "env.num_envs and algo.fragment_length must be >= 1")

@@ -4,6 +4,7 @@
     sizes = EnvSizes.of(cfg.env, bodies)                  # padded obs/action sizes shared by all bodies
     env = make_env(cfg.env, bodies[0], sizes)             # a JSONWalker that can switch to any of them
     spec = model_spec(cfg.env, sizes)                     # what build_model needs
+    grid = grid_spec(cfg.env)                             # the grid modes' GridSpec (env.grid_lidar)
 
 The sampler, the learner and evaluation all go through these, so the policy a learner builds fits the
 observations a sampler produces for the same config.
@@ -18,6 +19,7 @@ import gymnasium as gym
 
 import bodies as bodies_pkg
 from bodies import Body, load_body
+from bodies.grid import GridSpec
 from learner.config import EnvConfig
 from learner.models import ModelSpec
 
@@ -58,17 +60,24 @@ class EnvSizes:
         return EnvSizes(cfg.pad_obs or obs, cfg.pad_action or act)
 
 
+def grid_spec(cfg: EnvConfig) -> GridSpec:
+    """The body grid of the config's grid modes: the paper's 24 x 24 x 20, or 21 with `grid_lidar`."""
+    return GridSpec(lidar=cfg.grid_lidar)
+
+
 def env_kwargs(cfg: EnvConfig, sizes: EnvSizes) -> dict[str, Any]:
     kw: dict[str, Any] = dict(hardcore=cfg.hardcore, pad_obs=sizes.obs, pad_action=sizes.action)
     if cfg.obs_mode != "flat":
         kw["obs_mode"] = cfg.obs_mode
+    if cfg.grid_lidar:
+        kw["grid"] = grid_spec(cfg)
     return kw
 
 
 def make_env(cfg: EnvConfig, body: Body, sizes: EnvSizes, render_mode: str | None = None,
              render_grid: bool = False, flat: bool = False) -> gym.Env:
     """A JSONWalker for the config (`flat`: in obs_mode "flat" whatever the config says, for the sampler,
-    which encodes the grids of all its envs itself)."""
+    which encodes the grids of all its envs itself, on their `grid_spec`)."""
     kw = env_kwargs(cfg, sizes)
     if flat:
         kw.pop("obs_mode", None)

@@ -27,7 +27,7 @@ import torch
 from bodies import Body
 from bodies.grid_observations import GridObservations
 from learner.config import EnvConfig
-from learner.envs import EnvSizes, make_env
+from learner.envs import EnvSizes, grid_spec, make_env
 from learner.models import Policy
 from learner.observations import obs_to_torch, with_flat_size
 
@@ -97,7 +97,8 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
              max_episode_steps: int = 1600, hardcore: bool = False, num_envs: int = 16,
              obs_mode: str = "flat", device: str | torch.device = "cpu",
              progress: Callable[[int], None] | None = None) -> EvalResult:
-    """Run every pair's episode with deterministic actions; `progress(1)` after each finished episode."""
+    """Run every pair's episode with deterministic actions; `progress(1)` after each finished episode.
+    The envs are padded, and their grids laid out (lidar channel or not), as the policy was built (`policy.spec`)."""
     if not pairs:
         raise ValueError("no (body, seed) pairs to evaluate")
     policy.eval()
@@ -109,14 +110,14 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
             raise ValueError(f"body '{b.name}' ({b.obs_size} obs, {b.action_size} motors) does not fit this "
                              f"policy ({sizes.obs} obs, {sizes.action} motors)")
     env_cfg = EnvConfig(hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode,
-                        pad_obs=sizes.obs, pad_action=sizes.action)
+                        grid_lidar=spec.grid_lidar, pad_obs=sizes.obs, pad_action=sizes.action)
     n = max(1, min(num_envs, len(pairs)))
     envs = [make_env(env_cfg, bodies[0], sizes, flat=True) for _ in range(n)]
     grids = None  # grid modes: all envs' grids encoded in one batch, as the sampler does (the same grids)
     if obs_mode != "flat":
         from bodies.grid_layout import entries_bound
 
-        grids = GridObservations([e.unwrapped for e in envs], obs_mode, entries_bound(bodies))
+        grids = GridObservations([e.unwrapped for e in envs], obs_mode, entries_bound(bodies, grid_spec(env_cfg)))
     returns = [0.0] * len(pairs)
     lengths = [0] * len(pairs)
     job = [-1] * n                       # which pair each env is running

@@ -15,6 +15,7 @@ Counters: `version` (weights updates so far), `env_steps` (steps trained on), `i
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from typing import Any, Sequence
 
@@ -24,7 +25,7 @@ import torch
 from learner.config import Config, config_from_dict, to_dict
 from learner.envs import EnvSizes, model_spec, resolve_bodies
 from learner.fragments import Fragment, concat
-from learner.models import Policy, build_model
+from learner.models import ModelSpec, Policy, build_model
 from learner.observations import obs_to_torch
 from learner.ppo import Batch, ppo_update
 
@@ -42,6 +43,11 @@ def build_policy(cfg: Config, bodies=None) -> Policy:
     bodies = resolve_bodies(bodies if bodies is not None else cfg.env.bodies)
     return build_model(cfg.model, model_spec(cfg.env, EnvSizes.of(cfg.env, bodies)),
                        cfg.algo.normalize_obs, cfg.algo.normalize_value)
+
+
+def model_spec_dict(spec: ModelSpec) -> dict[str, Any]:
+    """The sizes a policy was built for, as checkpoint content (lists, ints)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(spec).items()}
 
 
 def to_batch(frag: Fragment, device: torch.device, grid_shape: tuple[int, int, int] | None = None) -> Batch:
@@ -62,7 +68,8 @@ class Learner:
         self.device = pick_device(cfg.train.device) if device is None else torch.device(device)
         torch.manual_seed(cfg.train.seed)
         self.generator = torch.Generator().manual_seed(cfg.train.seed)
-        self.policy = build_policy(cfg, bodies).to(self.device)
+        self.bodies = resolve_bodies(bodies if bodies is not None else cfg.env.bodies)
+        self.policy = build_policy(cfg, self.bodies).to(self.device)
         a = cfg.algo
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=a.lr, eps=a.adam_eps, amsgrad=a.amsgrad)
         self.version = 0
@@ -113,6 +120,8 @@ class Learner:
         return {
             "format": CHECKPOINT_FORMAT,
             "config": to_dict(self.cfg),
+            "model_spec": model_spec_dict(self.policy.spec),
+            "bodies": {b.name: b.to_dict() for b in self.bodies},
             "model": weights,
             "normalizer": {"obs": self.policy.obs_norm.stats(), "value": self.policy.value_norm.stats()},
             "optimizer": self.optimizer.state_dict(),

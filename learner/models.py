@@ -54,6 +54,7 @@ class ModelSpec:
     grid_shape: tuple[int, int, int] = (0, 0, 0)      # C, H, W of the body grid (grid models, flatmlp)
     motor_shape: tuple[int, int, int] = (0, 0, 0)     # Q, H', W' of the motor grid (grid models)
     occupancy_channels: tuple[int, ...] = field(default=())  # the grid's indicator channels (flatmlp)
+    grid_lidar: bool = False                          # the body grid has the lidar channel (env.grid_lidar)
 
 
 class Step(NamedTuple):

@@ -3,6 +3,7 @@
 What a model reads, by env `obs_mode` (bodies.walker):
 - "flat": {"flat": D, "flat_size": ()}
 - "grid": {"body_grid": C x H x W, "motor_cells": M x 3, "motor_mask": M, "lidar": 10}
+  (C = 20, or 21 with `env.grid_lidar`: the lidar rays' hits as a channel of the grid too)
 - "flat+grid": {"flat": D, "flat_size": (), "body_grid": C x H x W}
 "flat_size" (int16) is the body's own observation size: the entries past it are padding (`with_flat_size`
 adds it to what the envs give; the MLPs keep the padding at exactly zero through their normaliser).
@@ -56,10 +57,11 @@ def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device | str = "cpu",
 
 
 def grid_model_spec(cfg, sizes):
-    """ModelSpec for the grid observation modes (default GridSpec: 24 x 24 x 20 -> 23 x 23 x 2)."""
-    from bodies.grid import GridSpec
+    """ModelSpec for the grid observation modes: the config's grid (`learner.envs.grid_spec`: 24 x 24 x 20,
+    or x 21 with `env.grid_lidar`) -> 23 x 23 x 2."""
+    from learner.envs import grid_spec
     from learner.models import ModelSpec
 
-    gs = GridSpec()
+    gs = grid_spec(cfg)
     return ModelSpec(obs_dim=sizes.obs, action_dim=sizes.action, grid_shape=gs.shape, motor_shape=gs.motor_shape,
-                     occupancy_channels=gs.occupancy_channels)
+                     occupancy_channels=gs.occupancy_channels, grid_lidar=gs.lidar)

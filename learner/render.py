@@ -23,13 +23,14 @@ from learner.observations import obs_to_torch, with_flat_size
 def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_steps: int = 1600,
                    hardcore: bool = False, obs_mode: str = "flat", grid_overlay: bool = False,
                    deterministic: bool = True) -> tuple[list[np.ndarray], float]:
-    """Frames (H x W x 3 uint8, the first before any step) and the return of one episode."""
+    """Frames (H x W x 3 uint8, the first before any step) and the return of one episode; the env is
+    padded, and its grid laid out (lidar channel or not), as the policy was built (`policy.spec`)."""
     body = load_body(body)
     spec = policy.spec
     sizes = EnvSizes(spec.obs_dim, spec.action_dim)
     env = make_env(EnvConfig(hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode,
-                             pad_obs=sizes.obs, pad_action=sizes.action), body, sizes, render_mode="rgb_array",
-                   render_grid=grid_overlay)
+                             grid_lidar=spec.grid_lidar, pad_obs=sizes.obs, pad_action=sizes.action), body, sizes,
+                   render_mode="rgb_array", render_grid=grid_overlay)
     obs, _ = env.reset(seed=seed)
     state = policy.initial_state(1)
     mask = torch.as_tensor(np.arange(sizes.action)[None] < body.action_size)

@@ -14,7 +14,8 @@ inside the fragment are summarised in `frag.episodes` (body id, return, length).
 
 In the grid observation modes the envs themselves run in obs_mode "flat" and `bodies.grid_observations` encodes
 all N grids in one batched pass, straight into the compact form fragments carry (the same grids, bit for
-bit, as the envs' own grid mode: far cheaper than N single encodes plus N dense 46 KB copies).
+bit, as the envs' own grid mode: far cheaper than N single encodes plus N dense 46 KB copies), on the
+config's grid (`learner.envs.grid_spec`: with `env.grid_lidar`, the lidar channel too).
 
 No Ray here: a rollout actor of the service holds one Sampler and calls `sample()`.
 """
@@ -28,7 +29,7 @@ import torch
 
 from bodies.grid_observations import GridObservations
 from learner.config import Config
-from learner.envs import EnvSizes, make_env, model_spec, resolve_bodies
+from learner.envs import EnvSizes, grid_spec, make_env, model_spec, resolve_bodies
 from learner.fragments import Fragment
 from learner.models import Policy, build_model
 from learner.observations import compact, obs_to_torch, with_flat_size
@@ -58,7 +59,7 @@ class Sampler:
         if cfg.env.obs_mode != "flat":
             from bodies.grid_layout import entries_bound
 
-            self.grid_width = entries_bound(self.bodies)
+            self.grid_width = entries_bound(self.bodies, grid_spec(cfg.env))
             self.grids = GridObservations([e.unwrapped for e in self.envs], cfg.env.obs_mode, self.grid_width)
             self.grid_shape = self.grids.grid_shape
         self.flat = np.stack([self._reset(i) for i in range(n)])

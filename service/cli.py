@@ -18,7 +18,9 @@
                                                 central learner, validation pool), or --serial in one process
     jsonwalker evaluate --model MODEL --bodies DATASET:SPLIT [--episodes 100] [--out results.csv]
                                                 deterministic episodes on fixed (body, seed) pairs; MODEL is
-                                                an MLflow model URI (models:/NAME@ALIAS), a run id or a .pt file
+                                                zoo:NAME (shipped champions), an MLflow model URI
+                                                (models:/NAME@ALIAS), a run id or a .pt file
+    jsonwalker zoo list                         the shipped champions, their Table 1 numbers and commands
 
 Heavy imports (torch, ray) happen inside the commands that need them, so body tools start fast.
 """
@@ -239,6 +241,36 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _zoo_list(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.table import Table
+
+    from learner import zoo
+
+    items = zoo.entries()
+    if not items:
+        print("the zoo is empty")
+        return 0
+    table = Table(title="jsonwalker zoo: champions shipped with the package (use as --model zoo:NAME)")
+    for col in ("name", "model", "multitask", "zero-shot", "env steps", "minutes", "commit"):
+        table.add_column(col, justify="left" if col in ("name", "model", "commit") else "right")
+
+    def pct(key: str, r: dict) -> str:
+        if key not in r:
+            return "-"
+        lo, hi = r.get(f"{key}_low"), r.get(f"{key}_high")
+        return f"{100 * r[key]:.1f}%" + (f" [{100 * lo:.0f}, {100 * hi:.0f}]" if lo is not None else "")
+
+    for e in items:
+        table.add_row(e.name, e.model, pct("multitask", e.results), pct("zero_shot", e.results),
+                      f"{e.env_steps:,}", f"{e.minutes:.0f}", e.commit[:10])
+    console = Console()
+    console.print(table)
+    for e in items:
+        console.print(f"[bold]{e.name}[/bold]: {e.command}")
+    return 0
+
+
 def _grid_show(args: argparse.Namespace) -> int:
     from bodies import load_body
     from bodies.grid_drawing import save_grid_picture
@@ -301,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=1600, help="episode step limit (default 1600)")
     p.add_argument("--hardcore", action="store_true")
-    p.add_argument("--model", help="a trained policy (MLflow model URI, run id or .pt file) instead of --policy")
+    p.add_argument("--model", help="a trained policy (zoo:NAME, MLflow model URI, run id or .pt file) instead of --policy")
     p.add_argument("--grid-overlay", action="store_true", help="draw the body-space grid over the robot")
     p.set_defaults(run=_render)
 
@@ -313,8 +345,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-minutes", type=float, default=0.0, help="stop after this wall-clock time (0: no limit)")
     p.set_defaults(run=_train)
 
+    zoo_p = sub.add_parser("zoo", help="trained champions shipped with the package")
+    zsub = zoo_p.add_subparsers(dest="zoo_command", required=True)
+    p = zsub.add_parser("list", help="each zoo model with its Table 1 numbers and the command that made it")
+    p.set_defaults(run=_zoo_list)
+
     p = sub.add_parser("evaluate", help="deterministic evaluation on fixed (body, seed) pairs")
-    p.add_argument("--model", required=True, help="MLflow model URI (models:/NAME@ALIAS), run id, or .pt file")
+    p.add_argument("--model", required=True,
+                   help="zoo:NAME, MLflow model URI (models:/NAME@ALIAS), run id, or .pt file")
     p.add_argument("--bodies", required=True, help="DATASET:SPLIT (e.g. paper-bipedal:test), body names or files")
     p.add_argument("--episodes", type=int, default=100, help="episodes per body (default 100)")
     p.add_argument("--seed", type=int, default=EvalConfig().final_seed,

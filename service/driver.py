@@ -449,11 +449,13 @@ class Driver:
 
             weights = ray.put(checkpoint_from_model_uri(f"models:/{self.champion['model_id']}")["model"])
         episodes, seed = self.cfg.service.final_episodes, self.cfg.eval.final_seed
-        self.pool.submit("final/multitask", weights, self.train_spec, episodes, seed, version=self.champion["model_id"])
+        multitask = self.cfg.service.multitask_bodies
+        multitask = self.train_spec if multitask == "auto" else multitask
+        self.pool.submit("final/multitask", weights, multitask, episodes, seed, version=self.champion["model_id"])
         if self.test_spec:
             self.pool.submit("final/zero-shot", weights, self.test_spec, episodes, seed,
                              version=self.champion["model_id"])
-        self.log(f"final evaluation of the champion (step {self.champion['step']}): {len(self.bodies)} train bodies"
+        self.log(f"final evaluation of the champion (step {self.champion['step']}): {len(self.pool.body_names(multitask))} train bodies"
                  f"{' + test bodies' if self.test_spec else ''} x {episodes} episodes")
         self._collect_validation(self.pool.wait_all())
         return self._report()

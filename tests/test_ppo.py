@@ -189,3 +189,23 @@ def test_grid_fragments_travel_compact_and_train():
     assert torch.equal(back["body_grid"], torch.as_tensor(dense))
     m = Learner(cfg).update(frag)
     assert all(math.isfinite(m[k]) for k in ("policy_loss", "value_loss", "entropy"))
+
+
+def test_table1_rows_share_one_recipe():
+    """The four Table 1 rows: the same algorithm, budget, validation and final protocol; the paper splits."""
+    from dataclasses import asdict
+
+    from service.driver import split_specs
+
+    rows = {r: load_config(CONFIGS / "table1" / f"{r}.yaml") for r in ("mlp", "flatmlp", "convlstm", "canonical-mlp")}
+    mlp = rows["mlp"]
+    for name, cfg in rows.items():
+        assert asdict(cfg.algo) == asdict(mlp.algo), name
+        assert cfg.train.total_steps == mlp.train.total_steps and cfg.env.num_envs == mlp.env.num_envs, name
+        assert (cfg.service.valid_episodes, cfg.service.final_episodes) == (mlp.service.valid_episodes, 100), name
+        train, valid, test = split_specs(cfg)
+        multitask = train if cfg.service.multitask_bodies == "auto" else cfg.service.multitask_bodies
+        assert (multitask, valid, test) == ("paper-bipedal:train", "paper-bipedal:valid", "paper-bipedal:test"), name
+    assert rows["canonical-mlp"].env.bodies == "bipedal"
+    assert [rows[r].model.name for r in rows] == ["mlp", "flatmlp", "convlstm", "mlp"]
+    assert rows["convlstm"].env.obs_mode == "grid" and rows["flatmlp"].env.obs_mode == "flat+grid"

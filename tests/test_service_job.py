@@ -2,6 +2,7 @@
 the champion alias and the final results table, all in a real MLflow store."""
 
 import csv
+import json
 from pathlib import Path
 
 import mlflow
@@ -75,6 +76,38 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     assert ledger.steps["trained"] == result.env_steps and ledger.rejected == 0
     assert set(ledger.next_seq) == {0, 1} and all(n >= 3 for n in ledger.next_seq.values())
     assert run.data.metrics["ledger/env_steps_trained"] == result.env_steps
+
+    # Table 1's tools on this real run: a committed row folder, the gathered table and figures, a zoo entry
+    table1 = _load_benchmark("table1")
+    out, zoo_dir = tmp_path / "table1", tmp_path / "zoo"
+    table1.export("mlp", result.run_id, "jsonwalker train --config configs/smoke.yaml", "abc123", out_dir=out,
+                  zoo_dir=zoo_dir)
+    meta = json.loads((out / "rows/mlp/meta.json").read_text())
+    assert meta["run_id"] == result.run_id and meta["env_steps"] == result.env_steps
+    assert meta["champion_model_id"] == best and meta["minutes"] > 0
+    [row] = table1.gather(out)
+    solved = [r["solved"] == "True" for r in csv.DictReader(open(out / "rows/mlp/per_body.csv")) if r["split"] == "multitask"]
+    assert row["multitask"] == sum(solved) / 2 and row["multitask_low"] <= row["multitask"] <= row["multitask_high"]
+    assert list(csv.DictReader(open(out / "table1.csv")))[0].keys() >= set(table1.FIELDS)
+    assert "| MLP (+LSTM) |" in (out / "table1.md").read_text() and "84.6%" in (out / "table1.md").read_text()
+    for png in ("figure3.png", "by_segments.png"):
+        assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    from learner import zoo
+
+    [entry] = zoo.entries(zoo_dir)
+    assert entry.name == "table1-mlp" and entry.results["multitask"] == row["multitask"]
+    ckpt = zoo.checkpoint("table1-mlp", zoo_dir)
+    assert "optimizer" not in ckpt and set(ckpt["bodies"]) == {"bipedal-s01-k0", "bipedal-s04-k3"}
+    assert all(recorded["return"] == now for recorded, now in zoo.verify("table1-mlp", zoo_dir))
+
+
+def _load_benchmark(name: str):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, ROOT / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_a_grid_model_job_runs_end_to_end(ray_session, mlflow_store, tiny_job):

@@ -26,7 +26,7 @@ algo:
   ent_coef: 0.0
   max_grad_norm: 0.5
 train:
-  total_steps: 8000000
+  total_steps: 6000000
   checkpoint_every: 60             # iterations: a validated checkpoint every 491,520 env steps
   threads: 2
 tracking:

@@ -1,0 +1,261 @@
+"""Table 1 from our own runs: proportion of bodies solved, multitask (60 train bodies) and zero-shot (30 test
+bodies with unseen hull segment counts), beside the paper's numbers.
+
+    # a finished row's run (its MLflow store in MLFLOW_TRACKING_URI) -> results/table1/rows/ROW/ + the zoo
+    python benchmarks/table1.py --export mlp=RUN_ID
+    # gather every committed row folder into results/table1/ (no MLflow needed)
+    python benchmarks/table1.py
+
+A row folder (`results/table1/rows/ROW/`) holds what the run's `results/` held (results.csv,
+per_body.csv: the champion over 100 episodes per body, on the final terrain seeds), `curves.csv` (training
+and validation return against env steps) and `meta.json` (run, champion, env steps, minutes, seed, commit,
+command). `--export` also ships the champion in the model zoo (`learner/data/zoo/table1-ROW.pt`, see
+learner.zoo). Gathering writes `table1.md`, `table1.csv` (fractions in 0..1 with 95% bootstrap intervals
+over bodies), `per_body.csv`, `figure3.png` (training and validation return against env steps, as the
+paper's Figure 3) and `by_segments.png` (solved fraction per hull segment count, test counts marked).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+OUT = ROOT / "results" / "table1"
+ROWS = ("mlp", "flatmlp", "convlstm", "canonical-mlp")
+PAPER = {"mlp": (0.846, 0.761), "convlstm": (0.899, 0.832), "flatmlp": (0.519, 0.218), "canonical-mlp": (0.393, 0.246)}
+LABEL = {"mlp": "MLP (+LSTM)", "flatmlp": "FlatMLP", "convlstm": "ConvLSTM", "canonical-mlp": "Canonical MLP"}
+FIELDS = ("model", "multitask", "zero_shot", "multitask_low", "multitask_high", "zero_shot_low", "zero_shot_high",
+          "env_steps", "minutes", "seed", "commit")
+CURVES = {"return_mean": "train", "valid/return_mean": "valid", "valid/solved_fraction": "valid_solved"}
+CHECK = [("paper-bipedal:train", "bipedal-s01-k0"), ("paper-bipedal:train", "bipedal-s06-k3"),
+         ("paper-bipedal:test", "bipedal-s05-k0"), ("paper-bipedal:test", "bipedal-s11-k2")]
+
+
+def bootstrap(solved: np.ndarray, samples: int = 10_000, seed: int = 0) -> tuple[float, float]:
+    """95% percentile interval of the solved fraction, resampling bodies with replacement."""
+    if solved.size == 0:
+        return float("nan"), float("nan")
+    rng = np.random.default_rng(seed)
+    means = solved[rng.integers(0, solved.size, (samples, solved.size))].mean(1)
+    return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def segments() -> dict[str, int]:
+    import bodies
+
+    return {r["name"]: int(r["segments"]) for r in bodies.load_dataset("paper-bipedal").records()}
+
+
+# -- export: one finished run -> a committed row folder (and a zoo entry) ----------------------------------
+
+
+def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, out_dir: Path = OUT,
+           zoo_dir: Path | None = None) -> Path:
+    import mlflow
+
+    from learner import tracking, zoo as zoo_mod
+
+    tracking.setup()
+    client = mlflow.MlflowClient()
+    run = client.get_run(run_id)
+    if run.info.status != "FINISHED":
+        raise SystemExit(f"run {run_id} is {run.info.status}, not FINISHED: no final evaluation to export")
+    out = out_dir / "rows" / row
+    out.mkdir(parents=True, exist_ok=True)
+    for name in ("results.csv", "per_body.csv", "results.md"):
+        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"results/{name}")
+        (out / name).write_bytes(Path(local).read_bytes())
+    with (out / "curves.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["curve", "env_steps", "value"])
+        for key, curve in CURVES.items():
+            for m in sorted(client.get_metric_history(run_id, key), key=lambda m: m.step):
+                w.writerow([curve, m.step, m.value])
+    params = run.data.params
+    champion = run.data.tags.get("jsonwalker.champion_model_id", "")
+    env_steps = max((m.step for m in client.get_metric_history(run_id, "return_mean")), default=0)
+    meta = {"row": row, "run_id": run_id, "experiment": client.get_experiment(run.info.experiment_id).name,
+            "champion_model_id": champion, "env_steps": int(env_steps),
+            "total_steps": int(params.get("train.total_steps", 0)),
+            "minutes": round((run.info.end_time - run.info.start_time) / 60000, 1),
+            "seed": int(params.get("train.seed", 0)), "env_seed": int(params.get("env.seed", 0)),
+            "commit": run.data.tags.get("mlflow.source.git.commit", commit), "command": command}
+    if champion:
+        ckpt = tracking.checkpoint_from_model_uri(f"models:/{champion}")
+        meta["champion_step"] = int(ckpt["step"])
+    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    if zoo and champion:
+        r = row_results(out)
+        final_seed = int(params.get("eval.final_seed", 2_000_000))
+        record = {"name": f"table1-{row}", "model": row, "env_steps": meta["env_steps"], "minutes": meta["minutes"],
+                  "command": command, "commit": meta["commit"], "source": f"run {run_id}, model {champion}",
+                  "results": {k: r[k] for k in FIELDS[1:7]} | {"champion_step": meta.get("champion_step", 0),
+                                                               "episodes_per_body": r["episodes"]}}
+        item = zoo_mod.export(ckpt, record, [(spec, name, final_seed) for spec, name in CHECK],
+                              zoo_dir or zoo_mod.ZOO_DIR)
+        print(f"zoo: {item.name} ({item.file}), check returns {[round(c['return'], 1) for c in item.check]}")
+    print(f"exported run {run_id} as row '{row}' into {out}")
+    return out
+
+
+# -- gather: the committed row folders -> results/table1/ ---------------------------------------------------
+
+
+def row_results(folder: Path) -> dict:
+    """Solved fractions and intervals of one row folder, and its per-body rows."""
+    per_body = list(csv.DictReader((folder / "per_body.csv").open()))
+    out: dict = {"per_body": per_body, "episodes": int(per_body[0]["episodes"]) if per_body else 0}
+    for split, key in (("multitask", "multitask"), ("zero-shot", "zero_shot")):
+        solved = np.array([r["solved"] == "True" for r in per_body if r["split"] == split], float)
+        out[key] = float(solved.mean()) if solved.size else float("nan")
+        out[f"{key}_low"], out[f"{key}_high"] = bootstrap(solved)
+    return out
+
+
+def gather(out: Path = OUT) -> list[dict]:
+    """Write table1.md/.csv, per_body.csv and the figures from out/rows/*/; the table's rows."""
+    found = [r for r in ROWS if (out / "rows" / r / "meta.json").is_file()]
+    if not found:
+        raise SystemExit(f"no row folders under {out / 'rows'}: export a finished run first (--export ROW=RUN_ID)")
+    rows, metas, per_body = {}, {}, []
+    seg = segments()
+    for row in found:
+        folder = out / "rows" / row
+        rows[row] = row_results(folder)
+        metas[row] = json.loads((folder / "meta.json").read_text())
+        per_body += [{"model": row, "segments": seg.get(b["body"], ""), **b} for b in rows[row]["per_body"]]
+    table = [{"model": row, **{k: rows[row][k] for k in FIELDS[1:7]},
+              **{k: metas[row][k] for k in ("env_steps", "minutes", "seed", "commit")}} for row in found]
+    with (out / "table1.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(FIELDS))
+        w.writeheader()
+        w.writerows(table)
+    with (out / "per_body.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=["model", "segments", "split", "body", "mean", "std", "min", "max",
+                                          "episodes", "solved", "success_rate"])
+        w.writeheader()
+        w.writerows(per_body)
+    (out / "table1.md").write_text(markdown(table, metas))
+    figure3(out, found)
+    by_segments(out, per_body, found)
+    return table
+
+
+def markdown(table: list[dict], metas: dict) -> str:
+    def pct(r: dict, key: str) -> str:
+        return f"{100 * r[key]:.1f}% [{100 * r[key + '_low']:.0f}, {100 * r[key + '_high']:.0f}]"
+
+    lines = ["# Table 1, reproduced", "",
+             "Proportion of bodies solved (mean return over 100 episodes per body > 200), multitask on the 60 "
+             "`paper-bipedal` train bodies and zero-shot on its 30 test bodies (hull segment counts 5, 9, 11, "
+             "never trained on). Ours: the champion of validation on the 30 valid bodies, evaluated on terrain "
+             "seeds of its own; 95% bootstrap intervals over bodies in brackets. Made by "
+             "`python benchmarks/table1.py` from `rows/*/`.", "",
+             "| model | multitask (ours) | zero-shot (ours) | multitask (paper) | zero-shot (paper) | env steps | minutes (2 cores) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in table:
+        paper = PAPER[r["model"]]
+        lines.append(f"| {LABEL[r['model']]} | {pct(r, 'multitask')} | {pct(r, 'zero_shot')} | {100 * paper[0]:.1f}% "
+                     f"| {100 * paper[1]:.1f}% | {r['env_steps']:,} | {r['minutes']:.0f} |")
+    missing = [m for m in ROWS if m not in metas]
+    if missing:
+        lines += ["", "Not trained yet: " + ", ".join(LABEL[m] for m in missing) + "."]
+    lines += ["", "| row | command | commit | MLflow run | champion (step) |", "|---|---|---|---|---|"]
+    for row, m in metas.items():
+        lines.append(f"| {row} | `{m['command']}` | {m['commit'][:10]} | {m['run_id']} | {m.get('champion_step', '-')} |")
+    return "\n".join(lines) + "\n"
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def figure3(out: Path, found: list[str]) -> None:
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110, sharey=True)
+    for i, row in enumerate(found):
+        curves: dict[str, list[tuple[int, float]]] = {}
+        for r in csv.DictReader((out / "rows" / row / "curves.csv").open()):
+            curves.setdefault(r["curve"], []).append((int(r["env_steps"]), float(r["value"])))
+        for ax, curve in zip(axes, ("train", "valid")):
+            pts = np.array(curves.get(curve, []))
+            if pts.size:
+                y = pts[:, 1]
+                if curve == "train" and len(y) > 20:  # a moving mean over 20 updates
+                    y = np.convolve(y, np.ones(20) / 20, mode="valid")
+                    pts = pts[19:]
+                ax.plot(pts[:, 0] / 1e6, y, color=f"C{i}", label=LABEL[row], marker="o" if curve == "valid" else None,
+                        markersize=3)
+    for ax, title in zip(axes, ("training return (train bodies, moving mean of 20 updates)",
+                                "validation return (30 valid bodies)")):
+        ax.axhline(200, color="k", linestyle="--", linewidth=0.8)
+        ax.set_xlabel("env steps (millions)")
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean episode return")
+    axes[1].legend(fontsize=8, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out / "figure3.png")
+    plt.close(fig)
+
+
+def by_segments(out: Path, per_body: list[dict], found: list[str]) -> None:
+    plt = _plt()
+    counts = sorted({int(b["segments"]) for b in per_body if b["segments"] != ""})
+    test_counts = sorted({int(b["segments"]) for b in per_body if b["split"] == "zero-shot"})
+    fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
+    width = 0.8 / max(1, len(found))
+    for i, row in enumerate(found):
+        frac = []
+        for c in counts:
+            s = [b["solved"] == "True" for b in per_body if b["model"] == row and b["segments"] != "" and int(b["segments"]) == c]
+            frac.append(np.mean(s) if s else np.nan)
+        ax.bar(np.arange(len(counts)) + (i - (len(found) - 1) / 2) * width, frac, width, color=f"C{i}", label=LABEL[row])
+    for j, c in enumerate(counts):
+        if c in test_counts:
+            ax.axvspan(j - 0.45, j + 0.45, color="0.85", zorder=0)
+    ax.set_xticks(range(len(counts)), [f"{c}\n{'test' if c in test_counts else 'train'}" for c in counts])
+    ax.set_xlabel("hull segments (grey: test counts, never trained on)")
+    ax.set_ylabel("bodies solved (fraction)")
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8, loc="upper right")
+    ax.set_title("solved fraction per hull segment count (10 bodies each)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out / "by_segments.png")
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--export", nargs="*", default=[], metavar="ROW=RUN_ID", help=f"rows: {', '.join(ROWS)}")
+    p.add_argument("--command", default="", help="the command that made the run (default: the row's preset)")
+    p.add_argument("--commit", default="unknown", help="the commit that made the run, if the run has no git tag")
+    p.add_argument("--no-zoo", action="store_true", help="do not ship the champion in the model zoo")
+    p.add_argument("--out", type=Path, default=OUT, help=f"results folder (default {OUT.relative_to(ROOT)})")
+    args = p.parse_args(argv)
+    for item in args.export:
+        row, _, run_id = item.partition("=")
+        if row not in ROWS or not run_id:
+            raise SystemExit(f"--export {item}: use ROW=RUN_ID with ROW one of {', '.join(ROWS)}")
+        export(row, run_id, args.command or f"jsonwalker train --config configs/table1/{row}.yaml", args.commit,
+               zoo=not args.no_zoo, out_dir=args.out)
+    gather(args.out)
+    print((args.out / "table1.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,45 @@
+# Table 1, row "Canonical MLP": the MLP (256-256-128-128 + LSTM 128) trained on the canonical body only,
+# validated, then tested like the other rows: multitask on the 60 paper-bipedal train bodies, zero-shot on
+# its 30 test bodies. The Table 1 recipe of configs/table1/mlp.yaml (same algorithm, same env-step budget):
+#   jsonwalker train --config configs/table1/canonical-mlp.yaml
+env:
+  bodies: bipedal
+  num_envs: 16                     # per rollout actor
+model:
+  name: mlp
+  hidden: [256, 256, 128, 128]
+  lstm: 128
+  init_log_std: -0.5
+algo:
+  name: ppo
+  fragment_length: 256
+  gamma: 0.99
+  gae_lambda: 0.95
+  lr: 3.0e-4
+  lr_schedule: linear
+  epochs: 10
+  minibatches: 4
+  clip: 0.2
+  vf_coef: 0.5
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+train:
+  total_steps: 6000000
+  checkpoint_every: 60             # iterations: a validated checkpoint every 491,520 env steps
+  threads: 2
+tracking:
+  experiment: table1
+  run_name: table1-canonical-mlp
+  register_as: table1-canonical-mlp
+service:
+  rollout_workers: 2
+  rollout_cpus: 0.5
+  learner_cpus: 0.5
+  validation_workers: 1
+  validation_cpus: 0.5
+  max_policy_lag: 2
+  valid_episodes: 5                # x 30 validation bodies per checkpoint
+  final_episodes: 100              # the champion on each of the 60 train and 30 test bodies (the paper)
+  valid_bodies: paper-bipedal:valid
+  test_bodies: paper-bipedal:test
+  multitask_bodies: paper-bipedal:train
