@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from learner.checkpoint import load_checkpoint, save_checkpoint
-from learner.config import Config, flatten
+from learner.config import Config, flatten, to_dict
 
 CHECKPOINT_DIR = "checkpoints"
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -43,6 +43,47 @@ def setup() -> str:
     return uri
 
 
+EXPERIMENT_KIND, MODEL_DEVELOPMENT = "mlflow.experimentKind", "custom_model_development"
+
+
+def run_name(cfg: Config) -> str:
+    """`tracking.run_name`, else EXPERIMENT-MODEL-sSEED (e.g. table1-mlp-s0)."""
+    return cfg.tracking.run_name or f"{cfg.tracking.experiment}-{cfg.model.name}-s{cfg.train.seed}"
+
+
+def describe(cfg: Config) -> str:
+    """The run's description (markdown): what it trains, on which bodies, the budget, the command."""
+    import sys
+
+    argv = list(sys.argv)
+    if argv and (argv[0].endswith("jsonwalker") or argv[0].endswith("cli.py")):
+        argv[0] = "jsonwalker"
+    a, e, sv = cfg.algo, cfg.env, cfg.service
+    return (f"**{cfg.model.name}** trained with **{a.name.upper()}** on `{e.bodies}` "
+            f"({'hardcore' if e.hardcore else 'normal'} terrain, obs_mode {e.obs_mode}) for "
+            f"{cfg.train.total_steps:,} env steps, seed {cfg.train.seed}.\n\n"
+            f"Validation: `{sv.valid_bodies}` x {sv.valid_episodes} episodes per body every "
+            f"{cfg.train.checkpoint_every} updates; the champion is then tested on the training bodies (multitask) "
+            f"and on `{sv.test_bodies}` (zero-shot), {sv.final_episodes} episodes per body.\n\n"
+            f"Every metric's step is **env steps**.\n\nCommand: `{' '.join(argv)}`")
+
+
+def git_commit() -> tuple[str, bool]:
+    """(commit of the code that runs, whether its tracked files differ from it); ('', False) outside a checkout."""
+    import subprocess
+
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
+        if head.returncode:
+            return "", False
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "", False
+    return head.stdout.strip(), bool(dirty)
+
+
 class Tracker:
     def __init__(self, run_id: str):
         self.run_id = run_id
@@ -55,11 +96,20 @@ class Tracker:
         if resume_run_id:
             run = mlflow.start_run(run_id=resume_run_id)
         else:
-            mlflow.set_experiment(cfg.tracking.experiment)
-            run = mlflow.start_run(run_name=cfg.tracking.run_name or None)
+            experiment = mlflow.set_experiment(cfg.tracking.experiment)
+            if experiment.tags.get(EXPERIMENT_KIND) != MODEL_DEVELOPMENT:  # open on its runs, not MLflow 3's GenAI page
+                mlflow.MlflowClient().set_experiment_tag(experiment.experiment_id, EXPERIMENT_KIND, MODEL_DEVELOPMENT)
+            tags = {"mlflow.note.content": describe(cfg)}
+            commit, dirty = git_commit()
+            if commit:
+                tags.update({"mlflow.source.git.commit": commit, "jsonwalker.git_dirty": str(dirty).lower()})
+            run = mlflow.start_run(run_name=run_name(cfg), tags=tags)
             params = list(flatten(cfg).items())
             for i in range(0, len(params), 100):  # MLflow takes at most 100 parameters per request
                 mlflow.log_params({k: ("" if v is None else v) for k, v in params[i:i + 100]})
+            import yaml
+
+            mlflow.log_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), "config.yaml")
         return cls(run.info.run_id)
 
     def log_metrics(self, metrics: dict[str, float], step: int) -> None:
@@ -82,7 +132,7 @@ class Tracker:
                 return None
             file = save_checkpoint(ckpt, Path(tmp) / CHECKPOINT_FILE)
             info = mlflow.pytorch.log_model(
-                policy, name="policy", serialization_format="pickle", step=step,
+                policy, name=f"step-{step:09d}", serialization_format="pickle", step=step,
                 extra_files=[str(file)], pip_requirements=["torch", "jsonwalker"],
                 metadata={"env_steps": step, "iteration": int(ckpt["iteration"]), "format": ckpt["format"]},
                 params={"env_steps": step})

@@ -88,7 +88,20 @@ class ModelSelection:
         c = self.champion
         if not c.get("model_id"):
             return
-        c["registered_version"] = register_model(f"models:/{c['model_id']}", self.name, alias=self.alias)
+        c["registered_version"] = version = register_model(f"models:/{c['model_id']}", self.name, alias=self.alias)
+        import mlflow
+
+        client = mlflow.MlflowClient()
+        for key, value in (("env_steps", c["step"]), ("valid_return_mean", f"{c['score']:.2f}"),
+                           ("valid_solved_fraction", f"{c['solved_fraction']:.3f}"),
+                           ("run_id", self.tracker.run_id)):
+            client.set_model_version_tag(self.name, version, key, str(value))
+        client.update_model_version(
+            self.name, version,
+            description=f"Checkpoint at {c['step']:,} env steps. It became `{self.alias}` because its mean validation "
+                        f"return, {c['score']:.1f} (bodies solved: {100 * c['solved_fraction']:.0f}%), beat every "
+                        f"earlier checkpoint of run {self.tracker.run_id}. Per-body validation table: the run's "
+                        f"artifact `validation/step-{c['step']:09d}.csv`.")
         self.tracker.set_tags({"jsonwalker.champion_model_id": c["model_id"], "jsonwalker.champion_step": str(c["step"]),
                                "jsonwalker.champion_score": f"{c['score']:.3f}"})
 

@@ -29,6 +29,18 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     run = client.get_run(result.run_id)
     assert run.info.status == "FINISHED"
     assert run.data.params["service.rollout_workers"] == "2" and run.data.params["algo.fragment_length"] == "32"
+    # readable in the UI: named, described, the commit, the resolved config; the experiment opens on its runs
+    assert run.info.run_name == "smoke-mlp-s0"
+    note = run.data.tags["mlflow.note.content"]
+    assert "1,536 env steps" in note and "bipedal-s01-k0" in note and "step is **env steps**" in note
+    assert len(run.data.tags["mlflow.source.git.commit"]) == 40
+    import yaml
+
+    from learner.config import config_from_dict
+
+    config = yaml.safe_load(mlflow.artifacts.load_text(f"runs:/{result.run_id}/config.yaml"))
+    assert config_from_dict(config) == cfg
+    assert client.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"] == "custom_model_development"
     for key in ("env_steps_per_s", "sampled_steps_per_s", "learner_samples_per_s", "policy_lag_mean",
                 "policy_lag_max", "bytes_per_transition", "rollout_env_share", "policy_loss", "return_mean"):
         assert client.get_metric_history(result.run_id, key), key
@@ -53,6 +65,9 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     version = client.get_model_version_by_alias(cfg.tracking.experiment, "champion")
     assert best in (version.model_id, version.source.removeprefix("models:/"))
     assert run.data.tags["jsonwalker.champion_model_id"] == best
+    assert version.tags["env_steps"] == str(result.champion["step"]) and "valid_solved_fraction" in version.tags
+    assert f"{result.champion['step']:,} env steps" in version.description and "champion" in version.description
+    assert len({m.name for m in models}) == len(models) and all(m.name.startswith("step-") for m in models)
 
     # the final table: multitask (train bodies) and zero-shot (test bodies), markdown, CSV, plot
     assert {f.path for f in client.list_artifacts(result.run_id, "results")} == {
