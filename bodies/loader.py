@@ -416,7 +416,7 @@ def _check_extent(source: str, parts: Mapping[str, Part], fixtures: Mapping[str,
 def load_body(source: "str | os.PathLike[str] | Mapping[str, Any] | Body") -> Body:
     """A validated `Body` from a bundled name (see `bodies.list_bodies()`), a JSON file path, or a dict.
 
-    Raises `BodyError` (a ValueError) naming the file, entry and field at fault.
+    Raises `BodyError` (a ValueError) naming the file, entry and field at fault, also for a source of another type.
     """
     from bodies.catalog import bundled_path
 
@@ -424,6 +424,9 @@ def load_body(source: "str | os.PathLike[str] | Mapping[str, Any] | Body") -> Bo
         return source
     if isinstance(source, Mapping):
         return parse_body(dict(source), "<dict>")
+    if not isinstance(source, (str, os.PathLike)):
+        raise BodyError(f"<{type(source).__name__}>", "a body is a bundled name, a JSON file path, a dict or a Body, "
+                                                    f"not {type(source).__name__} {source!r:.60}")
     path = bundled_path(str(source)) or Path(source)
     label = str(source)
     try:

@@ -16,22 +16,32 @@ A checkpoint is one plain dict, written with `torch.save` and readable with `tor
     ckpt = load_checkpoint("model.pt")                 # or resolve_checkpoint("models:/NAME@champion"),
                                                        # resolve_checkpoint("zoo:table1-mlp") (learner.zoo)
     policy, cfg = policy_from_checkpoint(ckpt)         # ready for evaluation or rendering
+
+A model that cannot be found or read is a ValueError naming it ("no such file, run or model: X",
+"X: not a jsonwalker checkpoint"). torch is imported when a checkpoint is read or written, so a bad
+`--model` is reported without that import.
 """
 
 from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
-
-import torch
+from typing import TYPE_CHECKING, Any
 
 from learner.config import Config, config_from_dict
-from learner.learner import CHECKPOINT_FORMAT, build_policy
-from learner.models import ModelSpec, Policy, build_model
+
+if TYPE_CHECKING:
+    import torch
+
+    from learner.models import Policy
+
+CHECKPOINT_KEYS_NEEDED = ("config", "model")
+TORCH_FILE_STARTS = (b"PK\x03\x04", b"\x80")  # torch.save's zip archive, or its legacy pickle format
 
 
 def save_checkpoint(ckpt: dict[str, Any], path: str | os.PathLike[str]) -> Path:
+    import torch
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -41,14 +51,48 @@ def save_checkpoint(ckpt: dict[str, Any], path: str | os.PathLike[str]) -> Path:
 
 
 def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    """The checkpoint dict in a file; ValueError naming the file if it is missing, unreadable or not a checkpoint."""
+    if isinstance(path, (str, os.PathLike)):
+        if Path(path).is_dir():
+            raise ValueError(f"{path}: a folder, not a checkpoint file (give the .pt file)")
+        if not Path(path).exists():
+            raise ValueError(f"{path}: no such checkpoint file")
+        try:
+            with open(path, "rb") as f:
+                head = f.read(4)
+        except OSError as exc:
+            raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        if not head.startswith(TORCH_FILE_STARTS):
+            raise ValueError(f"{path}: not a jsonwalker checkpoint (" + ("an empty file" if not head else
+                             "not a file torch.save wrote") + ")")
+    import warnings
+
+    import torch
+
+    from learner.learner import CHECKPOINT_FORMAT
+
+    try:
+        with warnings.catch_warnings():  # torch warns about pickle protocols of files it then refuses
+            warnings.simplefilter("ignore")
+            ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except Exception:  # garbage raises UnpicklingError, RuntimeError, EOFError, KeyError, ... depending on its bytes
+        raise ValueError(f"{path}: not a jsonwalker checkpoint (torch.load cannot read it as tensors and plain "
+                         "data)") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path}: not a jsonwalker checkpoint (format {CHECKPOINT_FORMAT})")
+        raise ValueError(f"{path}: not a jsonwalker checkpoint (it has no format {CHECKPOINT_FORMAT!r})")
+    missing = [k for k in CHECKPOINT_KEYS_NEEDED if k not in ckpt]
+    if missing:
+        raise ValueError(f"{path}: not a complete jsonwalker checkpoint (no {', '.join(map(repr, missing))})")
     return ckpt
 
 
 def policy_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "cpu") -> tuple[Policy, Config]:
     """The trained policy (eval mode) and its config."""
+    from learner.learner import build_policy
+    from learner.models import ModelSpec, build_model
+
     cfg = config_from_dict(ckpt["config"], "checkpoint")
     if "model_spec" in ckpt:
         spec = ModelSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["model_spec"].items()})
@@ -59,11 +103,19 @@ def policy_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "c
     return policy.to(device).eval(), cfg
 
 
+def _looks_like_path(model: str) -> bool:
+    """A name no run id or model URI has: a folder separator, a leading dot or a file suffix."""
+    return "/" in model or os.sep in model or model.startswith(".") or Path(model).suffix.lower() in (
+        ".pt", ".pth", ".ckpt", ".bin", ".pkl")
+
+
 def resolve_checkpoint(model: str) -> dict[str, Any]:
     """A checkpoint from: a .pt file; zoo:NAME (a champion shipped with the package, learner.zoo); an MLflow
     model URI (models:/NAME@ALIAS, models:/NAME/VERSION, models:/<model id>, runs:/RUN_ID/PATH); or a run
-    id (its last checkpoint)."""
-    if Path(model).is_file():
+    id (its last checkpoint). ValueError naming `model` when it is none of these."""
+    if not model.strip():
+        raise ValueError("no model given (a .pt file, an MLflow run id, models:/NAME@ALIAS or zoo:NAME)")
+    if Path(model).exists():
         return load_checkpoint(model)
     if model.startswith("zoo:"):
         from learner import zoo
@@ -73,4 +125,10 @@ def resolve_checkpoint(model: str) -> dict[str, Any]:
 
     if model.startswith(("models:/", "runs:/")) or "://" in model:
         return tracking.checkpoint_from_model_uri(model)
-    return tracking.latest_checkpoint(model)
+    if _looks_like_path(model):
+        raise ValueError(f"no such file, run or model: {model} (no such file; a model is a .pt file, an MLflow "
+                         "run id, models:/NAME@ALIAS or zoo:NAME)")
+    try:
+        return tracking.latest_checkpoint(model)
+    except tracking.NotFoundError as exc:
+        raise ValueError(f"no such file, run or model: {model} (no such file, and {exc})") from None

@@ -5,13 +5,16 @@
 
 Every hyper-parameter has a name and a default here. A key the dataclasses do not know is an error that
 names the file and the dotted key ("configs/x.yaml: unknown key 'algo.lr_rate'"); a value of the wrong type
-is an error too. `flatten(cfg)` gives the resolved config as dotted parameters (what MLflow records), and
+is an error too, and so is a key given twice in one YAML mapping, invalid YAML (named by file, line and
+column), a file that is not UTF-8, an out-of-range value and an override that does not fit the schema.
+`flatten(cfg)` gives the resolved config as dotted parameters (what MLflow records), and
 `config_from_dict(to_dict(cfg))` round-trips (checkpoints carry the config as a plain dict).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -195,33 +198,140 @@ def config_from_dict(data: dict[str, Any], source: str = "config") -> Config:
     return cfg
 
 
-def _parse_override(text: str) -> tuple[list[str], Any]:
+_STRICT_LOADER: type | None = None
+
+
+def _strict_loader() -> type:
+    """A yaml.SafeLoader that refuses a key given twice in one mapping (plain PyYAML silently keeps the last)."""
+    global _STRICT_LOADER
+    if _STRICT_LOADER is None:
+        import yaml
+
+        class StrictLoader(yaml.SafeLoader):
+            def construct_document(self, node: yaml.Node) -> Any:
+                _refuse_duplicate_keys(node, "", set())
+                return super().construct_document(node)
+
+        _STRICT_LOADER = StrictLoader
+    return _STRICT_LOADER
+
+
+def _refuse_duplicate_keys(node: Any, prefix: str, seen_nodes: set[int]) -> None:
     import yaml
 
+    if id(node) in seen_nodes:  # an alias of a node already checked (or a recursive structure)
+        return
+    seen_nodes.add(id(node))
+    if isinstance(node, yaml.MappingNode):
+        first: dict[tuple[str, str], int] = {}
+        for key, value in node.value:
+            name = key.value if isinstance(key, yaml.ScalarNode) else "?"
+            if isinstance(key, yaml.ScalarNode) and key.tag != "tag:yaml.org,2002:merge":
+                if (key.tag, key.value) in first:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key '{prefix}{name}' (first given on line "
+                                    f"{first[key.tag, key.value] + 1}; each key may appear once)", key.start_mark)
+                first[key.tag, key.value] = key.start_mark.line
+            _refuse_duplicate_keys(value, f"{prefix}{name}.", seen_nodes)
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _refuse_duplicate_keys(item, f"{prefix.rstrip('.')}[{i}].", seen_nodes)
+
+
+def _yaml_error(where: str, exc: Exception, lines: bool = True) -> ConfigError:
+    """One line naming `where`, the line and column (`lines`), and what is wrong."""
+    mark = getattr(exc, "problem_mark", None)
+    problem = getattr(exc, "problem", None)
+    if mark is None or not problem:
+        return ConfigError(f"{where}: invalid YAML: {' '.join(str(exc).split())}")
+    if not problem.startswith("duplicate key"):
+        problem = f"invalid YAML: {problem}"
+        context, context_mark = getattr(exc, "context", None), getattr(exc, "context_mark", None)
+        if context:
+            started = f" started on line {context_mark.line + 1}" if context_mark and lines else ""
+            problem += f" ({context}{started})"
+    if not lines:
+        return ConfigError(f"{where}: {problem}")
+    return ConfigError(f"{where}, line {mark.line + 1}, column {mark.column + 1}: {problem}")
+
+
+def _parse_yaml(text: str, where: str, lines: bool = True) -> Any:
+    import yaml
+
+    try:
+        return yaml.load(text, Loader=_strict_loader())
+    except yaml.YAMLError as exc:
+        raise _yaml_error(where, exc, lines) from None
+
+
+def _parse_override(text: str) -> tuple[list[str], Any]:
+    """KEY=VALUE as (dotted key split, the value read as YAML); ConfigError naming the override if malformed."""
     if "=" not in text:
         raise ConfigError(f"override '{text}': use KEY=VALUE, e.g. algo.lr=1e-4")
     key, value = text.split("=", 1)
-    return key.strip().split("."), yaml.safe_load(value)
+    keys = key.strip().split(".")
+    if not all(k.strip() for k in keys):
+        raise ConfigError(f"override '{text}': the key must be a dotted name such as algo.lr")
+    keys = [k.strip() for k in keys]
+    if not value.strip():
+        raise ConfigError(f"override '{text}': no value for {'.'.join(keys)} (write {'.'.join(keys)}=VALUE; "
+                          f"{'.'.join(keys)}=\"\" for an empty string)")
+    return keys, _parse_yaml(value, f"override '{text}'", lines=False)
+
+
+def _apply_override(data: dict[str, Any], keys: list[str], value: Any, text: str, source: str) -> None:
+    """Set data[k1][k2]... = value, checking each key against the Config schema on the way down."""
+    cls: Any = Config
+    node = data
+    for i, key in enumerate(keys):
+        dotted = ".".join(keys[:i + 1])
+        if key not in {f.name for f in dataclasses.fields(cls)}:
+            raise ConfigError(f"override '{text}': unknown key '{dotted}'")
+        if i == len(keys) - 1:
+            node[key] = value
+            return
+        tp = typing.get_type_hints(cls)[key]
+        if not dataclasses.is_dataclass(tp):
+            raise ConfigError(f"override '{text}': '{dotted}' is a setting ({_name(tp)}), not a section, so it has "
+                              f"no key '{keys[i + 1]}'")
+        child = node.get(key)
+        if child is None:
+            child = node[key] = {}
+        elif not isinstance(child, dict):
+            raise ConfigError(f"{source}: '{dotted}' must be a mapping, got {child!r}")
+        node, cls = child, tp
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
-    """Read a YAML preset (None: the defaults), apply KEY=VALUE overrides, check everything."""
-    import yaml
+    """Read a YAML preset (None: the defaults), apply KEY=VALUE overrides, check everything.
 
+    Every fault is a ConfigError (a ValueError) naming the file (with line and column for YAML errors) or
+    the override."""
     data: dict[str, Any] = {}
     source = "defaults"
     if path is not None:
         source = str(path)
-        text = Path(path).read_text()
-        data = yaml.safe_load(text) or {}
+        try:
+            raw = Path(path).read_bytes()
+        except FileNotFoundError:
+            raise ConfigError(f"{source}: no such config file") from None
+        except IsADirectoryError:
+            raise ConfigError(f"{source}: a folder, not a config file") from None
+        except OSError as exc:
+            raise ConfigError(f"{source}: cannot read: {exc.strerror or exc}") from None
+        try:
+            text = raw.decode("utf-8-sig")
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{source}: not UTF-8 text (byte 0x{raw[exc.start]:02x} at offset {exc.start}); "
+                              "save the file as UTF-8") from None
+        data = _parse_yaml(text, source)
+        if data is None:
+            data = {}
         if not isinstance(data, dict):
             raise ConfigError(f"{source}: the file must hold a mapping of sections")
     for text in overrides:
         keys, value = _parse_override(text)
-        node = data
-        for k in keys[:-1]:
-            node = node.setdefault(k, {})
-        node[keys[-1]] = value
+        _apply_override(data, keys, value, text, source)
     return config_from_dict(data, source)
 
 
@@ -236,6 +346,11 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(not cfg.env.grid_lidar or cfg.env.obs_mode != "flat", "env.grid_lidar needs a grid env.obs_mode")
     need(cfg.algo.lr_schedule in ("constant", "linear"), f"unknown algo.lr_schedule '{cfg.algo.lr_schedule}'")
     need(cfg.train.device in ("auto", "cpu", "cuda"), f"unknown train.device '{cfg.train.device}'")
+    need(cfg.train.total_steps > 0, f"train.total_steps must be > 0, not {cfg.train.total_steps}")
+    need(math.isfinite(cfg.algo.lr) and cfg.algo.lr > 0, f"algo.lr must be a finite number > 0, not {cfg.algo.lr}")
+    need(cfg.env.max_episode_steps > 0, f"env.max_episode_steps must be > 0, not {cfg.env.max_episode_steps}")
+    need(cfg.train.checkpoint_every >= 0,
+         f"train.checkpoint_every must be >= 0 (0: only at the end), not {cfg.train.checkpoint_every}")
     need(cfg.env.num_envs >= 1 and cfg.algo.fragment_length >= 1, "env.num_envs and algo.fragment_length must be >= 1")
     need(cfg.algo.epochs >= 1 and cfg.algo.minibatches >= 1, "algo.epochs and algo.minibatches must be >= 1")
     need(0 < cfg.algo.gamma <= 1 and 0 <= cfg.algo.gae_lambda <= 1, "algo.gamma in (0, 1], algo.gae_lambda in [0, 1]")

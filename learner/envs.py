@@ -13,30 +13,49 @@ observations a sampler produces for the same config.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
 
 import gymnasium as gym
 
 import bodies as bodies_pkg
 from bodies import Body, load_body
+from bodies.datasets import dataset_path
 from bodies.grid import GridSpec
 from learner.config import EnvConfig
-from learner.models import ModelSpec
+
+if TYPE_CHECKING:
+    from learner.models import ModelSpec
+
+
+SPEC_SPLITS = ("train", "valid", "test", "all")
+
+
+def _is_dataset(name: str) -> bool:
+    try:
+        dataset_path(name)
+    except ValueError:
+        return False
+    return True
 
 
 def resolve_bodies(spec: str | Sequence[str | Body]) -> list[Body]:
     """Bodies from a spec: "DATASET:SPLIT" (a dataset name or folder; SPLIT train/valid/test/all),
-    a bundled name or JSON path, or a list of those (a list or comma-separated; joined in order). Raises ValueError when empty."""
+    a bundled name or JSON path, or a list of those (a list or comma-separated; joined in order). Raises ValueError
+    when empty, or naming the split when DATASET is a dataset and SPLIT none of its splits."""
     if isinstance(spec, (list, tuple)):
         out = [b for item in spec for b in resolve_bodies(item)] if spec else []
-    elif isinstance(spec, Body):
-        out = [spec]
+    elif not isinstance(spec, str):  # a Body, a dict, a path; load_body refuses other types with a BodyError
+        out = [load_body(spec)]
     elif "," in spec:
         out = resolve_bodies([s.strip() for s in spec.split(",") if s.strip()])
-    elif ":" in spec and not spec.startswith(("/", ".")) and spec.rsplit(":", 1)[1] in ("train", "valid", "test", "all"):
+    elif ":" in spec and not spec.startswith(("/", ".")) and spec.rsplit(":", 1)[1] in SPEC_SPLITS:
         name, split = spec.rsplit(":", 1)
         ds = bodies_pkg.load_dataset(name)
         out = ds.train + ds.valid + ds.test if split == "all" else list(getattr(ds, split))
+    elif ":" in spec and not Path(spec).exists() and _is_dataset(spec.rsplit(":", 1)[0]):
+        raise ValueError(f"{spec}: unknown split '{spec.rsplit(':', 1)[1]}' of dataset "
+                         f"'{spec.rsplit(':', 1)[0]}' (splits: {', '.join(SPEC_SPLITS)})")
     else:
         out = [load_body(spec)]
     if not out:
@@ -88,6 +107,8 @@ def make_env(cfg: EnvConfig, body: Body, sizes: EnvSizes, render_mode: str | Non
 
 
 def model_spec(cfg: EnvConfig, sizes: EnvSizes) -> ModelSpec:
+    from learner.models import ModelSpec  # here, so resolving bodies does not import torch
+
     if cfg.obs_mode == "flat":
         return ModelSpec(obs_dim=sizes.obs, action_dim=sizes.action)
     from learner import observations

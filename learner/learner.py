@@ -33,8 +33,12 @@ CHECKPOINT_FORMAT = "jsonwalker-checkpoint/1"
 
 
 def pick_device(name: str = "auto") -> torch.device:
+    """`train.device` as a torch device; ValueError when CUDA is asked for and torch finds none."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"train.device is {name}, but torch finds no CUDA device here (torch {torch.__version__}, "
+                         f"CUDA {torch.version.cuda or 'not built in'}); use train.device=auto or cpu")
     return torch.device(name)
 
 

@@ -154,27 +154,55 @@ class Tracker:
         mlflow.end_run(status=status)
 
 
+class NotFoundError(ValueError):
+    """A run, logged model, registered model, version or alias that the MLflow store does not hold."""
+
+
+def _mlflow_error(what: str, exc: Exception, store: str) -> ValueError:
+    """An MlflowException as one line naming `what`: NotFoundError when the store lacks it, else ValueError."""
+    message = " ".join(str(getattr(exc, "message", exc)).split())
+    code = getattr(exc, "error_code", "")
+    if code == "RESOURCE_DOES_NOT_EXIST" or "not found" in message.lower():
+        return NotFoundError(f"{what}: {message} (MLflow store {store})")
+    return ValueError(f"{what}: {message}")
+
+
 def latest_checkpoint(run_id: str) -> dict[str, Any]:
-    """The last checkpoint (most env steps) logged by a run."""
-    setup()
+    """The last checkpoint (most env steps) logged by a run; NotFoundError if the store has no such run."""
+    store = setup()
     import mlflow
+    from mlflow.exceptions import MlflowException
 
     client = mlflow.MlflowClient()
-    files = [f.path for f in client.list_artifacts(run_id, CHECKPOINT_DIR) if f.path.endswith(".pt")]
+    try:
+        client.get_run(run_id)
+        files = [f.path for f in client.list_artifacts(run_id, CHECKPOINT_DIR) if f.path.endswith(".pt")]
+    except MlflowException as exc:
+        if getattr(exc, "error_code", "") == "RESOURCE_DOES_NOT_EXIST":
+            raise NotFoundError(f"no MLflow run with id {run_id!r} in {store}") from None
+        raise _mlflow_error(f"run {run_id}", exc, store) from None
     if not files:
         raise ValueError(f"run {run_id} has no checkpoints (artifacts under '{CHECKPOINT_DIR}/')")
     with tempfile.TemporaryDirectory() as tmp:
-        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=max(files), dst_path=tmp)
+        try:
+            local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=max(files), dst_path=tmp)
+        except MlflowException as exc:
+            raise _mlflow_error(f"run {run_id}", exc, store) from None
         return load_checkpoint(local)
 
 
 def checkpoint_from_model_uri(uri: str) -> dict[str, Any]:
-    """The checkpoint inside a logged model: models:/NAME@ALIAS, models:/NAME/VERSION, models:/<id>, runs:/."""
-    setup()
+    """The checkpoint inside a logged model: models:/NAME@ALIAS, models:/NAME/VERSION, models:/<id>, runs:/.
+    NotFoundError (a ValueError) naming the URI if the store lacks the run, model, version or alias."""
+    store = setup()
     import mlflow
+    from mlflow.exceptions import MlflowException
 
     with tempfile.TemporaryDirectory() as tmp:
-        local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
+        try:
+            local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
+        except MlflowException as exc:
+            raise _mlflow_error(uri, exc, store) from None
         found = [local] if local.is_file() else sorted(local.rglob(CHECKPOINT_FILE)) or sorted(local.rglob("*.pt"))
         if not found:
             raise ValueError(f"{uri}: no {CHECKPOINT_FILE} in the model's files")

@@ -22,15 +22,25 @@
                                                 (models:/NAME@ALIAS), a run id or a .pt file
     jsonwalker zoo list                         the shipped champions, their Table 1 numbers and commands
 
-Heavy imports (torch, ray) happen inside the commands that need them, so body tools start fast.
+Heavy imports (torch, ray, mlflow) happen inside the commands that need them, so body tools start fast and
+bad arguments, configs and models are reported before that cost.
+
+Any failure ends in one line on stderr, `jsonwalker: error: ...`, and the exit status says whose it is:
+2 for a fault in what was given (arguments, config, body, model: a ValueError or OSError, and argparse's
+usage errors), 1 for anything unexpected (the exception's type leads the message; `bodies validate` also
+exits 1 when a file is invalid). 130: training was stopped early. `jsonwalker --debug CMD` or
+`JSONWALKER_DEBUG=1` shows the full traceback instead.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
+import re
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, NoReturn, Sequence
 
 from learner.config import EvalConfig
 
@@ -168,13 +178,15 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _render_model(args: argparse.Namespace) -> int:
-    from bodies.video import save_video
     from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
-    from learner.render import record_episode
 
     if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
         raise ValueError(f"--out {args.out}: use a .gif or .mp4 file name")
-    policy, cfg = policy_from_checkpoint(resolve_checkpoint(args.model))
+    ckpt = resolve_checkpoint(args.model)
+    from bodies.video import save_video
+    from learner.render import record_episode
+
+    policy, cfg = policy_from_checkpoint(ckpt)
     frames, ret = record_episode(policy, args.body, seed=args.seed, max_episode_steps=args.steps,
                                  hardcore=args.hardcore, obs_mode=cfg.env.obs_mode, grid_overlay=args.grid_overlay)
     save_video(frames, args.out)
@@ -186,6 +198,10 @@ def _train(args: argparse.Namespace) -> int:
     from learner.config import load_config
 
     cfg = load_config(args.config, args.set)
+    if cfg.train.device != "auto" and (args.serial or not os.environ.get("RAY_ADDRESS")):
+        from learner.learner import pick_device
+
+        pick_device(cfg.train.device)  # the learner runs on this machine: a missing GPU is an error now, not later
     if not args.serial:
         return _train_service(args, cfg)
     from learner.serial import train_serial
@@ -218,10 +234,12 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
     from learner.envs import resolve_bodies
+
+    bodies = resolve_bodies(args.bodies)
+    ckpt = resolve_checkpoint(args.model)
     from learner.evaluate import evaluate, evaluation_pairs
 
-    policy, cfg = policy_from_checkpoint(resolve_checkpoint(args.model))
-    bodies = resolve_bodies(args.bodies)
+    policy, cfg = policy_from_checkpoint(ckpt)
     pairs = evaluation_pairs(bodies, args.episodes, args.seed)
     with Progress(transient=True) as bar:
         task = bar.add_task(f"{len(bodies)} bodies x {args.episodes} episodes", total=len(pairs))
@@ -280,8 +298,42 @@ def _grid_show(args: argparse.Namespace) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse whose usage errors are one line, like every other jsonwalker error."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"jsonwalker: error: {_one_line(message)} (see {self.prog} --help)\n")
+
+
+def _count(minimum: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= `minimum`."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _minutes(text: str) -> float:
+    """An argparse type: a number of minutes >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of minutes >= 0, got {text!r}") from None
+    if math.isnan(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 (0: no limit), got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="jsonwalker", description=__doc__.split("\n")[0])
+    parser = _Parser(prog="jsonwalker", description=__doc__.split("\n")[0])
+    parser.add_argument("--debug", action="store_true",
+                        help="on an error, show the full traceback (also: JSONWALKER_DEBUG=1)")
     sub = parser.add_subparsers(dest="command", required=True)
 
     bodies_p = sub.add_parser("bodies", help="list, validate and draw body files")
@@ -321,7 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = gsub.add_parser("show", help="draw a body with its grid, the grid's channels and the motor cells")
     p.add_argument("body", metavar="BODY", help="bundled name or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
-    p.add_argument("--steps", type=int, default=0, help="random steps before the picture (default 0: at rest)")
+    p.add_argument("--steps", type=_count(0), default=0, help="random steps before the picture (default 0: at rest)")
     p.add_argument("--seed", type=int, default=0, help="terrain and action seed when --steps > 0")
     p.set_defaults(run=_grid_show)
 
@@ -331,7 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", choices=["random", "zero", "heuristic"], default="random",
                    help="who acts; 'heuristic' is Gymnasium's BipedalWalker controller (bipedal body only)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=1600, help="episode step limit (default 1600)")
+    p.add_argument("--steps", type=_count(1), default=1600, help="episode step limit (default 1600)")
     p.add_argument("--hardcore", action="store_true")
     p.add_argument("--model", help="a trained policy (zoo:NAME, MLflow model URI, run id or .pt file) instead of --policy")
     p.add_argument("--grid-overlay", action="store_true", help="draw the body-space grid over the robot")
@@ -342,7 +394,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--serial", action="store_true", help="sample and learn in one process (no Ray)")
     p.add_argument("--resume", metavar="RUN_ID", help="continue this MLflow run from its last checkpoint")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. algo.lr=1e-4")
-    p.add_argument("--max-minutes", type=float, default=0.0, help="stop after this wall-clock time (0: no limit)")
+    p.add_argument("--max-minutes", type=_minutes, default=0.0, help="stop after this wall-clock time (0: no limit)")
     p.set_defaults(run=_train)
 
     zoo_p = sub.add_parser("zoo", help="trained champions shipped with the package")
@@ -354,26 +406,62 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True,
                    help="zoo:NAME, MLflow model URI (models:/NAME@ALIAS), run id, or .pt file")
     p.add_argument("--bodies", required=True, help="DATASET:SPLIT (e.g. paper-bipedal:test), body names or files")
-    p.add_argument("--episodes", type=int, default=100, help="episodes per body (default 100)")
+    p.add_argument("--episodes", type=_count(1), default=100, help="episodes per body (default 100)")
     p.add_argument("--seed", type=int, default=EvalConfig().final_seed,
                    help="terrain seed of each body's first episode (default: the final evaluations' range)")
-    p.add_argument("--steps", type=int, default=1600, help="episode step limit (default 1600)")
+    p.add_argument("--steps", type=_count(1), default=1600, help="episode step limit (default 1600)")
     p.add_argument("--hardcore", action="store_true")
-    p.add_argument("--envs", type=int, default=16, help="envs stepped together (keep it fixed to compare results bit for bit)")
+    p.add_argument("--envs", type=_count(1), default=16, help="envs stepped together (keep it fixed to compare results bit for bit)")
     p.add_argument("--out", default="evaluation.csv", help="results file, .csv (per body) or .json (per episode)")
     p.set_defaults(run=_evaluate)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    from bodies import BodyError
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+MAX_MESSAGE = 1000
 
+
+def _one_line(text: str) -> str:
+    """`text` on one line: colour codes dropped, and the frames of any traceback it embeds (Ray's errors
+    carry the remote one), keeping its header and final exception lines."""
+    text = _ANSI.sub("", text)
+    if "Traceback (most recent call last)" in text or '\n  File "' in text:
+        text = "\n".join(line for line in text.splitlines()
+                         if not line.startswith((" ", "\t", "Traceback (most recent call last)")))
+    text = " ".join(text.split())
+    return text if len(text) <= MAX_MESSAGE else text[:MAX_MESSAGE - 4] + " ..."
+
+
+def error_line(exc: BaseException) -> tuple[str, int]:
+    """The one stderr line for an exception, and the exit status: 2 for a user's fault (ValueError, OSError),
+    1 for an unexpected one (its type named)."""
+    user = isinstance(exc, (ValueError, OSError))
+    message = _one_line(str(exc))
+    if not user or not message:
+        message = f"{type(exc).__name__}: {message}" if message else type(exc).__name__
+    return f"jsonwalker: error: {message}", 2 if user else 1
+
+
+def _quiet_libraries() -> None:
+    """Silence the INFO lines MLflow writes to stderr when it creates a tracking database."""
+    import logging
+
+    logging.getLogger("mlflow.store.db.utils").setLevel(logging.WARNING)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; see the module docstring for the exit statuses."""
+    args = build_parser().parse_args(argv)
+    debug = args.debug or os.environ.get("JSONWALKER_DEBUG", "").strip().lower() not in ("", "0", "false", "no")
+    _quiet_libraries()
     try:
         return args.run(args)
-    except (BodyError, ValueError, OSError) as exc:
-        print(f"jsonwalker: error: {exc}", file=sys.stderr)
-        return 2
+    except Exception as exc:
+        if debug:
+            raise
+        line, status = error_line(exc)
+        print(line, file=sys.stderr)
+        return status
 
 
 if __name__ == "__main__":

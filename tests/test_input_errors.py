@@ -1,0 +1,209 @@
+"""The checks behind the CLI's one-line errors, in process: config files and overrides, bodies, models,
+and how an exception becomes the stderr line (tests/test_cli_failures.py runs the CLI itself)."""
+
+from __future__ import annotations
+
+import re
+import traceback
+
+import pytest
+
+from learner.config import ConfigError, load_config
+
+
+def write(tmp_path, text: str | bytes, name: str = "x.yaml"):
+    path = tmp_path / name
+    path.write_bytes(text.encode("utf-8") if isinstance(text, str) else text)
+    return path
+
+
+# -- config files --------------------------------------------------------------------------------------
+
+
+def test_invalid_yaml_names_file_line_and_column(tmp_path):
+    path = write(tmp_path, "algo:\n  lr: 0.001\n gamma: 0.9\n")
+    with pytest.raises(ConfigError, match=r"x\.yaml, line 3, column 2: invalid YAML: .*mapping started on line 1"):
+        load_config(path)
+
+
+@pytest.mark.parametrize("text, key, line", [
+    ("algo:\n  lr: 1\n  lr: 2\n", "algo.lr", 3),
+    ("algo:\n  lr: 1\nalgo:\n  gamma: 0.9\n", "algo", 3),
+    ("model:\n  hidden: [{a: 1, a: 2}]\n", "model.hidden[0].a", 2),
+    ("algo: {lr: 1, lr: 2}\n", "algo.lr", 1),
+])
+def test_duplicate_keys_are_refused(tmp_path, text, key, line):
+    with pytest.raises(ConfigError, match=rf"x\.yaml, line {line}, .*duplicate key '{re.escape(key)}'"):
+        load_config(write(tmp_path, text))
+
+
+def test_anchors_and_merge_keys_are_not_duplicates(tmp_path):
+    aliased = "model:\n  hidden: &h [32, 32]\n  channels: *h\n"
+    assert load_config(write(tmp_path, aliased)).model.channels == [32, 32]
+    merged = "algo:\n  <<: {lr: 0.1, gamma: 0.9}\n  lr: 0.002\n"
+    cfg = load_config(write(tmp_path, merged))
+    assert (cfg.algo.lr, cfg.algo.gamma) == (0.002, 0.9)
+
+
+def test_non_utf8_missing_and_folder_are_named(tmp_path):
+    with pytest.raises(ConfigError, match=r"latin\.yaml: not UTF-8 text \(byte 0xe9"):
+        load_config(write(tmp_path, "algo:\n  name: café\n".encode("latin-1"), "latin.yaml"))
+    with pytest.raises(ConfigError, match=r"nosuch\.yaml: no such config file"):
+        load_config(tmp_path / "nosuch.yaml")
+    with pytest.raises(ConfigError, match="a folder, not a config file"):
+        load_config(tmp_path)
+
+
+def test_utf8_with_bom_and_empty_file_load(tmp_path):
+    assert load_config(write(tmp_path, "\ufeffalgo:\n  lr: 0.002\n")).algo.lr == 0.002
+    assert load_config(write(tmp_path, "")).algo.lr == load_config(None).algo.lr
+
+
+@pytest.mark.parametrize("override, message", [
+    ("algo.lr", r"override 'algo\.lr': use KEY=VALUE"),
+    ("algo.lr=", r"override 'algo\.lr=': no value for algo\.lr"),
+    ("algo.lr=  ", r"no value for algo\.lr"),
+    ("algo.lr=[1,", r"override 'algo\.lr=\[1,': invalid YAML"),
+    ("algo.lr.x=1", r"override 'algo\.lr\.x=1': 'algo\.lr' is a setting \(float\), not a section"),
+    ("algo.lr_rate=1", r"override 'algo\.lr_rate=1': unknown key 'algo\.lr_rate'"),
+    ("nope.x=1", r"unknown key 'nope'"),
+    ("algo..lr=1", r"the key must be a dotted name"),
+    ("=1", r"the key must be a dotted name"),
+    ("model.hidden={a: 1, a: 2}", r"override 'model\.hidden=\{a: 1, a: 2\}': duplicate key 'a'"),
+])
+def test_bad_overrides_name_the_override(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, [override])
+
+
+def test_override_into_a_scalar_section_of_the_file(tmp_path):
+    with pytest.raises(ConfigError, match=r"x\.yaml: 'algo' must be a mapping"):
+        load_config(write(tmp_path, "algo: 3\n"), ["algo.lr=0.1"])
+
+
+def test_good_overrides_still_apply():
+    cfg = load_config(None, ["algo.lr=1e-4", "model.hidden=[32, 32]", 'tracking.register_as=""',
+                             "algo={lr: 0.002}", "train.checkpoint_every=0"])
+    assert (cfg.algo.lr, cfg.model.hidden, cfg.tracking.register_as) == (0.002, [32, 32], "")
+    assert cfg.train.checkpoint_every == 0
+
+
+@pytest.mark.parametrize("override, message", [
+    ("train.total_steps=0", r"train\.total_steps must be > 0, not 0"),
+    ("train.total_steps=-5", r"train\.total_steps must be > 0"),
+    ("algo.lr=0", r"algo\.lr must be a finite number > 0"),
+    ("algo.lr=-1e-3", r"algo\.lr must be a finite number > 0"),
+    ("algo.lr=.nan", r"algo\.lr must be a finite number > 0, not nan"),
+    ("algo.lr=.inf", r"algo\.lr must be a finite number > 0, not inf"),
+    ("env.max_episode_steps=0", r"env\.max_episode_steps must be > 0"),
+    ("train.checkpoint_every=-1", r"train\.checkpoint_every must be >= 0"),
+])
+def test_value_checks_name_the_key(override, message):
+    with pytest.raises(ConfigError, match=message):
+        load_config(None, [override])
+
+
+def test_cuda_without_cuda_is_a_clear_error(monkeypatch):
+    import torch
+
+    from learner.learner import pick_device
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(ValueError, match="train.device is cuda, but torch finds no CUDA device"):
+        pick_device("cuda")
+    assert pick_device("auto").type == "cpu" and pick_device("cpu").type == "cpu"
+
+
+# -- bodies --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("source", [[1, 2, 3], None, 3, b"bipedal"])
+def test_load_body_of_another_type_is_a_body_error(source):
+    from bodies import BodyError, load_body
+
+    with pytest.raises(BodyError, match=f"<{type(source).__name__}>: a body is a bundled name"):
+        load_body(source)
+
+
+def test_unknown_split_names_the_splits():
+    from bodies import BodyError
+    from learner.envs import resolve_bodies
+
+    with pytest.raises(ValueError, match=r"paper-bipedal:tests: unknown split 'tests' .*train, valid, test, all"):
+        resolve_bodies("paper-bipedal:tests")
+    with pytest.raises(BodyError, match="not a bundled body"):
+        resolve_bodies("nosuch:tests")  # not a dataset: read as a body name
+    with pytest.raises(BodyError):
+        resolve_bodies([1])
+
+
+# -- models --------------------------------------------------------------------------------------------
+
+
+def test_models_that_are_not_checkpoints(tmp_path):
+    import torch
+
+    from learner.checkpoint import resolve_checkpoint
+
+    with pytest.raises(ValueError, match=r"no such file, run or model: runs/x\.pt"):
+        resolve_checkpoint("runs/x.pt")
+    with pytest.raises(ValueError, match="a folder, not a checkpoint file"):
+        resolve_checkpoint(str(tmp_path))
+    with pytest.raises(ValueError, match="no model given"):
+        resolve_checkpoint("")
+    cases = {"empty.pt": b"", "text.pt": b"hello\n", "zip.pt": b"PK\x03\x04rest of a broken zip",
+             "pickle.pt": b"\x80\x02garbage"}
+    for name, content in cases.items():
+        write(tmp_path, content, name)
+        with pytest.raises(ValueError, match=rf"{name}: not a jsonwalker checkpoint"):
+            resolve_checkpoint(str(tmp_path / name))
+    torch.save({"weights": torch.zeros(2)}, tmp_path / "weights.pt")
+    with pytest.raises(ValueError, match=r"weights\.pt: not a jsonwalker checkpoint \(it has no format"):
+        resolve_checkpoint(str(tmp_path / "weights.pt"))
+    torch.save({"format": "jsonwalker-checkpoint/1"}, tmp_path / "partial.pt")
+    with pytest.raises(ValueError, match=r"not a complete jsonwalker checkpoint \(no 'config', 'model'\)"):
+        resolve_checkpoint(str(tmp_path / "partial.pt"))
+
+
+# -- the error line --------------------------------------------------------------------------------------
+
+
+def test_error_line_status_and_type_prefix():
+    from service.cli import error_line
+
+    assert error_line(ConfigError("x.yaml: unknown key 'a'")) == ("jsonwalker: error: x.yaml: unknown key 'a'", 2)
+    assert error_line(FileNotFoundError(2, "No such file or directory", "a.png"))[1] == 2
+    assert error_line(RuntimeError("first\n  second\n")) == ("jsonwalker: error: RuntimeError: first second", 1)
+    assert error_line(AssertionError()) == ("jsonwalker: error: AssertionError", 1)
+    assert error_line(KeyError("model")) == ("jsonwalker: error: KeyError: 'model'", 1)
+    long_line, _ = error_line(RuntimeError("x" * 5000))
+    assert len(long_line) < 1100 and long_line.endswith(" ...")
+
+
+def test_error_line_drops_embedded_tracebacks():
+    from service.cli import error_line
+
+    try:
+        raise ValueError("train.device is cuda, but torch finds no CUDA device here")
+    except ValueError:
+        tb = traceback.format_exc()
+    line, status = error_line(RuntimeError(f"the learner actor died (\x1b[36mray::Learner\x1b[39m (pid=1)\n{tb})"))
+    assert status == 1 and "\n" not in line and "Traceback" not in line and 'File "' not in line
+    assert "\x1b" not in line and "ray::Learner (pid=1)" in line
+    assert line.endswith("ValueError: train.device is cuda, but torch finds no CUDA device here )")
+
+
+def test_error_line_of_a_ray_actor_death():
+    exceptions = pytest.importorskip("ray.exceptions")
+    from service.cli import error_line
+
+    try:
+        raise ValueError("train.device is cuda, but torch finds no CUDA device here")
+    except ValueError as exc:
+        cause, tb = exc, traceback.format_exc()
+    task = exceptions.RayTaskError("Learner.__init__", tb, cause, proctitle="ray::Learner.__init__", pid=42,
+                                   ip="10.0.0.1", actor_repr="Learner", actor_id="abc")
+    line, status = error_line(exceptions.ActorDiedError(task))
+    assert status == 1 and line.startswith("jsonwalker: error: ActorDiedError: The actor died")
+    assert "Traceback" not in line and line.endswith("ValueError: train.device is cuda, but torch finds no CUDA "
+                                                     "device here")
