@@ -120,6 +120,8 @@ class ServiceConfig:
     max_policy_lag: int = 2            # fragments sampled more than this many versions ago are dropped
     validation_workers: int = 1
     validation_cpus: float = 1.0
+    validation_nice: int = 10          # validation actors' niceness above the job's: on a small machine they
+                                       # take the CPU training leaves (at 0 they slowed training 2.5x on 2 cores)
     valid_bodies: Union[str, list[str]] = "auto"  # auto: DATASET:valid if env.bodies is DATASET:train, else env.bodies
     valid_episodes: int = 100          # per body, the same (body, seed) pairs for every checkpoint
     test_bodies: Union[str, list[str]] = "auto"   # auto: DATASET:test if env.bodies is DATASET:train, else none ("")
@@ -361,6 +363,7 @@ def validate(cfg: Config, source: str = "config") -> None:
          "service: worker counts, episodes and prefetch must be >= 1 (rollout_workers, fragments_per_update, "
          "max_policy_lag, eval_chunk >= 0)")
     need(min(sv.rollout_cpus, sv.learner_cpus, sv.validation_cpus) >= 0, "service.*_cpus must be >= 0")
+    need(0 <= sv.validation_nice <= 19, f"service.validation_nice must be in 0..19, got {sv.validation_nice}")
     ev = cfg.eval
     valid_n = max(ev.episodes, sv.valid_episodes)
     need(ev.final_seed >= ev.seed + valid_n or ev.final_seed + sv.final_episodes <= ev.seed,

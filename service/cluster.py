@@ -9,6 +9,12 @@ plan reserves `service.*_cpus` per actor and one GPU for the learner when the cl
 (`service.learner_gpu: auto`); `service.rollout_workers: 0` fills the CPUs left. Reservations that do
 not fit the cluster are scaled down together (Ray accepts fractional CPUs), so a job never waits forever
 for CPUs it cannot get; the actors' torch threads stay at max(1, int(reservation)).
+
+Priorities: Ray runs its workers 15 nice levels below the driver (`RAY_worker_niceness`); embedded Ray
+sets it to 0, so the learner and rollout actors run at the job's priority and the validation actors,
+`service.validation_nice` levels below, only take the CPU training leaves. (On 2 cores, validation at
+the same priority as training cut the learner to 40% of its speed.) On a cluster, start each node with
+`RAY_worker_niceness=0 ray start ...` for the same.
 """
 
 from __future__ import annotations
@@ -33,7 +39,8 @@ def connect_ray() -> bool:
         return False
     if os.environ.get("RAY_ADDRESS"):
         ray.init(log_to_driver=True)
-    else:
+    else:  # workers at the job's own priority (Ray's default is +15), so validation can yield to training
+        os.environ.setdefault("RAY_worker_niceness", "0")
         ray.init(num_cpus=os.cpu_count(), include_dashboard=False)
     return True
 

@@ -220,7 +220,8 @@ class RolloutWorker:
 
     def info(self) -> dict[str, Any]:
         return {"worker_id": self.worker_id, "incarnation": self.incarnation, "pid": os.getpid(),
-                "host": socket.gethostname(), "num_envs": len(self.sampler.envs), "seq": self.seq}
+                "host": socket.gethostname(), "num_envs": len(self.sampler.envs), "seq": self.seq,
+                "niceness": os.getpriority(os.PRIO_PROCESS, 0)}
 
     @ray.method(num_returns=2)
     def sample(self, version: int, weights: Sequence[Any] = ()) -> tuple[dict[str, Any], Packed]:

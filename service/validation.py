@@ -46,9 +46,14 @@ class Evaluator:
     def __init__(self, config: dict[str, Any] | Config, threads: int = 1):
         torch.set_num_threads(max(1, int(threads)))
         self.cfg = config if isinstance(config, Config) else config_from_dict(config, "validation config")
+        if self.cfg.service.validation_nice > 0:  # validation takes the CPU that training leaves
+            os.nice(self.cfg.service.validation_nice)
         self.policy = build_policy(self.cfg)
         self.version: Any = None
         self._bodies: dict[Any, list] = {}
+
+    def niceness(self) -> int:
+        return os.getpriority(os.PRIO_PROCESS, 0)
 
     def bodies(self, spec: str | Sequence[str]) -> list:
         k = _key(spec)

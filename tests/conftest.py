@@ -7,6 +7,7 @@ import pytest
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
+os.environ.setdefault("RAY_worker_niceness", "0")  # as service.cluster.connect_ray starts embedded Ray
 
 
 @pytest.fixture(scope="session")

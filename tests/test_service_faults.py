@@ -49,7 +49,8 @@ def faulty_job(ray_session, tmp_path_factory):
             events["replaced"] = ray.get(driver.workers[0].handle.info.remote())
         if driver.pool.running and "validation" not in events:
             i, task = next(iter(driver.pool.running.values()))
-            events["validation"] = {"actor": i, "job": task.job.key}
+            events["validation"] = {"actor": i, "job": task.job.key,
+                                    "niceness": ray.get(driver.pool.actors[i].niceness.remote())}
             ray.kill(driver.pool.actors[i])
 
     with pytest.MonkeyPatch.context() as mp:
@@ -81,6 +82,8 @@ def test_killed_rollout_actor_is_replaced_resynced_and_nothing_is_lost(faulty_jo
 def test_killed_validation_actor_is_replaced_and_every_checkpoint_is_validated(faulty_job):
     cfg, result, events, run, models = faulty_job
     assert "validation" in events and result.restarts["validation"] >= 1
+    # validation runs on the CPU that training leaves: its actors are niced above the job
+    assert events["validation"]["niceness"] >= min(19, events["replaced"]["niceness"] + cfg.service.validation_nice)
     assert len(models) == len(result.checkpoints) >= 2
     for m in models:
         metrics = model_metrics(m)

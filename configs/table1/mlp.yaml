@@ -28,7 +28,7 @@ algo:
 train:
   total_steps: 6000000
   checkpoint_every: 60             # iterations: a validated checkpoint every 491,520 env steps
-  threads: 2
+  threads: 1                       # the learner's torch threads: 2 threads on 2 shared cores ran at half speed
 tracking:
   experiment: table1
   run_name: table1-mlp
