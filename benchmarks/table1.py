@@ -58,7 +58,7 @@ def segments() -> dict[str, int]:
 
 
 def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, out_dir: Path = OUT,
-           zoo_dir: Path | None = None) -> Path:
+           zoo_dir: Path | None = None, notes: str = "") -> Path:
     import mlflow
 
     from learner import tracking, zoo as zoo_mod
@@ -87,7 +87,7 @@ def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, o
             "total_steps": int(params.get("train.total_steps", 0)),
             "minutes": round((run.info.end_time - run.info.start_time) / 60000, 1),
             "seed": int(params.get("train.seed", 0)), "env_seed": int(params.get("env.seed", 0)),
-            "commit": run.data.tags.get("mlflow.source.git.commit", commit), "command": command}
+            "commit": run.data.tags.get("mlflow.source.git.commit", commit), "command": command, "notes": notes}
     if champion:
         ckpt = tracking.checkpoint_from_model_uri(f"models:/{champion}")
         meta["champion_step"] = int(ckpt["step"])
@@ -171,6 +171,9 @@ def markdown(table: list[dict], metas: dict) -> str:
     lines += ["", "| row | command | commit | MLflow run | champion (step) |", "|---|---|---|---|---|"]
     for row, m in metas.items():
         lines.append(f"| {row} | `{m['command']}` | {m['commit'][:10]} | {m['run_id']} | {m.get('champion_step', '-')} |")
+    for row, m in metas.items():
+        if m.get("notes"):
+            lines += ["", f"{LABEL[row]}: {m['notes']}"]
     return "\n".join(lines) + "\n"
 
 
@@ -244,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--command", default="", help="the command that made the run (default: the row's preset)")
     p.add_argument("--commit", default="unknown", help="the commit that made the run, if the run has no git tag")
     p.add_argument("--no-zoo", action="store_true", help="do not ship the champion in the model zoo")
+    p.add_argument("--notes", default="", help="how the run went (resumes, changes), kept in meta.json and the table")
     p.add_argument("--out", type=Path, default=OUT, help=f"results folder (default {OUT.relative_to(ROOT)})")
     args = p.parse_args(argv)
     for item in args.export:
@@ -251,7 +255,7 @@ def main(argv: list[str] | None = None) -> int:
         if row not in ROWS or not run_id:
             raise SystemExit(f"--export {item}: use ROW=RUN_ID with ROW one of {', '.join(ROWS)}")
         export(row, run_id, args.command or f"jsonwalker train --config configs/table1/{row}.yaml", args.commit,
-               zoo=not args.no_zoo, out_dir=args.out)
+               zoo=not args.no_zoo, out_dir=args.out, notes=args.notes)
     gather(args.out)
     print((args.out / "table1.md").read_text())
     return 0
