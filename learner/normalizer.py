@@ -34,12 +34,17 @@ class RunningNorm(nn.Module):
         n = x.shape[0]
         if n == 0:
             return
-        mean, var = x.mean(0), x.var(0, unbiased=False)
+        self._merge(x.mean(0), x.var(0, unbiased=False), torch.tensor(float(n), dtype=torch.float64))
+
+    def _merge(self, mean: torch.Tensor, var: torch.Tensor, n: torch.Tensor) -> None:
+        """Chan et al.'s merge of a batch's moments (`n` samples: a scalar, or one count per entry; entries
+        with n = 0 keep their statistics)."""
         delta = mean - self.mean
         total = self.count + n
         m2 = self.var * self.count + var * n + delta.pow(2) * self.count * n / total
-        self.mean.copy_(self.mean + delta * n / total)
-        self.var.copy_(m2 / total)
+        seen = n > 0
+        self.mean.copy_(torch.where(seen, self.mean + delta * n / total, self.mean))
+        self.var.copy_(torch.where(seen, m2 / total, self.var))
         self.count.copy_(total)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -85,14 +90,7 @@ class PaddedNorm(RunningNorm):
             return
         safe = n.clamp(min=1.0)
         mean = x.sum(0) / safe
-        var = ((x - mean) * valid).pow(2).sum(0) / safe
-        delta = mean - self.mean
-        total = self.count + n
-        m2 = self.var * self.count + var * n + delta.pow(2) * self.count * n / total
-        seen = n > 0
-        self.mean.copy_(torch.where(seen, self.mean + delta * n / total, self.mean))
-        self.var.copy_(torch.where(seen, m2 / total, self.var))
-        self.count.copy_(total)
+        self._merge(mean, ((x - mean) * valid).pow(2).sum(0) / safe, n)
 
     def forward(self, x: torch.Tensor, size: torch.Tensor) -> torch.Tensor:
         return torch.where(self.valid(x, size), super().forward(x), torch.zeros((), dtype=x.dtype, device=x.device))

@@ -69,12 +69,12 @@ def slim(ckpt: dict[str, Any]) -> dict[str, Any]:
     out = {k: ckpt[k] for k in CHECKPOINT_KEYS if k in ckpt}
     if "model_spec" not in out or "bodies" not in out:
         from learner.config import config_from_dict
-        from learner.envs import resolve_bodies
-        from learner.learner import build_policy, model_spec_dict
+        from learner.envs import EnvSizes, model_spec, resolve_bodies
+        from learner.learner import model_spec_dict
 
         cfg = config_from_dict(ckpt["config"], "checkpoint")
         bodies = resolve_bodies(cfg.env.bodies)
-        out.setdefault("model_spec", model_spec_dict(build_policy(cfg, bodies).spec))
+        out.setdefault("model_spec", model_spec_dict(model_spec(cfg.env, EnvSizes.of(cfg.env, bodies))))
         out.setdefault("bodies", {b.name: b.to_dict() for b in bodies})
     return out
 
