@@ -1,13 +1,19 @@
-# jsonwalker on Ray: one image for the head, the workers and the job (KubeRay RayJob, `ray up`).
+# jsonwalker on Ray: one image for the head, the workers and the job (KubeRay RayJob, `ray up`), and a
+# CUDA build of it for the GPU node only. Images are named with the registry you push them to: set
+# REGISTRY (e.g. registry.example.com/ml) here and when applying deploy/*.yaml (envsubst '$REGISTRY'),
+# so that no node resolves a bare `jsonwalker:TAG` from a registry you did not choose.
 #
-#   docker build -f deploy/Dockerfile -t jsonwalker:0.1.0 .                                   # CPU
-#   docker build -f deploy/Dockerfile -t jsonwalker:0.1.0-gpu \
-#       --build-arg BASE=rayproject/ray:2.61.0-py311-gpu --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu124 .
+#   export REGISTRY=registry.example.com/ml        # replace
+#   docker build -f deploy/Dockerfile -t ${REGISTRY}/jsonwalker:0.1.0 .                        # CPU
+#   docker build -f deploy/Dockerfile -t ${REGISTRY}/jsonwalker:0.1.0-gpu \
+#       --build-arg BASE=docker.io/rayproject/ray:2.61.0-py311-gpu --build-arg TORCH_INDEX=https://download.pytorch.org/whl/cu124 .
+#   docker push ${REGISTRY}/jsonwalker:0.1.0 && docker push ${REGISTRY}/jsonwalker:0.1.0-gpu
 #
 # The base image brings Python 3.11 and Ray; the project pins its own Ray range (ray[default]>=2.40), so
 # keep the base's Ray version and the cluster's the same. Bodies and the paper dataset ship inside the
 # package, configs/ is copied beside it (the job runs `jsonwalker train --config configs/X.yaml` in /app).
-ARG BASE=rayproject/ray:2.61.0-py311
+# The base runs as `ray` (uid 1000, group users = gid 100): deploy/mlflow.yaml's fsGroup relies on it.
+ARG BASE=docker.io/rayproject/ray:2.61.0-py311
 FROM ${BASE}
 
 ARG TORCH_INDEX=https://download.pytorch.org/whl/cpu

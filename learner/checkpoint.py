@@ -16,6 +16,7 @@ A checkpoint is one plain dict, written with `torch.save` and readable with `tor
     ckpt = load_checkpoint("model.pt")                 # or resolve_checkpoint("models:/NAME@champion"),
                                                        # resolve_checkpoint("zoo:table1-mlp") (learner.zoo)
     policy, cfg = policy_from_checkpoint(ckpt)         # ready for evaluation or rendering
+    bodies = bodies_for("paper-bipedal:test", ckpt)    # None: the bodies it trained on, carried inside it
 
 A model that cannot be found or read is a ValueError naming it ("no such file, run or model: X",
 "X: not a jsonwalker checkpoint"). torch is imported when a checkpoint is read or written, so a bad
@@ -40,12 +41,16 @@ TORCH_FILE_STARTS = (b"PK\x03\x04", b"\x80")  # torch.save's zip archive, or its
 
 
 def save_checkpoint(ckpt: dict[str, Any], path: str | os.PathLike[str]) -> Path:
+    """Write atomically: a complete file at `path` or none (a temporary file, flushed to disk, then renamed)."""
     import torch
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    torch.save(ckpt, tmp)
+    with open(tmp, "wb") as f:
+        torch.save(ckpt, f)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
     return path
 
@@ -101,6 +106,34 @@ def policy_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "c
         policy = build_policy(cfg)
     policy.load_state_dict(ckpt["model"])
     return policy.to(device).eval(), cfg
+
+
+def checkpoint_bodies(ckpt: dict[str, Any]) -> list[Any]:
+    """The bodies a checkpoint was trained on, rebuilt from the definitions it carries."""
+    from bodies.loader import parse_body
+
+    return [parse_body(d, f"checkpoint body '{n}'", name=n) for n, d in (ckpt.get("bodies") or {}).items()]
+
+
+def bodies_for(spec: str | None, ckpt: dict[str, Any]) -> list[Any]:
+    """The bodies of `spec` (learner.envs.resolve_bodies); None: those the checkpoint trained on. A name or file
+    that is not on disk but names a body the checkpoint carries (by name or file stem) comes from the checkpoint,
+    so a model evaluates and renders after its training body files are gone."""
+    from learner.envs import resolve_bodies
+
+    carried = {b.name: b for b in checkpoint_bodies(ckpt)}
+    if spec is None:
+        if not carried:
+            raise ValueError("the checkpoint carries no body definitions (it predates them): name the bodies")
+        return list(carried.values())
+    try:
+        return resolve_bodies(spec)
+    except ValueError:
+        items = [s.strip() for s in spec.split(",") if s.strip()]
+        found = [carried.get(s) or carried.get(Path(s).stem) for s in items]
+        if items and all(found):
+            return found
+        raise
 
 
 def _looks_like_path(model: str) -> bool:

@@ -19,7 +19,7 @@ import csv
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
@@ -92,6 +92,14 @@ class EvalResult:
         return path
 
 
+def check_fits(spec: Any, bodies: Sequence[Body], what: str = "") -> None:
+    """ValueError naming the first body of `bodies` that a policy of `spec` (a ModelSpec) cannot drive."""
+    for b in bodies:
+        if b.obs_size > spec.obs_dim or b.action_size > spec.action_dim:
+            raise ValueError(f"{what + ': ' if what else ''}body '{b.name}' ({b.obs_size} obs, {b.action_size} motors) "
+                             f"does not fit this policy ({spec.obs_dim} obs, {spec.action_dim} motors)")
+
+
 @torch.no_grad()
 def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, int]],
              max_episode_steps: int = 1600, hardcore: bool = False, num_envs: int = 16,
@@ -105,10 +113,7 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     device = torch.device(device)
     spec = policy.spec
     sizes = EnvSizes(spec.obs_dim, spec.action_dim)
-    for b in bodies:
-        if b.obs_size > sizes.obs or b.action_size > sizes.action:
-            raise ValueError(f"body '{b.name}' ({b.obs_size} obs, {b.action_size} motors) does not fit this "
-                             f"policy ({sizes.obs} obs, {sizes.action} motors)")
+    check_fits(spec, bodies)
     env_cfg = EnvConfig(hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode,
                         grid_lidar=spec.grid_lidar, pad_obs=sizes.obs, pad_action=sizes.action)
     n = max(1, min(num_envs, len(pairs)))

@@ -8,11 +8,16 @@ The loop the distributed service is measured against, and the easiest one to deb
 Metrics per iteration (MLflow step = env steps): return_mean (episodes finished in the last 100),
 return/<body>, episodes, env_steps_per_s (whole loop), sample_steps_per_s, learner_samples_per_s, the
 losses, entropy, approx_kl, clip_fraction, grad_norm, explained_variance, lr, policy_lag_*.
-`resume` continues a run from its last checkpoint: same step count, optimizer and normaliser state.
+`resume` continues a run from its newest intact checkpoint: same step count, optimizer and normaliser state.
+
+The run stays true: everything that can fail on the input (config, bodies, the checkpoint to resume and
+its fit) is checked before the MLflow run is created or reopened; a crash ends it FAILED; Ctrl-C (SIGTERM)
+writes a final checkpoint and ends it KILLED.
 """
 
 from __future__ import annotations
 
+import signal
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -35,24 +40,40 @@ class TrainResult:
     seconds: float
     return_mean: float
     final_model_id: str | None = None
+    status: str = "FINISHED"
 
 
 def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max_seconds: float = 0.0,
                  log: Callable[[str], None] = print) -> TrainResult:
     if cfg.train.threads:
         torch.set_num_threads(cfg.train.threads)
+    ckpt = None
+    if track and resume:
+        from learner.tracking import assert_not_live, resume_checkpoint
+
+        assert_not_live(resume)
+        ckpt, source, skipped = resume_checkpoint(resume)
+        for s in skipped:
+            log(f"skipped checkpoint {s}: not intact")
+    learner = Learner(cfg)
+    if ckpt is not None:
+        try:
+            learner.restore(ckpt)
+        except (RuntimeError, KeyError, ValueError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise ValueError(f"--resume {resume}: the config does not fit the run's checkpoint ({first})") from None
+        log(f"resumed run {resume} from {source} at {learner.env_steps} env steps, iteration {learner.iteration}")
+    eval_bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)
+    sampler = Sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
     tracker = None
     if track:
-        from learner.tracking import Tracker, latest_checkpoint
+        from learner.tracking import Tracker
 
-        ckpt = latest_checkpoint(resume) if resume else None
-        tracker = Tracker.start(cfg, resume_run_id=resume)
-    learner = Learner(cfg)
-    if resume:
-        learner.restore(ckpt)
-        log(f"resumed run {resume} at {learner.env_steps} env steps, iteration {learner.iteration}")
-    sampler = Sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
-    eval_bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)
+        try:
+            tracker = Tracker.start(cfg, resume_run_id=resume, log=log)
+        except BaseException:
+            sampler.close()
+            raise
     recent: deque[float] = deque(maxlen=100)
     per_body: dict[str, deque[float]] = {}
     start = time.perf_counter()
@@ -69,6 +90,7 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
             saved_at = learner.iteration
         return model_id
 
+    previous = _on_sigterm_interrupt()
     try:
         while learner.env_steps < cfg.train.total_steps:
             if max_seconds and time.perf_counter() - start > max_seconds:
@@ -107,16 +129,46 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
             from learner.tracking import register_model
 
             register_model(f"models:/{model_id}", cfg.tracking.register_as, alias="latest-serial")
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        status = "KILLED"
+        log(f"interrupted at {learner.env_steps} env steps: writing a final checkpoint")
+        try:
+            checkpoint()
+        except BaseException as exc:
+            log(f"final checkpoint not written: {type(exc).__name__}: {exc}")
+            raise
+        finally:
+            if tracker:
+                tracker.end(status)
+                log(f"continue with: jsonwalker train --serial --resume {tracker.run_id}")
     except BaseException:
+        status = "FAILED"
         if tracker:
-            tracker.end("KILLED")
+            tracker.end(status)
         raise
     finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
         sampler.close()
-    if tracker:
-        tracker.end()
+    if tracker and status == "FINISHED":
+        tracker.end(status)
     return TrainResult(tracker.run_id if tracker else None, learner.env_steps, learner.iteration,
-                       time.perf_counter() - start, float(np.mean(recent)) if recent else float("nan"), model_id)
+                       time.perf_counter() - start, float(np.mean(recent)) if recent else float("nan"), model_id,
+                       status)
+
+
+def _on_sigterm_interrupt():
+    """SIGTERM (`kill`, `ray job stop`) raises KeyboardInterrupt, as Ctrl-C does; the previous handler, or None."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    return signal.signal(signal.SIGTERM, interrupt)
 
 
 def _evaluate(cfg: Config, learner: Learner, bodies):

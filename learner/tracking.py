@@ -6,7 +6,15 @@
     ckpt = latest_checkpoint(run_id)                    # what --resume RUN_ID continues from
     register_model("models:/<model id>", "canonical-mlp", alias="champion")
 
-Tracking URI: `MLFLOW_TRACKING_URI` when set, else `sqlite:///mlflow.db` in the working directory.
+Tracking URI: `MLFLOW_TRACKING_URI` when set, else `sqlite:///mlflow.db` in the working directory (refused inside
+`ray job submit`, whose working directory is a temporary copy). SQLite stores are switched to WAL journaling, so
+`mlflow ui` reading the file never locks the job out.
+
+Failures: every write is retried with backoff; metrics are buffered while the store is unreachable (a locked
+SQLite file, a tracking server's 5xx) and flushed when it answers again, so MLflow is never a reason for
+training to stop. A live job heartbeats (`jsonwalker.driver`, `jsonwalker.heartbeat` tags every 30 s) and
+`--resume` refuses a run that another live driver is writing. Checkpoint uploads are verified (the stored
+file's SHA-256 against the local one) and `resume_checkpoint` takes the newest intact checkpoint.
 Each checkpoint is logged twice, on purpose: as a run artifact (`checkpoints/step-<env steps>.pt`, the
 framework-neutral dict of learner.checkpoint, which resume reads) and as an MLflow 3 `LoggedModel`
 (`mlflow.pytorch.log_model`, pickle format, `step=` env steps) carrying the same file under
@@ -15,10 +23,15 @@ framework-neutral dict of learner.checkpoint, which resume reads) and as an MLfl
 
 from __future__ import annotations
 
+import hashlib
 import os
+import socket
+import sys
 import tempfile
+import threading
+import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from learner.checkpoint import load_checkpoint, save_checkpoint
 from learner.config import Config, flatten, to_dict
@@ -37,10 +50,93 @@ def setup() -> str:
 
     warnings.filterwarnings("ignore", message=".*pickle.*", module="mlflow")
     logging.getLogger("mlflow.pytorch").setLevel(logging.ERROR)
+    logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)  # a locked store: our one line says it
 
     uri = os.environ.get("MLFLOW_TRACKING_URI") or "sqlite:///mlflow.db"
+    if uri.startswith("sqlite:///"):
+        path = uri[len("sqlite:///"):]
+        if not os.path.isabs(path) and in_ray_job():
+            raise ValueError(f"MLflow store {uri}: a relative SQLite path inside `ray job submit` lands in Ray's "
+                             "temporary working directory and vanishes with it; pass an absolute one, e.g. "
+                             "--runtime-env-json '{\"env_vars\": {\"MLFLOW_TRACKING_URI\": \"sqlite:////ABS/PATH/"
+                             "mlflow.db\"}}', or a tracking server's http:// URI")
+        _sqlite_wal(path)
     mlflow.set_tracking_uri(uri)
     return uri
+
+
+def in_ray_job() -> bool:
+    """Whether this process is the entrypoint of a `ray job submit` job (Ray sets its job config for it)."""
+    import json
+
+    raw = os.environ.get("RAY_JOB_CONFIG_JSON_ENV_VAR")
+    if not raw:
+        return False
+    try:
+        return bool(json.loads(raw).get("metadata", {}).get("job_submission_id"))
+    except (ValueError, AttributeError):
+        return False
+
+
+_WAL_DONE: set[str] = set()
+
+
+def _sqlite_wal(path: str) -> None:
+    """Put the SQLite store in WAL mode (persistent, once per file): readers then never block the writer."""
+    import sqlite3
+
+    full = os.path.abspath(path)
+    if full in _WAL_DONE or path.startswith(":memory:"):
+        return
+    _WAL_DONE.add(full)
+    if not os.path.isdir(os.path.dirname(full)):
+        return
+    try:
+        con = sqlite3.connect(full, timeout=30)
+        try:
+            con.execute("PRAGMA journal_mode=WAL")
+        finally:
+            con.close()
+    except sqlite3.Error:
+        pass  # a store MLflow cannot open either reports itself on first use
+
+
+def _transient(exc: BaseException) -> bool:
+    """An MLflow failure worth retrying: anything but a request the store refused on its merits."""
+    code = getattr(exc, "error_code", "")
+    return code not in ("INVALID_PARAMETER_VALUE", "RESOURCE_DOES_NOT_EXIST", "RESOURCE_ALREADY_EXISTS",
+                        "BAD_REQUEST", "PERMISSION_DENIED", "UNAUTHENTICATED")
+
+
+def retry(fn: Callable[[], Any], what: str, attempts: int = 6, wait: float = 1.0,
+          log: Callable[[str], None] | None = None) -> Any:
+    """fn(), retried with exponential backoff (1, 2, 4, ... s) on transient errors; the last error is raised."""
+    for attempt in range(attempts):
+        try:
+            return fn()
+        except Exception as exc:
+            if attempt == attempts - 1 or not _transient(exc):
+                raise
+            (log or _stderr)(f"MLflow: {what} failed ({_short(exc)}); retrying in {wait:.0f} s")
+            time.sleep(wait)
+            wait = min(2 * wait, 30.0)
+
+
+def _short(exc: BaseException) -> str:
+    text = " ".join(str(getattr(exc, "message", exc)).split())
+    return f"{type(exc).__name__}: {text[:200]}"
+
+
+def _stderr(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def sha256(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 EXPERIMENT_KIND, MODEL_DEVELOPMENT = "mlflow.experimentKind", "custom_model_development"
@@ -84,91 +180,206 @@ def git_commit() -> tuple[str, bool]:
     return head.stdout.strip(), bool(dirty)
 
 
+HEARTBEAT_S = 30.0           # a live job's heartbeat period
+HEARTBEAT_STALE_S = 120.0    # a RUNNING run with an older heartbeat has no live driver
+
+
 class Tracker:
-    def __init__(self, run_id: str):
+    """The job's MLflow run: buffered, retried writes and a heartbeat thread (see the module docstring)."""
+
+    def __init__(self, run_id: str, log: Callable[[str], None] | None = None):
         self.run_id = run_id
+        self.log = log or _stderr
+        self._pending: list[tuple[int, int, dict[str, float]]] = []     # (step, ms, metrics) not yet stored
+        self._retry_at = 0.0
+        self._backoff = 1.0
+        self._outage: str | None = None
+        self._stop = threading.Event()
+        self._beat = threading.Thread(target=self._heartbeat, name="mlflow-heartbeat", daemon=True)
+        self._beat.start()
 
     @classmethod
-    def start(cls, cfg: Config, resume_run_id: str | None = None) -> "Tracker":
+    def start(cls, cfg: Config, resume_run_id: str | None = None,
+              log: Callable[[str], None] | None = None) -> "Tracker":
         setup()
         import mlflow
 
+        driver = {"jsonwalker.driver": f"{socket.gethostname()}:{os.getpid()}",
+                  "jsonwalker.heartbeat": f"{time.time():.0f}"}
         if resume_run_id:
-            run = mlflow.start_run(run_id=resume_run_id)
+            run = retry(lambda: mlflow.start_run(run_id=resume_run_id), "reopening the run", log=log)
+            retry(lambda: mlflow.set_tags(driver), "tagging the run", log=log)
         else:
-            experiment = mlflow.set_experiment(cfg.tracking.experiment)
+            experiment = retry(lambda: mlflow.set_experiment(cfg.tracking.experiment), "opening the experiment",
+                               log=log)
             if experiment.tags.get(EXPERIMENT_KIND) != MODEL_DEVELOPMENT:  # open on its runs, not MLflow 3's GenAI page
                 mlflow.MlflowClient().set_experiment_tag(experiment.experiment_id, EXPERIMENT_KIND, MODEL_DEVELOPMENT)
-            tags = {"mlflow.note.content": describe(cfg)}
+            tags = {"mlflow.note.content": describe(cfg), **driver}
             commit, dirty = git_commit()
             if commit:
                 tags.update({"mlflow.source.git.commit": commit, "jsonwalker.git_dirty": str(dirty).lower()})
-            run = mlflow.start_run(run_name=run_name(cfg), tags=tags)
+            run = retry(lambda: mlflow.start_run(run_name=run_name(cfg), tags=tags), "starting the run", log=log)
             params = list(flatten(cfg).items())
             for i in range(0, len(params), 100):  # MLflow takes at most 100 parameters per request
-                mlflow.log_params({k: ("" if v is None else v) for k, v in params[i:i + 100]})
+                chunk = {k: ("" if v is None else v) for k, v in params[i:i + 100]}
+                retry(lambda: mlflow.log_params(chunk), "logging the config", log=log)
             import yaml
 
-            mlflow.log_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), "config.yaml")
-        return cls(run.info.run_id)
+            retry(lambda: mlflow.log_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), "config.yaml"),
+                  "logging config.yaml", log=log)
+        return cls(run.info.run_id, log)
 
-    def log_metrics(self, metrics: dict[str, float], step: int) -> None:
-        import math
-
+    def _heartbeat(self) -> None:
         import mlflow
 
+        client = mlflow.MlflowClient()
+        while not self._stop.wait(HEARTBEAT_S):
+            try:
+                client.set_tag(self.run_id, "jsonwalker.heartbeat", f"{time.time():.0f}")
+            except Exception:
+                pass  # a missed beat only matters to a --resume that finds the run live and stale
+
+    def log_metrics(self, metrics: dict[str, float], step: int) -> None:
+        """Queue and (unless the store is in backoff) send; never raises on MLflow errors."""
+        import math
+
         clean = {k: float(v) for k, v in metrics.items() if v is not None and math.isfinite(float(v))}
-        mlflow.log_metrics(clean, step=int(step))
+        if clean:
+            self._pending.append((int(step), int(time.time() * 1000), clean))
+        if time.monotonic() >= self._retry_at:
+            self.flush()
+
+    def flush(self) -> bool:
+        """Send the buffered metrics; False (and a backoff before the next try) if the store refused them."""
+        if not self._pending:
+            return True
+        import mlflow
+        from mlflow.entities import Metric
+
+        metrics = [Metric(k, v, ms, step) for step, ms, m in self._pending for k, v in m.items()]
+        try:
+            client = mlflow.MlflowClient()
+            for i in range(0, len(metrics), 1000):  # log_batch's limit
+                client.log_batch(self.run_id, metrics=metrics[i:i + 1000])
+        except Exception as exc:
+            if self._outage is None:
+                self.log(f"MLflow: storing metrics failed ({_short(exc)}); buffering them and retrying, training "
+                         "goes on")
+            self._outage = _short(exc)
+            self._retry_at = time.monotonic() + self._backoff
+            self._backoff = min(2 * self._backoff, 60.0)
+            return False
+        if self._outage is not None:
+            self.log(f"MLflow: back; stored {len(self._pending)} buffered metric rows")
+        self._pending.clear()
+        self._outage, self._backoff, self._retry_at = None, 1.0, 0.0
+        return True
 
     def log_checkpoint(self, ckpt: dict[str, Any], policy: Any = None) -> str | None:
-        """Log `ckpt` as a run artifact and (with `policy`) as a LoggedModel; returns the model id."""
+        """Log `ckpt` as a run artifact, verified (the stored file's SHA-256 against the local one), and (with
+        `policy`) as a LoggedModel; returns the model id. Retried with backoff."""
         import mlflow
 
         step = int(ckpt["step"])
         with tempfile.TemporaryDirectory() as tmp:
             path = save_checkpoint(ckpt, Path(tmp) / f"step-{step:09d}.pt")
-            mlflow.log_artifact(str(path), artifact_path=CHECKPOINT_DIR)
+            digest = sha256(path)
+
+            def upload() -> None:
+                mlflow.log_artifact(str(path), artifact_path=CHECKPOINT_DIR)
+                with tempfile.TemporaryDirectory() as back:
+                    stored = mlflow.artifacts.download_artifacts(
+                        run_id=self.run_id, artifact_path=f"{CHECKPOINT_DIR}/{path.name}", dst_path=back)
+                    if sha256(stored) != digest:
+                        raise OSError(f"the stored {CHECKPOINT_DIR}/{path.name} differs from the file written")
+
+            retry(upload, f"uploading checkpoint step-{step:09d}", log=self.log)
             if policy is None:
                 return None
             file = save_checkpoint(ckpt, Path(tmp) / CHECKPOINT_FILE)
-            info = mlflow.pytorch.log_model(
+            info = retry(lambda: mlflow.pytorch.log_model(
                 policy, name=f"step-{step:09d}", serialization_format="pickle", step=step,
                 extra_files=[str(file)], pip_requirements=["torch", "jsonwalker"],
-                metadata={"env_steps": step, "iteration": int(ckpt["iteration"]), "format": ckpt["format"]},
-                params={"env_steps": step})
+                metadata={"env_steps": step, "iteration": int(ckpt["iteration"]), "format": ckpt["format"],
+                          "sha256": digest},
+                params={"env_steps": step}), f"logging model step-{step:09d}", log=self.log)
         return info.model_id
 
     def set_tags(self, tags: dict[str, str]) -> None:
         import mlflow
 
-        mlflow.set_tags(tags)
+        retry(lambda: mlflow.set_tags(tags), "setting tags", log=self.log)
 
     def log_artifact(self, path: str | Path, artifact_path: str | None = None) -> None:
         import mlflow
 
-        mlflow.log_artifact(str(path), artifact_path=artifact_path)
+        retry(lambda: mlflow.log_artifact(str(path), artifact_path=artifact_path), f"uploading {Path(path).name}",
+              log=self.log)
 
-    def end(self, status: str = "FINISHED") -> None:
+    def end(self, status: str = "FINISHED") -> bool:
+        """Flush the metrics (retrying for up to about a minute), set the run's final status; never raises. Metrics
+        the store never took are written to `jsonwalker-unlogged-RUN_ID.json` in the working directory."""
         import mlflow
 
-        mlflow.end_run(status=status)
+        self._stop.set()
+        for wait in (0, 1, 2, 4, 8, 15, 30):
+            time.sleep(wait)
+            if self.flush():
+                break
+        ok = not self._pending
+        if self._pending:
+            import json
+
+            out = Path(f"jsonwalker-unlogged-{self.run_id}.json").resolve()
+            out.write_text(json.dumps([{"step": s, "timestamp_ms": ms, "metrics": m} for s, ms, m in self._pending]))
+            self.log(f"MLflow: {len(self._pending)} metric rows could not be stored ({self._outage}); kept in {out}")
+        try:
+            retry(lambda: mlflow.end_run(status=status), f"ending the run as {status}", log=self.log)
+        except Exception as exc:
+            self.log(f"MLflow: could not mark run {self.run_id} {status}: {_short(exc)}")
+            ok = False
+        return ok
 
 
-class NotFoundError(ValueError):
-    """A run, logged model, registered model, version or alias that the MLflow store does not hold."""
+def assert_not_live(run_id: str) -> None:
+    """Refuse to reopen a run that a live driver is writing: RUNNING and, when its driver ran on this host,
+    that process is alive; on another host, its heartbeat is fresh (under HEARTBEAT_STALE_S)."""
+    setup()
+    import mlflow
+    from mlflow.exceptions import MlflowException
+
+    try:
+        run = mlflow.MlflowClient().get_run(run_id)
+    except MlflowException:
+        return  # resume_checkpoint names a missing run
+    if run.info.status != "RUNNING":
+        return
+    tags = run.data.tags
+    age = time.time() - float(tags.get("jsonwalker.heartbeat", 0) or 0)
+    driver = tags.get("jsonwalker.driver", "")
+    host, _, pid = driver.rpartition(":")
+    if host == socket.gethostname() and pid.isdigit():
+        live = int(pid) != os.getpid() and _alive(int(pid)) and age < 3600
+    else:
+        live = bool(driver) and age < HEARTBEAT_STALE_S
+    if live:
+        raise ValueError(f"run {run_id} is being written by a live job ({driver}, heartbeat {age:.0f} s ago): "
+                         "stop it first (Ctrl-C, `kill PID` or `ray job stop`), then resume")
 
 
-def _mlflow_error(what: str, exc: Exception, store: str) -> ValueError:
-    """An MlflowException as one line naming `what`: NotFoundError when the store lacks it, else ValueError."""
-    message = " ".join(str(getattr(exc, "message", exc)).split())
-    code = getattr(exc, "error_code", "")
-    if code == "RESOURCE_DOES_NOT_EXIST" or "not found" in message.lower():
-        return NotFoundError(f"{what}: {message} (MLflow store {store})")
-    return ValueError(f"{what}: {message}")
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
-def latest_checkpoint(run_id: str) -> dict[str, Any]:
-    """The last checkpoint (most env steps) logged by a run; NotFoundError if the store has no such run."""
+def resume_checkpoint(run_id: str) -> tuple[dict[str, Any], str, list[str]]:
+    """The newest intact checkpoint a run logged: (checkpoint, its artifact path, the newer ones skipped as
+    unreadable, each with why). NotFoundError if the store has no such run; ValueError if none is intact."""
     store = setup()
     import mlflow
     from mlflow.exceptions import MlflowException
@@ -183,12 +394,22 @@ def latest_checkpoint(run_id: str) -> dict[str, Any]:
         raise _mlflow_error(f"run {run_id}", exc, store) from None
     if not files:
         raise ValueError(f"run {run_id} has no checkpoints (artifacts under '{CHECKPOINT_DIR}/')")
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=max(files), dst_path=tmp)
-        except MlflowException as exc:
-            raise _mlflow_error(f"run {run_id}", exc, store) from None
-        return load_checkpoint(local)
+    skipped = []
+    for name in sorted(files, reverse=True):  # step-NNNNNNNNN.pt: zero-padded, so newest first
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=name, dst_path=tmp)
+                return load_checkpoint(local), name, skipped
+            except MlflowException as exc:
+                raise _mlflow_error(f"run {run_id}", exc, store) from None
+            except ValueError as exc:
+                skipped.append(f"{name} ({str(exc).rpartition(': ')[2] or exc})")
+    raise ValueError(f"run {run_id}: none of its {len(files)} checkpoints is intact: {'; '.join(skipped)}")
+
+
+def latest_checkpoint(run_id: str) -> dict[str, Any]:
+    """The newest intact checkpoint (most env steps) logged by a run; NotFoundError if the store has no such run."""
+    return resume_checkpoint(run_id)[0]
 
 
 def checkpoint_from_model_uri(uri: str) -> dict[str, Any]:
@@ -214,7 +435,8 @@ def register_model(model_uri: str, name: str, alias: str | None = None) -> str:
     setup()
     import mlflow
 
-    version = mlflow.register_model(model_uri, name)
+    version = retry(lambda: mlflow.register_model(model_uri, name), f"registering {name}")
     if alias:
-        mlflow.MlflowClient().set_registered_model_alias(name, alias, version.version)
+        retry(lambda: mlflow.MlflowClient().set_registered_model_alias(name, alias, version.version),
+              f"moving alias {alias}")
     return str(version.version)

@@ -145,6 +145,7 @@ def _bodies_show(args: argparse.Namespace) -> int:
 def _render(args: argparse.Namespace) -> int:
     if args.model:
         return _render_model(args)
+    args.body = args.body or "bipedal"
     import gymnasium as gym
     import numpy as np
 
@@ -184,10 +185,12 @@ def _render_model(args: argparse.Namespace) -> int:
         raise ValueError(f"--out {args.out}: use a .gif or .mp4 file name")
     ckpt = resolve_checkpoint(args.model)
     from bodies.video import save_video
+    from learner.checkpoint import bodies_for
     from learner.render import record_episode
 
     policy, cfg = policy_from_checkpoint(ckpt)
-    frames, ret = record_episode(policy, args.body, seed=args.seed, max_episode_steps=args.steps,
+    body = bodies_for(args.body, ckpt)[0]
+    frames, ret = record_episode(policy, body, seed=args.seed, max_episode_steps=args.steps,
                                  hardcore=args.hardcore, obs_mode=cfg.env.obs_mode, grid_overlay=args.grid_overlay)
     save_video(frames, args.out)
     print(f"wrote {args.out}: {len(frames) - 1} steps, return {ret:.1f}")
@@ -207,10 +210,10 @@ def _train(args: argparse.Namespace) -> int:
     from learner.serial import train_serial
 
     result = train_serial(cfg, resume=args.resume, max_seconds=args.max_minutes * 60)
-    print(f"done: {result.env_steps} env steps, {result.iterations} iterations, {result.seconds:.0f} s, "
-          f"return (last 100 episodes) {result.return_mean:.1f}; MLflow run {result.run_id}, "
-          f"model models:/{result.final_model_id}")
-    return 0
+    print(f"{'done' if result.status == 'FINISHED' else result.status.lower()}: {result.env_steps} env steps, "
+          f"{result.iterations} iterations, {result.seconds:.0f} s, return (last 100 episodes) "
+          f"{result.return_mean:.1f}; MLflow run {result.run_id}, model models:/{result.final_model_id}")
+    return 0 if result.status == "FINISHED" else 130
 
 
 def _train_service(args: argparse.Namespace, cfg) -> int:
@@ -232,11 +235,17 @@ def _evaluate(args: argparse.Namespace) -> int:
     from rich.progress import Progress
     from rich.table import Table
 
-    from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
+    from learner.checkpoint import bodies_for, policy_from_checkpoint, resolve_checkpoint
     from learner.envs import resolve_bodies
 
-    bodies = resolve_bodies(args.bodies)
+    if args.bodies is not None:
+        try:  # a bad --bodies is reported before the model is loaded, unless the checkpoint carries them
+            resolve_bodies(args.bodies)
+        except ValueError:
+            if not Path(args.model).exists() and not args.model.startswith(("zoo:", "models:/", "runs:/")):
+                raise
     ckpt = resolve_checkpoint(args.model)
+    bodies = bodies_for(args.bodies, ckpt)
     from learner.evaluate import evaluate, evaluation_pairs
 
     policy, cfg = policy_from_checkpoint(ckpt)
@@ -245,7 +254,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         task = bar.add_task(f"{len(bodies)} bodies x {args.episodes} episodes", total=len(pairs))
         result = evaluate(policy, bodies, pairs, args.steps, args.hardcore, num_envs=args.envs,
                           obs_mode=cfg.env.obs_mode, progress=lambda k: bar.advance(task, k))
-    table = Table(title=f"{args.model} on {args.bodies} ({args.episodes} episodes per body)")
+    table = Table(title=f"{args.model} on {args.bodies or 'its training bodies'} ({args.episodes} episodes per body)")
     for col in ("body", "mean", "std", "min", "max", "solved (>200)", "success (>=300)"):
         table.add_column(col, justify="left" if col == "body" else "right")
     for name, r in result.per_body.items():
@@ -378,7 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_grid_show)
 
     p = sub.add_parser("render", help="render one episode to a .gif or .mp4")
-    p.add_argument("--body", default="bipedal", help="bundled name or JSON file (default: bipedal)")
+    p.add_argument("--body", help="bundled name or JSON file (default: bipedal; with --model, the first body it "
+                                   "was trained on)")
     p.add_argument("--out", required=True, help="video file to write (.gif or .mp4)")
     p.add_argument("--policy", choices=["random", "zero", "heuristic"], default="random",
                    help="who acts; 'heuristic' is Gymnasium's BipedalWalker controller (bipedal body only)")
@@ -405,7 +415,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="deterministic evaluation on fixed (body, seed) pairs")
     p.add_argument("--model", required=True,
                    help="zoo:NAME, MLflow model URI (models:/NAME@ALIAS), run id, or .pt file")
-    p.add_argument("--bodies", required=True, help="DATASET:SPLIT (e.g. paper-bipedal:test), body names or files")
+    p.add_argument("--bodies", help="DATASET:SPLIT (e.g. paper-bipedal:test), body names or files (default: the "
+                                    "bodies the model was trained on, carried in its checkpoint)")
     p.add_argument("--episodes", type=_count(1), default=100, help="episodes per body (default 100)")
     p.add_argument("--seed", type=int, default=EvalConfig().final_seed,
                    help="terrain seed of each body's first episode (default: the final evaluations' range)")
@@ -456,6 +467,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     _quiet_libraries()
     try:
         return args.run(args)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print("interrupted", file=sys.stderr)
+        return 130
     except Exception as exc:
         if debug:
             raise

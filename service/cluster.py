@@ -10,6 +10,14 @@ plan reserves `service.*_cpus` per actor and one GPU for the learner when the cl
 not fit the cluster are scaled down together (Ray accepts fractional CPUs), so a job never waits forever
 for CPUs it cannot get; the actors' torch threads stay at max(1, int(reservation)).
 
+Embedded Ray listens on 127.0.0.1 only (`loopback_ray_init`: GCS, raylet, core workers, the agents, the
+metrics port). Ray 2.61 checks a token on its control plane by default (~/.ray/auth_token), but whoever
+gets past that runs code as the job, so nothing is reachable from the network at all. Ray binds to
+loopback only when the node IP is loopback, and `ray.init(_node_ip_address="127.0.0.1")` alone is turned
+back into the machine's address, except in Ray's single-machine mode (`RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`,
+its default on macOS and Windows); drivers joining such a Ray by its address need that variable too
+(tests/conftest.py sets it).
+
 Priorities: Ray runs its workers 15 nice levels below the driver (`RAY_worker_niceness`); embedded Ray
 sets it to 0, so the learner and rollout actors run at the job's priority and the validation actors,
 `service.validation_nice` levels below, only take the CPU training leaves. (On 2 cores, validation at
@@ -28,6 +36,21 @@ import ray
 from learner.config import Config
 
 ENV_DEFAULTS = {"RAY_USAGE_STATS_ENABLED": "0", "MLFLOW_DISABLE_TELEMETRY": "true"}
+LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"   # "0": single-machine Ray, node IP = loopback (Ray 2.61)
+
+
+def loopback_ray_init(**kwargs):
+    """`ray.init(**kwargs)` of a new local Ray whose every server listens on 127.0.0.1 only.
+
+    Ray resolves a node IP of 127.0.0.1 to the machine's outward address unless its single-machine switch
+    (`ray._private.ray_constants.ENABLE_RAY_CLUSTER`, read from RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER when ray is
+    imported) is off. This sets the variable (inherited by GCS, raylet, agents and workers, and by drivers
+    started from this process that join it) and the switch in this already-imported process."""
+    from ray._private import ray_constants
+
+    os.environ[LOOPBACK_ENV] = "0"
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    return ray.init(_node_ip_address="127.0.0.1", **kwargs)
 
 
 def connect_ray() -> bool:
@@ -41,7 +64,7 @@ def connect_ray() -> bool:
         ray.init(log_to_driver=True)
     else:  # workers at the job's own priority (Ray's default is +15), so validation can yield to training
         os.environ.setdefault("RAY_worker_niceness", "0")
-        ray.init(num_cpus=os.cpu_count(), include_dashboard=False)
+        loopback_ray_init(num_cpus=os.cpu_count(), include_dashboard=False)   # listens on 127.0.0.1 only
     return True
 
 

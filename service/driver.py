@@ -137,39 +137,69 @@ class Driver:
 
     # -- setup --------------------------------------------------------------------------------------------
 
-    def _setup(self) -> None:
+    def _prepare(self) -> tuple[dict[str, Any] | None, list[str]]:
+        """Everything that can fail on the user's input, before any MLflow run is created or reopened: the
+        checkpoint to resume (newest intact, not a run a live job writes) and the config against it; the
+        train, validation, test and multitask bodies against the policy's sizes."""
         from learner import tracking
+        from learner.evaluate import check_fits
+        from learner.learner import Learner
 
         ckpt, notes = None, []
         if self.resume:
-            tracking.setup()
-            ckpt = tracking.latest_checkpoint(self.resume)
+            tracking.assert_not_live(self.resume)
+            ckpt, source, skipped = tracking.resume_checkpoint(self.resume)
+            notes += [f"skipped checkpoint {s}: not intact" for s in skipped]
+            notes.append(f"resuming from {source}")
+            saved = config_from_dict(ckpt["config"], f"run {self.resume}")
             if self.cfg is None:
-                self.cfg = config_from_dict(ckpt["config"], f"run {self.resume}")
+                self.cfg = saved
             else:
-                before = flatten(config_from_dict(ckpt["config"], f"run {self.resume}"))
+                before = flatten(saved)
                 changed = sorted(k for k, v in flatten(self.cfg).items() if before.get(k) != v)
                 if changed:
                     notes.append(f"resuming with a config that differs from the run's in: {', '.join(changed)}")
         cfg = self.cfg
-        torch.set_num_threads(1)
-        prepare_experiment(cfg.tracking.experiment)
-        self.tracker = tracking.Tracker.start(cfg, resume_run_id=self.resume)
-        self.run_id = self.tracker.run_id
-        self.progress = Progress(cfg.train.total_steps, enabled=self.show_progress)
-
         self.train_spec, self.valid_spec, self.test_spec = split_specs(cfg)
         self.bodies = resolve_bodies(self.train_spec)
         self.body_names = tuple(b.name for b in self.bodies)
+        if ckpt is not None:  # the learner actor restores the same way: a mismatch is an error now, not a FAILED run
+            try:
+                Learner(cfg, device="cpu", bodies=self.bodies).restore(ckpt)
+            except (RuntimeError, KeyError, ValueError) as exc:
+                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+                raise ValueError(f"--resume {self.resume}: the config does not fit the run's checkpoint ({first})") from None
         self.policy = build_policy(cfg, self.bodies)       # the driver's copy, for logging LoggedModels
+        multitask = cfg.service.multitask_bodies
+        for key, spec in (("service.valid_bodies", self.valid_spec), ("service.test_bodies", self.test_spec),
+                          ("service.multitask_bodies", "" if multitask == "auto" else multitask)):
+            if spec:
+                try:
+                    check_fits(self.policy.spec, resolve_bodies(spec), f"{key} {spec!r}")
+                except ValueError as exc:
+                    raise ValueError(exc if str(exc).startswith(key) else f"{key} {spec!r}: {exc}") from None
+        return ckpt, notes
+
+    def _setup(self) -> None:
+        from learner import tracking
+
+        ckpt, notes = self._prepare()
+        cfg = self.cfg
+        torch.set_num_threads(1)
+        prepare_experiment(cfg.tracking.experiment)
+        self.tracker = tracking.Tracker.start(cfg, resume_run_id=self.resume, log=self.log)
+        self.run_id = self.tracker.run_id
+        self.progress = Progress(cfg.train.total_steps, enabled=self.show_progress)
+
         self.plan = plan_resources(cfg, ray.cluster_resources())
         p, sv = self.plan, cfg.service
         self.fpu = sv.fragments_per_update or p.rollout_workers
         self.config_dict = to_dict(cfg)
 
         # all actors start together (each imports torch and builds its envs: seconds)
-        self.learner = LearnerActor.options(num_cpus=p.learner_cpus, num_gpus=p.learner_gpus).remote(
-            self.config_dict, self.body_names, ckpt, cfg.train.threads or max(1, int(p.learner_cpus)))
+        self.learner = self._start_learner(ckpt)
+        self.restore_point = ckpt                        # what a replacement learner starts from
+        self.learner_restarts = self.validation_dropped = self.logged_validation_restarts = 0
         self.version, self.env_steps, self.iteration = (
             (int(ckpt["version"]), int(ckpt["step"]), int(ckpt["iteration"])) if ckpt else (0, 0, 0))
         self.start_iteration = self.iteration
@@ -216,6 +246,36 @@ class Driver:
         import mlflow
 
         return mlflow.get_tracking_uri()
+
+    def _start_learner(self, ckpt: dict[str, Any] | None, version: int | None = None) -> Any:
+        p = self.plan
+        return LearnerActor.options(num_cpus=p.learner_cpus, num_gpus=p.learner_gpus).remote(
+            self.config_dict, self.body_names, ckpt, self.cfg.train.threads or max(1, int(p.learner_cpus)), version)
+
+    def _restart_learner(self, exc: Exception, lost: list[tuple[Any, Any]]) -> None:
+        """The learner actor died: a new one from the last logged checkpoint (or the job's start), with a
+        weights version above every earlier one, so fragments in flight count their lag against it."""
+        self.learner_restarts += 1
+        if self.learner_restarts > MAX_FAILURES:
+            raise RuntimeError(f"the learner actor died {self.learner_restarts} times ({exc}); resume the run from "
+                               f"its last checkpoint with --resume {self.run_id}") from exc
+        try:
+            ray.kill(self.learner)
+        except Exception:
+            pass
+        for tag, _ in lost:
+            self.ledger.outcome(tag, "lost")
+        died_at, version = self.env_steps, self.version + 1
+        self.update, self.pending_ckpts = None, []
+        self.learner = self._start_learner(self.restore_point, version)
+        info = ray.get(self.learner.info.remote())
+        self.version, self.env_steps, self.iteration = info["version"], info["env_steps"], info["iteration"]
+        self.last_ckpt_version = self.version
+        self.weights_ref = self.learner.weights.remote()
+        start = "its last checkpoint" if self.restore_point is not None else "the job's initial state"
+        self.log(f"the learner actor died ({type(exc).__name__}) at {died_at} env steps; a new one continues from "
+                 f"{start} at {self.env_steps} env steps ({len(lost)} fragment(s) of the update in flight lost)")
+        self.tracker.log_metrics({"learner_restarts": self.learner_restarts}, step=self.env_steps)
 
     def _start_worker(self, wid: int, incarnation: int) -> _Worker:
         start_seq = self.ledger.start(wid, incarnation)
@@ -309,8 +369,16 @@ class Driver:
         try:
             metrics = ray.get(metrics_ref)
         except ray.exceptions.RayActorError as exc:
-            raise RuntimeError(f"the learner actor died ({exc}); resume the run from its last checkpoint with "
-                               f"--resume {self.run_id}") from exc
+            self._restart_learner(exc, fresh)
+            return True
+        except (ray.exceptions.ObjectLostError, ray.exceptions.RayTaskError) as exc:
+            if not _lost_object(exc):
+                raise
+            for tag, _ in fresh:  # a node died with fragments in its object store: they cost that update, not the job
+                self.ledger.outcome(tag, "lost")
+            self.log(f"an update's fragments were lost with their node ({type(exc).__name__}); "
+                     f"{len(fresh)} fragment(s) dropped, training goes on")
+            return True
         for tag, _ in fresh:
             self.ledger.outcome(tag, "trained")
         self.weights_ref = weights_ref
@@ -365,10 +433,21 @@ class Driver:
             ref, version, weights_ref = self.pending_ckpts[0]
             if not block and not ray.wait([ref], timeout=0)[0]:
                 return
-            self.pending_ckpts.pop(0)
-            ckpt = ray.get(ref)
+            try:
+                ckpt = ray.get(ref)
+            except ray.exceptions.RayActorError as exc:  # the update in flight, if any, died with the learner too
+                self._restart_learner(exc, self.update[2] if self.update is not None else [])
+                return
             self.policy.load_state_dict(ckpt["model"])
-            model_id = self.tracker.log_checkpoint(ckpt, self.policy)
+            try:
+                model_id = self.tracker.log_checkpoint(ckpt, self.policy)
+            except Exception as exc:  # MLflow down past the retries: the next checkpoint tries again
+                self.pending_ckpts.pop(0)
+                self.log(f"checkpoint at {int(ckpt['step'])} env steps not logged: {type(exc).__name__}: {exc}")
+                self.last_ckpt_version = -1
+                return
+            self.pending_ckpts.pop(0)  # only now: an interrupt during the upload leaves it queued for the final one
+            self.restore_point = ckpt
             record = {"model_id": model_id, "step": int(ckpt["step"]), "version": version}
             self.checkpoints.append(record)
             self.log(f"checkpoint at {record['step']} env steps (iteration {ckpt['iteration']}): model {model_id}")
@@ -381,10 +460,31 @@ class Driver:
 
     def _collect_validation(self, finished: list[Finished] | None = None) -> None:
         for done in (self.pool.poll() if finished is None else finished):
+            if done.error is not None:
+                self._record_dropped(done)
+                continue
             if done.key.startswith("final/"):
                 self.final[done.key[len("final/"):]] = done.result
                 continue
             self._record_validation(done.meta, done.result)
+
+        if self.pool.restarts != self.logged_validation_restarts:
+            self.logged_validation_restarts = self.pool.restarts
+            self.log(f"validation actor replaced ({self.pool.restarts} so far)")
+            self.tracker.log_metrics({"validation_restarts": self.pool.restarts}, step=self.env_steps)
+
+    def _record_dropped(self, done: Finished) -> None:
+        """A validation or final evaluation given up (its task killed MAX_ATTEMPTS actors): recorded, job goes on."""
+        self.validation_dropped += 1
+        step = done.meta.get("step", self.env_steps)
+        self.log(f"{done.key} dropped: {done.error}")
+        self.tracker.log_metrics({"validation_dropped": self.validation_dropped}, step=self.env_steps)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = f"{tmp}/dropped-{done.key.replace('/', '-')}.txt"
+            with open(path, "w") as f:
+                f.write(f"{done.key} (checkpoint at {step} env steps) was not evaluated: {done.error}\n")
+            self.tracker.log_artifact(path, "validation")
+        done.meta.pop("weights", None)
 
     @property
     def champion(self) -> dict[str, Any] | None:
@@ -517,14 +617,19 @@ class Driver:
                     status = "KILLED"
             summary = {f"ledger/{k}": v for k, v in self.ledger.summary().items()}
             self.tracker.log_metrics(summary, step=self.env_steps)
+        except KeyboardInterrupt:
+            status = "KILLED"  # during setup (or a second Ctrl-C): no final checkpoint
+            raise
         finally:
             if previous is not None:
                 signal.signal(signal.SIGTERM, previous)
-            if hasattr(self, "tracker"):
-                self.tracker.end(status)
-            self._shutdown()
-            if started:
-                ray.shutdown()
+            for what, close in (("ending the MLflow run", lambda: self.tracker.end(status) if hasattr(self, "tracker")
+                                 else None), ("stopping the actors", self._shutdown),
+                                ("stopping Ray", ray.shutdown if started else lambda: None)):
+                try:  # each step runs, and none hides the error that got us here
+                    close()
+                except Exception as exc:
+                    self.log(f"{what} failed: {type(exc).__name__}: {exc}")
         return JobResult(self.run_id, status, self.env_steps, self.iteration, time.perf_counter() - start,
                          [{k: v for k, v in c.items() if k != "weights"} for c in self.checkpoints],
                          None if self.champion is None else {k: v for k, v in self.champion.items() if k != "weights"},
@@ -544,6 +649,12 @@ class Driver:
                 ray.kill(self.learner)
             except Exception:
                 pass
+
+
+def _lost_object(exc: Exception) -> bool:
+    """Whether a failed update failed because one of its fragments' objects was lost (a node died)."""
+    lost = ray.exceptions.ObjectLostError
+    return isinstance(exc, lost) or isinstance(getattr(exc, "cause", None), lost)
 
 
 def _main_thread() -> bool:

@@ -29,7 +29,7 @@ from service.rollout import Packed, unpack
 
 class CentralLearner:
     def __init__(self, config: dict[str, Any], body_names: Sequence[str], ckpt: dict[str, Any] | None = None,
-                 threads: int = 0):
+                 threads: int = 0, version: int | None = None):
         self.cfg = config_from_dict(config, "learner config")
         threads = threads or self.cfg.train.threads
         if threads:
@@ -38,6 +38,8 @@ class CentralLearner:
         self.learner = Learner(self.cfg)
         if ckpt is not None:
             self.learner.restore(ckpt)
+        if version is not None:  # a replacement learner: versions stay above those of the one that died
+            self.learner.version = int(version)
 
     def info(self) -> dict[str, Any]:
         lr = self.learner

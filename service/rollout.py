@@ -127,15 +127,16 @@ class FragmentLedger:
 
     `accept(tag)` returns True for the worker's next seq and False (counting it) for a duplicate or a
     fragment from a dead incarnation; a gap (a seq skipped) raises, since it would mean a lost fragment.
-    `outcome(tag, "trained" | "stale" | "unused")` records the fate of an accepted fragment (stale: dropped
-    for exceeding the policy-lag bound; unused: still buffered when the job reached its step budget).
+    `outcome(tag, "trained" | "stale" | "unused" | "lost")` records the fate of an accepted fragment (stale:
+    dropped for exceeding the policy-lag bound; unused: still buffered when the job reached its step budget;
+    lost: in an update that died with the learner actor, or whose object a dead node held).
     """
 
     next_seq: dict[int, int] = field(default_factory=dict)
     incarnation: dict[int, int] = field(default_factory=dict)
     outcomes: dict[tuple[int, int], str] = field(default_factory=dict)   # (worker, seq) -> outcome
     tags: dict[tuple[int, int], FragmentTag] = field(default_factory=dict)
-    steps: dict[str, int] = field(default_factory=lambda: {"trained": 0, "stale": 0, "unused": 0, "pending": 0})
+    steps: dict[str, int] = field(default_factory=lambda: {"trained": 0, "stale": 0, "unused": 0, "lost": 0, "pending": 0})
     rejected: int = 0
 
     def start(self, worker_id: int, incarnation: int) -> int:
@@ -177,7 +178,8 @@ class FragmentLedger:
 
     def summary(self) -> dict[str, float]:
         return {"fragments_trained": self.count("trained"), "fragments_stale": self.count("stale"),
-                "fragments_unused": self.count("unused"), "fragments_rejected": self.rejected,
+                "fragments_unused": self.count("unused"), "fragments_lost": self.count("lost"),
+                "fragments_rejected": self.rejected,
                 "env_steps_trained": self.steps["trained"], "env_steps_stale": self.steps["stale"]}
 
 

@@ -16,7 +16,8 @@ reference per checkpoint; an actor loads them once per version.
 
 Fault tolerance: an actor that dies shows up as `RayActorError` on its task; the pool starts a
 replacement and puts the task back at the front of the queue, so every job still completes with each
-pair evaluated exactly once. `restarts` counts replacements.
+pair evaluated exactly once. `restarts` counts replacements. A task that has killed MAX_ATTEMPTS actors is
+failing on its own: its whole job is dropped and comes back as a `Finished` with `error` set (no result).
 """
 
 from __future__ import annotations
@@ -102,7 +103,8 @@ class _Task:
 class Finished:
     key: str
     meta: dict[str, Any]
-    result: EvalResult
+    result: EvalResult | None
+    error: str | None = None       # why the job was dropped (then result is None)
 
 
 @dataclass
@@ -202,17 +204,22 @@ class ValidationPool:
             ready, _ = ray.wait(list(self.running), num_returns=len(self.running), timeout=timeout)
             for ref in ready:
                 i, task = self.running.pop(ref)
+                job = task.job
                 try:
                     out = ray.get(ref)
                 except ray.exceptions.RayActorError as exc:
                     self._replace(i)
                     task.attempts += 1
+                    if self.jobs.get(job.key) is not job:
+                        continue  # its job was dropped already
                     if task.attempts >= MAX_ATTEMPTS:
-                        raise RuntimeError(f"validation task of {task.job.key!r} killed {task.attempts} actors: "
-                                           f"{exc}") from exc
+                        done.append(self._drop(job, f"a task of it killed {task.attempts} validation actors "
+                                                    f"({type(exc).__name__})"))
+                        continue
                     self.queue.appendleft(task)
                     continue
-                job = task.job
+                if self.jobs.get(job.key) is not job:
+                    continue
                 for j, r, n in zip(task.index, out["returns"], out["lengths"]):
                     job.returns[j], job.lengths[j] = float(r), int(n)
                 job.left -= 1
@@ -222,6 +229,11 @@ class ValidationPool:
                                          EvalResult(job.body_names, job.pairs, job.returns, job.lengths)))
         self._dispatch()
         return done
+
+    def _drop(self, job: _Job, why: str) -> Finished:
+        del self.jobs[job.key]
+        self.queue = deque(t for t in self.queue if t.job is not job)
+        return Finished(job.key, job.meta, None, why)
 
     def wait_all(self, timeout: float | None = None) -> list[Finished]:
         """Block until every submitted job is done (or `timeout` s pass); the jobs finished meanwhile."""

@@ -1,5 +1,6 @@
 """Shared fixtures. `ray_session`: ONE small local Ray instance for every service test (real Ray, started
-once per test session: `ray.init(num_cpus=2)`; Ray's local_mode no longer exists)."""
+once per test session: `ray.init(num_cpus=2)`, listening on 127.0.0.1 only as a job's embedded Ray does;
+Ray's local_mode no longer exists)."""
 
 import os
 
@@ -8,6 +9,10 @@ import pytest
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
 os.environ.setdefault("RAY_worker_niceness", "0")  # as service.cluster.connect_ray starts embedded Ray
+# Ray's single-machine mode (service.cluster.loopback_ray_init): the session's Ray listens on loopback only,
+# and the subprocess drivers that join it by RAY_ADDRESS=127.0.0.1:PORT keep that address (else Ray turns it
+# into the machine's outward address, where nothing listens).
+os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
 
 
 @pytest.fixture(scope="session")
@@ -15,8 +20,10 @@ def ray_session():
     """The session's Ray instance; yields its GCS address (subprocess drivers join it via RAY_ADDRESS)."""
     import ray
 
+    from service.cluster import loopback_ray_init
+
     if not ray.is_initialized():  # address="local": a new instance even where RAY_ADDRESS is set
-        ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
+        loopback_ray_init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield ray.get_runtime_context().gcs_address
     ray.shutdown()
 

@@ -1,0 +1,285 @@
+"""Failures that must leave MLflow true and lose no work (issue 10 §2-§4), on real Ray, MLflow and Box2D:
+runs that fail early are never FINISHED, a failed --resume never touches its run, --resume refuses a live
+run and takes the newest intact checkpoint, SIGTERM during a checkpoint upload still ends with a complete
+final checkpoint, the learner actor's death does not end the job, a locked MLflow
+store only delays metrics, and a validation job that keeps killing its actors is dropped with a record."""
+
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import mlflow
+import pytest
+import ray
+
+from learner.config import load_config
+from learner.serial import train_serial
+from service.driver import Driver
+from service.selection import logged_models
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "configs" / "smoke.yaml"
+
+
+def _runs(experiment: str = "smoke"):
+    exp = mlflow.get_experiment_by_name(experiment)
+    return [] if exp is None else mlflow.MlflowClient().search_runs([exp.experiment_id])
+
+
+def _serial(overrides, **kw):
+    cfg = load_config(CONFIG, overrides)
+    return cfg, train_serial(cfg, log=lambda m: None, **kw)
+
+
+# -- §2: runs stay true ---------------------------------------------------------------------------------------
+
+
+def test_a_job_with_test_bodies_its_policy_cannot_drive_fails_before_any_run(ray_session, mlflow_store, tiny_job):
+    cfg = load_config(CONFIG, tiny_job + ["service.test_bodies=dog"])   # dog has more motors than bipedals
+    with pytest.raises(ValueError, match=r"service.test_bodies 'dog'.*does not fit"):
+        Driver(cfg, progress=False).run()
+    assert _runs() == []
+
+
+def test_a_serial_job_with_missing_eval_bodies_fails_before_any_run(mlflow_store, tiny_job):
+    with pytest.raises(ValueError, match="no-such-body"):
+        _serial(tiny_job + ["eval.bodies=no-such-body"])
+    assert _runs() == []
+
+
+def test_a_crash_during_training_ends_the_run_failed(ray_session, mlflow_store, tiny_job):
+    cfg = load_config(CONFIG, tiny_job)
+
+    def crash(driver, metrics):
+        if driver.iteration == 2:
+            raise RuntimeError("boom")
+
+    with pytest.raises(RuntimeError, match="boom"):
+        Driver(cfg, progress=False, on_update=crash).run()
+    (run,) = _runs()
+    assert run.info.status == "FAILED"
+
+
+def test_a_failed_resume_never_touches_the_run(mlflow_store, tiny_job):
+    overrides = tiny_job + ["train.total_steps=512"]
+    _, done = _serial(overrides)
+    client = mlflow.MlflowClient()
+    before = client.get_run(done.run_id)
+    assert before.info.status == "FINISHED"
+    cfg = load_config(CONFIG, overrides + ["model.hidden=[32]"])          # another network: cannot load it
+    with pytest.raises(ValueError, match="does not fit the run's checkpoint"):
+        train_serial(cfg, resume=done.run_id, log=lambda m: None)
+    with pytest.raises(ValueError, match="does not fit the run's checkpoint"):
+        Driver(cfg, resume=done.run_id, progress=False)._prepare()
+    after = client.get_run(done.run_id)
+    assert after.info.status == "FINISHED" and after.info.end_time == before.info.end_time
+    assert after.data.metrics == before.data.metrics
+
+
+def test_resume_refuses_a_run_a_live_job_is_writing(mlflow_store, tiny_job, tmp_path):
+    env = dict(os.environ, MLFLOW_TRACKING_URI=mlflow_store, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "train", "--serial", "--config", str(CONFIG),
+                             "--set", *tiny_job, "train.total_steps=10000000"], cwd=tmp_path, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        lines, end = [], time.monotonic() + 120
+        while time.monotonic() < end and not any("MLflow run " in line for line in lines):
+            lines.append(proc.stdout.readline())
+        run_id = next(line.split("MLflow run ")[1].split()[0] for line in lines if "MLflow run " in line)
+        cfg = load_config(CONFIG, tiny_job)
+        with pytest.raises(ValueError, match=f"run {run_id} is being written by a live job"):
+            train_serial(cfg, resume=run_id, log=lambda m: None)
+    finally:
+        proc.send_signal(signal.SIGTERM)       # serial jobs stop on SIGTERM too: final checkpoint, KILLED
+        out, _ = proc.communicate(timeout=120)
+    assert proc.returncode == 130, out
+    assert mlflow.MlflowClient().get_run(run_id).info.status == "KILLED"
+    assert "continue with" in out
+
+
+def test_resume_takes_the_newest_intact_checkpoint_and_says_which(mlflow_store, tiny_job, tmp_path):
+    from learner.tracking import resume_checkpoint
+
+    _, done = _serial(tiny_job + ["train.total_steps=1024", "train.checkpoint_every=1"])
+    files = sorted((tmp_path / "mlruns").rglob("checkpoints/step-*.pt"))
+    assert len(files) >= 3
+    newest = files[-1]
+    newest.write_bytes(newest.read_bytes()[: newest.stat().st_size // 2])   # a torn upload
+    ckpt, source, skipped = resume_checkpoint(done.run_id)
+    assert source == f"checkpoints/{files[-2].name}" and ckpt["step"] == int(files[-2].stem.split("-")[1])
+    assert len(skipped) == 1 and skipped[0].startswith(f"checkpoints/{newest.name}")
+
+
+def test_a_relative_sqlite_store_is_refused_inside_ray_job_submit(monkeypatch, tmp_path):
+    from learner import tracking
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("RAY_JOB_CONFIG_JSON_ENV_VAR", json.dumps({"metadata": {"job_submission_id": "raysubmit_1"}}))
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    with pytest.raises(ValueError, match="relative SQLite path inside `ray job submit`.*MLFLOW_TRACKING_URI"):
+        tracking.setup()
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert tracking.setup().endswith("mlflow.db")
+    assert not (tmp_path / "mlflow.db").exists() or sqlite3.connect(tmp_path / "mlflow.db").execute(
+        "PRAGMA journal_mode").fetchone()[0] == "wal"
+
+
+# -- §3: checkpoints survive anything --------------------------------------------------------------------------
+
+
+def test_sigterm_during_a_checkpoint_upload_still_ends_with_a_complete_final_checkpoint(
+        ray_session, mlflow_store, tiny_job, monkeypatch):
+    from learner.tracking import resume_checkpoint
+
+    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=100000"])
+    real = mlflow.log_artifact
+    hits = []
+
+    def upload(local, artifact_path=None, **kw):
+        real(local, artifact_path=artifact_path, **kw)
+        if artifact_path == "checkpoints" and not hits:   # the file is stored; verification and model not yet
+            hits.append(Path(local).name)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(mlflow, "log_artifact", upload)
+    result = Driver(cfg, progress=False).run()
+    assert hits and result.status == "KILLED"
+    assert mlflow.MlflowClient().get_run(result.run_id).info.status == "KILLED"
+    ckpt, source, skipped = resume_checkpoint(result.run_id)
+    assert ckpt["step"] == result.env_steps and source == f"checkpoints/step-{result.env_steps:09d}.pt"
+    assert skipped == []
+    steps = sorted(int((m.params or {})["env_steps"]) for m in logged_models(result.run_id))
+    assert steps[-1] == result.env_steps                # the final checkpoint is a logged model too
+
+
+def test_evaluate_and_render_need_no_training_body_files(mlflow_store, tiny_job, tmp_path):
+    import shutil
+
+    from bodies.datasets import dataset_path
+
+    own = tmp_path / "bodies"
+    own.mkdir()
+    for name in ("bipedal-s01-k0", "bipedal-s04-k3"):
+        shutil.copy(dataset_path("paper-bipedal") / "train" / f"{name}.json", own / f"{name}.json")
+    overrides = [o for o in tiny_job if not o.startswith("env.bodies")] + [
+        f"env.bodies=[{own / 'bipedal-s01-k0.json'}, {own / 'bipedal-s04-k3.json'}]", "train.total_steps=256"]
+    _, done = _serial(overrides)
+    shutil.rmtree(own)                                   # e.g. ray job submit's temporary working dir, gone
+    env = dict(os.environ, MLFLOW_TRACKING_URI=mlflow_store)
+    ev = subprocess.run([sys.executable, "-m", "service.cli", "evaluate", "--model", done.run_id, "--episodes", "1",
+                         "--steps", "50", "--out", str(tmp_path / "e.csv")], cwd=tmp_path, env=env,
+                        capture_output=True, text=True, timeout=300)
+    assert ev.returncode == 0, ev.stderr
+    rows = (tmp_path / "e.csv").read_text().splitlines()
+    assert len(rows) == 3 and {r.split(",")[0] for r in rows[1:]} == {"bipedal-s01-k0", "bipedal-s04-k3"}
+    rd = subprocess.run([sys.executable, "-m", "service.cli", "render", "--model", done.run_id, "--body",
+                         str(own / "bipedal-s04-k3.json"), "--steps", "5", "--out", str(tmp_path / "r.gif")],
+                        cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert rd.returncode == 0, rd.stderr
+    assert (tmp_path / "r.gif").stat().st_size > 0
+
+
+# -- §4: faults do not end the job -----------------------------------------------------------------------------
+
+
+def test_the_learner_actors_death_does_not_end_the_job(ray_session, mlflow_store, tiny_job):
+    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=2048"])
+    events = {}
+
+    def chaos(driver, metrics):
+        if "killed" not in events and driver.restore_point is not None:
+            events["killed"] = {"env_steps": driver.env_steps, "version": driver.version}
+            ray.kill(driver.learner)
+        elif "killed" in events and "after" not in events and driver.learner_restarts:
+            events["after"] = {"metrics": dict(metrics), "restored": dict(step=driver.restore_point["step"],
+                                                                            iteration=driver.restore_point["iteration"])}
+
+    result = Driver(cfg, progress=False, on_update=chaos).run()
+    assert result.status == "FINISHED" and result.env_steps >= cfg.train.total_steps
+    after = events["after"]
+    assert after["metrics"]["version"] > events["killed"]["version"]           # versions never go back
+    assert after["metrics"]["iteration"] == after["restored"]["iteration"] + 1  # continued from the checkpoint
+    ledger = result.ledger
+    ledger.check()
+    rolled_back = events["killed"]["env_steps"] - after["restored"]["step"]
+    assert ledger.steps["trained"] == result.env_steps + rolled_back      # the rolled-back updates were trained once
+    assert ledger.steps["pending"] == 0
+    run = mlflow.MlflowClient().get_run(result.run_id)
+    assert run.data.metrics["learner_restarts"] == 1 and run.info.status == "FINISHED"
+    assert result.champion is not None and result.report
+
+
+def test_a_locked_mlflow_store_delays_metrics_but_loses_none(mlflow_store, tiny_job, tmp_path):
+    db = tmp_path / "mlflow.db"
+    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=1024", "train.checkpoint_every=0"])
+    messages = []
+    reader = locker = None
+    hold = threading.Event()
+
+    def lock_for(seconds):
+        con = sqlite3.connect(db, timeout=60, isolation_level=None)
+        con.execute("BEGIN EXCLUSIVE")                 # no other writer until it ends (busy_timeout is 20 s)
+        hold.set()
+        time.sleep(seconds)
+        con.execute("COMMIT")
+        con.close()
+
+    def log(message):
+        nonlocal reader, locker
+        messages.append(message)
+        if message.startswith("MLflow run") and locker is None:
+            reader = sqlite3.connect(db, isolation_level=None)   # `mlflow ui` reading throughout: WAL lets it
+            reader.execute("BEGIN")
+            reader.execute("SELECT count(*) FROM metrics").fetchone()
+            locker = threading.Thread(target=lock_for, args=(25,))
+            locker.start()
+            hold.wait(10)
+
+    result = train_serial(cfg, log=log)
+    locker.join()
+    reader.close()
+    assert result.status == "FINISHED"
+    assert any("buffering" in m for m in messages) and any("back; stored" in m for m in messages)
+    client = mlflow.MlflowClient()
+    run = client.get_run(result.run_id)
+    assert run.info.status == "FINISHED"
+    history = client.get_metric_history(result.run_id, "env_steps_per_s")
+    assert len(history) == result.iterations                  # every iteration's metrics, none lost
+    per_update = cfg.env.num_envs * cfg.algo.fragment_length
+    assert sorted(m.step for m in history) == [per_update * (i + 1) for i in range(result.iterations)]
+
+
+def test_a_validation_job_that_keeps_killing_its_actors_is_dropped_with_a_record(ray_session, mlflow_store,
+                                                                                   tiny_job):
+    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=8192", "train.checkpoint_every=2",
+                                          "service.valid_episodes=20", "service.eval_chunk=20"])
+    kills = []
+
+    def chaos(driver, metrics):
+        if len(kills) >= 3:
+            return
+        for ref, (i, task) in list(driver.pool.running.items()):
+            if task.job.key.startswith("valid/") and (not kills or task.job.key == kills[0]):
+                kills.append(task.job.key)
+                ray.kill(driver.pool.actors[i])
+                return
+
+    result = Driver(cfg, progress=False, on_update=chaos).run()
+    assert len(kills) == 3 and len(set(kills)) == 1
+    assert result.status == "FINISHED"
+    client = mlflow.MlflowClient()
+    run = client.get_run(result.run_id)
+    assert run.data.metrics["validation_dropped"] == 1
+    assert [m.value for m in client.get_metric_history(result.run_id, "validation_restarts")][-1] >= 3
+    dropped = [f.path for f in client.list_artifacts(result.run_id, "validation") if "dropped" in f.path]
+    assert dropped == [f"validation/dropped-{kills[0].replace('/', '-')}.txt"]
+    model_id = kills[0].split("/", 1)[1]
+    assert all(m.model_id != model_id or "valid/return_mean" not in {x.key for x in (m.metrics or [])}
+               for m in logged_models(result.run_id))
+    assert result.champion is not None and result.champion["model_id"] != model_id
