@@ -377,6 +377,19 @@ def _alive(pid: int) -> bool:
     return True
 
 
+class NotFoundError(ValueError):
+    """A run, logged model, registered model, version or alias that the MLflow store does not hold."""
+
+
+def _mlflow_error(what: str, exc: Exception, store: str) -> ValueError:
+    """An MlflowException as one line naming `what`: NotFoundError when the store lacks it, else ValueError."""
+    message = " ".join(str(getattr(exc, "message", exc)).split())
+    code = getattr(exc, "error_code", "")
+    if code == "RESOURCE_DOES_NOT_EXIST" or "not found" in message.lower():
+        return NotFoundError(f"{what}: {message} (MLflow store {store})")
+    return ValueError(f"{what}: {message}")
+
+
 def resume_checkpoint(run_id: str) -> tuple[dict[str, Any], str, list[str]]:
     """The newest intact checkpoint a run logged: (checkpoint, its artifact path, the newer ones skipped as
     unreadable, each with why). NotFoundError if the store has no such run; ValueError if none is intact."""

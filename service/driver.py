@@ -374,10 +374,7 @@ class Driver:
         except (ray.exceptions.ObjectLostError, ray.exceptions.RayTaskError) as exc:
             if not _lost_object(exc):
                 raise
-            for tag, _ in fresh:  # a node died with fragments in its object store: they cost that update, not the job
-                self.ledger.outcome(tag, "lost")
-            self.log(f"an update's fragments were lost with their node ({type(exc).__name__}); "
-                     f"{len(fresh)} fragment(s) dropped, training goes on")
+            self._drop_lost(fresh, exc)
             return True
         for tag, _ in fresh:
             self.ledger.outcome(tag, "trained")
@@ -391,6 +388,22 @@ class Driver:
         if every and self.iteration % every == 0:
             self._request_checkpoint()
         return True
+
+    def _drop_lost(self, fresh: list[tuple[Any, Any]], exc: Exception) -> None:
+        """A node died with fragments of this update in its object store: those are recorded lost, the update's
+        other fragments go back to the front of the buffer, and training goes on."""
+        survivors, lost = [], []
+        for tag, ref in fresh:
+            try:
+                ray.get(ref, timeout=60)
+                survivors.append((tag, ref))
+            except (ray.exceptions.ObjectLostError, ray.exceptions.GetTimeoutError):
+                lost.append(tag)
+        for tag in lost:
+            self.ledger.outcome(tag, "lost")
+        self.buffer.extendleft(reversed(survivors))
+        self.log(f"{len(lost)} fragment(s) lost with their node ({type(exc).__name__}); the update's other "
+                 f"{len(survivors)} go back to the buffer, training goes on")
 
     def _log_iteration(self, metrics: dict[str, float]) -> dict[str, float]:
         """The learner's metrics plus the driver's (throughput, actor shares, bytes, returns); logged."""

@@ -283,3 +283,21 @@ def test_a_validation_job_that_keeps_killing_its_actors_is_dropped_with_a_record
     assert all(m.model_id != model_id or "valid/return_mean" not in {x.key for x in (m.metrics or [])}
                for m in logged_models(result.run_id))
     assert result.champion is not None and result.champion["model_id"] != model_id
+
+
+def test_a_lost_node_costs_its_fragments_not_the_job(mlflow_store, tiny_job, tmp_path):
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
+    env.update(MLFLOW_TRACKING_URI=mlflow_store, PYTHONPATH=str(ROOT))
+    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "programs" / "lose_a_node.py"), str(CONFIG),
+                           mlflow_store, *tiny_job, "train.total_steps=2048", "service.max_policy_lag=8"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    line = next((x for x in proc.stdout.splitlines() if x.startswith("RESULT ")), None)
+    assert line, proc.stdout[-3000:] + proc.stderr[-3000:]
+    out = json.loads(line[len("RESULT "):])
+    assert out["status"] == "FINISHED" and out["env_steps"] >= 2048
+    assert out["removed"], "no fragment was buffered when the node went"
+    lost = [k for k, o in out["outcomes"].items() if o == "lost"]
+    assert lost and set(lost) <= {f"{w}:{s}" for w, s in out["removed"]}   # only fragments the node held
+    assert out["steps"]["pending"] == 0 and out["restarts"]["rollout"] >= 1      # the lost node's actors replaced
+    run = mlflow.MlflowClient().get_run(out["run_id"])
+    assert run.info.status == "FINISHED" and run.data.metrics["ledger/fragments_lost"] == len(lost)
