@@ -5,9 +5,10 @@ The loop the distributed service is measured against, and the easiest one to deb
     sample a fragment with the current weights -> learner.update(fragment) -> log metrics
     every train.checkpoint_every iterations: checkpoint to MLflow; every eval.every: deterministic eval
 
-Metrics per iteration (MLflow step = env steps): return_mean (episodes finished in the last 100),
-return/<body>, episodes, env_steps_per_s (whole loop), sample_steps_per_s, learner_samples_per_s, the
-losses, entropy, approx_kl, clip_fraction, grad_norm, explained_variance, lr, policy_lag_*.
+Metrics per iteration (MLflow step = env steps; learner.tracking.RUN_METRICS and eval/*): return_mean
+(episodes finished in the last 100), episode_length_mean, episodes, env_steps_per_s (whole loop),
+sample_steps_per_s, learner_samples_per_s, the losses, entropy, approx_kl, clip_fraction, grad_norm,
+explained_variance, lr, policy_lag_*.
 `resume` continues a run from its newest intact checkpoint: same step count, optimizer and normaliser state.
 
 The run stays true: everything that can fail on the input (config, bodies, the checkpoint to resume and
@@ -30,6 +31,7 @@ from learner.config import Config
 from learner.envs import resolve_bodies
 from learner.learner import Learner
 from learner.sampler import Sampler
+from learner.tracking import RUN_METRICS
 
 
 @dataclass
@@ -75,7 +77,7 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
             sampler.close()
             raise
     recent: deque[float] = deque(maxlen=100)
-    per_body: dict[str, deque[float]] = {}
+    lengths: deque[int] = deque(maxlen=100)
     start = time.perf_counter()
     model_id = None
     if tracker:
@@ -102,20 +104,20 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
             t1 = time.perf_counter()
             metrics = learner.update(frag)
             t2 = time.perf_counter()
-            for b, r in zip(frag.episodes["body_id"], frag.episodes["return"]):
+            for r, n in zip(frag.episodes["return"], frag.episodes["length"]):
                 recent.append(float(r))
-                per_body.setdefault(frag.body_names[b], deque(maxlen=100)).append(float(r))
+                lengths.append(int(n))
             metrics.update(env_steps_per_s=frag.env_steps / (t2 - t0), sample_steps_per_s=frag.env_steps / (t1 - t0),
                            episodes=float(len(frag.episodes["return"])), wall_seconds=time.perf_counter() - start)
             if recent:
                 metrics["return_mean"] = float(np.mean(recent))
-                if len(per_body) <= 64:
-                    metrics.update({f"return/{k}": float(np.mean(v)) for k, v in per_body.items()})
+                metrics["episode_length_mean"] = float(np.mean(lengths))
             it = learner.iteration
             if cfg.eval.every and it % cfg.eval.every == 0:
                 metrics.update(_evaluate(cfg, learner, eval_bodies).summary())
             if tracker and it % max(1, cfg.train.log_every) == 0:
-                tracker.log_metrics(metrics, step=learner.env_steps)
+                tracker.log_metrics({k: v for k, v in metrics.items() if k in RUN_METRICS or k.startswith("eval/")
+                                     or k in ("sample_steps_per_s", "episodes")}, step=learner.env_steps)
             if it % max(1, cfg.train.log_every) == 0:
                 log(f"it {it:5d} steps {learner.env_steps:9d} t {metrics['wall_seconds']:6.0f}s "
                     f"return {metrics.get('return_mean', float('nan')):7.1f} "

@@ -65,6 +65,19 @@ def setup() -> str:
     return uri
 
 
+def _system_metrics() -> bool:
+    """MLflow's system metrics (CPU, memory, disk, network; GPU with pynvml) every SYSTEM_METRICS_INTERVAL_S, in
+    MLflow's own thread, when psutil is there."""
+    try:
+        import psutil  # noqa: F401
+    except ImportError:
+        return False
+    import mlflow
+
+    mlflow.set_system_metrics_sampling_interval(SYSTEM_METRICS_INTERVAL_S)
+    return True
+
+
 def in_ray_job() -> bool:
     """Whether this process is the entrypoint of a `ray job submit` job (Ray sets its job config for it)."""
     import json
@@ -141,6 +154,19 @@ def sha256(path: str | Path) -> str:
 
 EXPERIMENT_KIND, MODEL_DEVELOPMENT = "mlflow.experimentKind", "custom_model_development"
 
+# The run's metric keys, few and named for what a dashboard shows (step: env steps). Per-body numbers go to
+# CSV artifacts (`training/`, `validation/`), one-off totals to tags (`jsonwalker.ledger.*`), so the run page
+# shows these charts and not one per body. Plus valid/* (selection.VALID_METRICS), final/* (6) and MLflow's
+# system/* metrics: under 40 keys in all.
+RUN_METRICS = (
+    "return_mean", "episode_length_mean",                                       # training episodes (last 100)
+    "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "grad_norm", "explained_variance", "lr",
+    "env_steps_per_s", "sampled_steps_per_s", "learner_samples_per_s", "rollout_busy_share",   # throughput
+    "policy_lag_mean", "policy_lag_max",
+    "rollout_restarts", "validation_restarts", "learner_restarts", "validation_dropped", "fragments_stale",
+)
+SYSTEM_METRICS_INTERVAL_S = 10.0
+
 
 def run_name(cfg: Config) -> str:
     """`tracking.run_name`, else EXPERIMENT-MODEL-sSEED (e.g. table1-mlp-s0)."""
@@ -206,8 +232,10 @@ class Tracker:
 
         driver = {"jsonwalker.driver": f"{socket.gethostname()}:{os.getpid()}",
                   "jsonwalker.heartbeat": f"{time.time():.0f}"}
+        system = _system_metrics()
         if resume_run_id:
-            run = retry(lambda: mlflow.start_run(run_id=resume_run_id), "reopening the run", log=log)
+            run = retry(lambda: mlflow.start_run(run_id=resume_run_id, log_system_metrics=system), "reopening the run",
+                        log=log)
             retry(lambda: mlflow.set_tags(driver), "tagging the run", log=log)
         else:
             experiment = retry(lambda: mlflow.set_experiment(cfg.tracking.experiment), "opening the experiment",
@@ -218,7 +246,8 @@ class Tracker:
             commit, dirty = git_commit()
             if commit:
                 tags.update({"mlflow.source.git.commit": commit, "jsonwalker.git_dirty": str(dirty).lower()})
-            run = retry(lambda: mlflow.start_run(run_name=run_name(cfg), tags=tags), "starting the run", log=log)
+            run = retry(lambda: mlflow.start_run(run_name=run_name(cfg), tags=tags, log_system_metrics=system),
+                        "starting the run", log=log)
             params = list(flatten(cfg).items())
             for i in range(0, len(params), 100):  # MLflow takes at most 100 parameters per request
                 chunk = {k: ("" if v is None else v) for k, v in params[i:i + 100]}

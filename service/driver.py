@@ -31,6 +31,9 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    same weights ref. Finished validations are logged against their checkpoint's LoggedModel
    (`valid/*` metrics, model_id=...) and on the run (at the checkpoint's step); the best checkpoint by
    validation mean return gets the registered model alias `service.champion_alias` (service.selection).
+   A new champion gets a video (`videos/`, at most every `tracking.video_every_minutes`), made by a
+   validation actor behind its queue (`ValidationPool.side`), as the training split's body sheet is at the
+   start: pictures never take the driver's, learner's or rollout actors' time.
 4. At the end: the last validations are awaited, the pool grows to the cluster's CPUs, the champion is
    evaluated on the train bodies (multitask) and the test bodies (zero-shot), and the Table-1-style
    report (service.report) is logged under `results/`.
@@ -57,6 +60,7 @@ import numpy as np
 import ray
 import torch
 
+from learner import tracking
 from learner.config import Config, config_from_dict, flatten, to_dict
 from learner.envs import resolve_bodies
 from learner.evaluate import EvalResult
@@ -99,6 +103,7 @@ class JobResult:
     report: dict[str, str]
     ledger: FragmentLedger
     restarts: dict[str, int]
+    media: list[dict[str, Any]] = field(default_factory=list)   # videos and pictures logged: path, seconds
 
 
 @dataclass
@@ -141,7 +146,6 @@ class Driver:
         """Everything that can fail on the user's input, before any MLflow run is created or reopened: the
         checkpoint to resume (newest intact, not a run a live job writes) and the config against it; the
         train, validation, test and multitask bodies against the policy's sizes."""
-        from learner import tracking
         from learner.evaluate import check_fits
         from learner.learner import Learner
 
@@ -181,7 +185,6 @@ class Driver:
         return ckpt, notes
 
     def _setup(self) -> None:
-        from learner import tracking
 
         ckpt, notes = self._prepare()
         cfg = self.cfg
@@ -220,10 +223,19 @@ class Driver:
         self.last_ckpt_version = self.version if self.resume else -1
         self.rollout_restarts = 0
         self.recent: deque = deque(maxlen=100)
+        self.recent_lengths: deque = deque(maxlen=100)
+        self.curve: list[tuple[int, float | None]] = []         # (env steps, training return) per update
         self.per_body: dict[str, deque] = {}
         self.sampled_steps = self.sampled_bytes = 0
         self.window = {"t": time.perf_counter(), "trained": self.env_steps, "sampled": 0, "env_s": 0.0, "busy_s": 0.0}
         self.final: dict[str, EvalResult] = {}
+        self.sides: list[tuple[Any, str, dict[str, Any]]] = []     # (ref, kind, info) of media tasks in flight
+        self.media: list[dict[str, Any]] = []
+        self.video_at = -float("inf")                              # when the last video was asked for
+        self.video_step: int | None = None
+        if isinstance(self.train_spec, str) and ":" in self.train_spec:
+            dataset, split = self.train_spec.rsplit(":", 1)
+            self.sides.append((self.pool.side("sheet", dataset, split), "sheet", {"path": f"bodies/{split}-sheet.png"}))
         self.tracker.set_tags({"jsonwalker.mode": "service", "jsonwalker.rollout_workers": str(p.rollout_workers),
                                "jsonwalker.learner_device": info["device"]})
         if self.resume:  # champion so far; checkpoints the killed job never validated are validated now
@@ -343,8 +355,9 @@ class Driver:
         self.window["env_s"] += tag.env_seconds
         self.window["busy_s"] += tag.sample_seconds
         ep = meta["episodes"]
-        for b, r in zip(ep["body_id"], ep["return"]):
+        for b, r, n in zip(ep["body_id"], ep["return"], ep["length"]):
             self.recent.append(float(r))
+            self.recent_lengths.append(int(n))
             self.per_body.setdefault(self.body_names[b], deque(maxlen=100)).append(float(r))
 
     def _maybe_update(self) -> None:
@@ -413,17 +426,15 @@ class Driver:
         n = max(1, len(self.workers))
         m = dict(metrics)
         m.update(env_steps_per_s=(self.env_steps - w["trained"]) / dt, sampled_steps_per_s=w["sampled"] / dt,
-                 rollout_env_share=w["env_s"] / (n * dt), rollout_busy_share=w["busy_s"] / (n * dt),
-                 bytes_per_transition=self.sampled_bytes / max(1, self.sampled_steps),
-                 rollout_restarts=self.rollout_restarts, validation_restarts=self.pool.restarts,
-                 fragments_stale=self.ledger.count("stale"), env_steps_sampled=self.sampled_steps)
+                 rollout_busy_share=w["busy_s"] / (n * dt), rollout_restarts=self.rollout_restarts,
+                 validation_restarts=self.pool.restarts, fragments_stale=self.ledger.count("stale"))
         if self.recent:
             m["return_mean"] = float(np.mean(self.recent))
-            if len(self.per_body) <= 64:
-                m.update({f"return/{k}": float(np.mean(v)) for k, v in self.per_body.items()})
+            m["episode_length_mean"] = float(np.mean(self.recent_lengths))
         self.window = {"t": now, "trained": self.env_steps, "sampled": 0, "env_s": 0.0, "busy_s": 0.0}
+        self.curve.append((self.env_steps, m.get("return_mean")))
         if self.iteration % max(1, self.cfg.train.log_every) == 0:
-            self.tracker.log_metrics(m, step=self.env_steps)
+            self.tracker.log_metrics({k: v for k, v in m.items() if k in tracking.RUN_METRICS}, step=self.env_steps)
         self.progress.update(env_steps=self.env_steps, steps_per_s=m["env_steps_per_s"],
                              sampled_per_s=m["sampled_steps_per_s"], learner_sps=m.get("learner_samples_per_s"),
                              return_mean=m.get("return_mean"), lag_mean=m.get("policy_lag_mean"),
@@ -461,10 +472,25 @@ class Driver:
                 return
             self.pending_ckpts.pop(0)  # only now: an interrupt during the upload leaves it queued for the final one
             self.restore_point = ckpt
+            self._log_training_table(int(ckpt["step"]))
             record = {"model_id": model_id, "step": int(ckpt["step"]), "version": version}
             self.checkpoints.append(record)
             self.log(f"checkpoint at {record['step']} env steps (iteration {ckpt['iteration']}): model {model_id}")
             self._validate(record, weights_ref)
+
+    def _log_training_table(self, step: int) -> None:
+        """`training/step-N.csv`: each training body's episodes and mean return (its last 100 episodes)."""
+        import csv
+
+        with tempfile.TemporaryDirectory() as tmp:
+            path = f"{tmp}/step-{step:09d}.csv"
+            with open(path, "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["body", "episodes", "return_mean"])
+                for name in self.body_names:
+                    r = self.per_body.get(name)
+                    w.writerow([name, len(r) if r else 0, f"{np.mean(r):.2f}" if r else ""])
+            self.tracker.log_artifact(path, "training")
 
     def _validate(self, record: dict[str, Any], weights_ref: Any) -> None:
         record["weights"] = weights_ref
@@ -503,9 +529,52 @@ class Driver:
     def champion(self) -> dict[str, Any] | None:
         return self.selection.champion
 
+    def _maybe_video(self, checkpoint: dict[str, Any], final: bool = False) -> None:
+        """A video of the champion on the first validation bodies: when it changes, at most every
+        `tracking.video_every_minutes`, and at the end (`final`) if the last one shows an older champion."""
+        t = self.cfg.tracking
+        weights = checkpoint.get("weights")
+        if t.video_every_minutes <= 0 or weights is None or any(kind == "video" for _, kind, _ in self.sides):
+            return
+        if final and self.video_step == checkpoint["step"]:
+            return
+        if not final and time.monotonic() - self.video_at < 60 * t.video_every_minutes:
+            return
+        self.video_at, self.video_step = time.monotonic(), checkpoint["step"]
+        ref = self.pool.side("video", checkpoint["model_id"], weights, self.valid_spec, t.video_bodies,
+                             self.cfg.eval.seed, t.video_steps)
+        self.sides.append((ref, "video", {"path": f"videos/champion-step-{checkpoint['step']:09d}.mp4",
+                                          "step": checkpoint["step"]}))
+
+    def _collect_sides(self, timeout: float = 0.0) -> None:
+        if not self.sides:
+            return
+        ready, _ = ray.wait([r for r, _, _ in self.sides], num_returns=len(self.sides), timeout=timeout)
+        for ref in ready:
+            i = next(i for i, (r, _, _) in enumerate(self.sides) if r == ref)
+            _, kind, info = self.sides.pop(i)
+            try:
+                out = ray.get(ref)
+            except ray.exceptions.RayError as exc:  # a dead validation actor: the pool replaces it, no picture
+                self.log(f"{info['path']} not made: {type(exc).__name__}")
+                continue
+            folder, name = info["path"].rsplit("/", 1)
+            with tempfile.TemporaryDirectory() as tmp:
+                with open(f"{tmp}/{name}", "wb") as f:
+                    f.write(out["mp4" if kind == "video" else "png"])
+                self.tracker.log_artifact(f"{tmp}/{name}", folder)
+            self.media.append({"path": info["path"], "seconds": out["seconds"], "kind": kind,
+                               "frames": out.get("frames", 0)})
+            if kind == "video":
+                shown = ", ".join(f"{r['body']}{' (grid)' if r['overlay'] else ''} {r['return']:.0f}"
+                                  for r in out["returns"])
+                self.log(f"video of the champion (step {info['step']}): {info['path']} ({shown}; {out['seconds']:.0f} s)")
+
     def _record_validation(self, checkpoint: dict[str, Any], result: EvalResult) -> None:
         previous = self.champion
         best = self.selection.record(checkpoint, result)
+        if best:
+            self._maybe_video(checkpoint)
         if best and previous is not None:
             previous.pop("weights", None)  # only the champion's weights stay, for the final evaluation
         elif not best:
@@ -527,6 +596,7 @@ class Driver:
         self._collect_update()
         self._collect_checkpoints()
         self._collect_validation()
+        self._collect_sides()
         if self.env_steps < self.cfg.train.total_steps:
             self._maybe_update()
             self._feed_workers()
@@ -571,6 +641,8 @@ class Driver:
         self.log(f"final evaluation of the champion (step {self.champion['step']}): {len(self.pool.body_names(multitask))} train bodies"
                  f"{' + test bodies' if self.test_spec else ''} x {episodes} episodes")
         self._collect_validation(self.pool.wait_all())
+        self._maybe_video({**self.champion, "weights": weights}, final=True)
+        self._collect_sides(timeout=600.0)
         return self._report()
 
     def _report(self) -> dict[str, str]:
@@ -588,12 +660,31 @@ class Driver:
         else:
             self.tracker.log_metrics(final, step=self.env_steps)
         with tempfile.TemporaryDirectory() as tmp:
-            paths = write_report(tmp, self.cfg.tracking.run_name or self.cfg.model.name, results)
+            c = self.champion
+            checkpoint = (f"models:/{c['model_id']}, the checkpoint at {c['step']:,} env steps (validation return "
+                          f"{c['score']:.1f}, the best of {len(self.checkpoints)} checkpoints)")
+            valid = sorted((k["step"], k["score"]) for k in self.checkpoints if k.get("score") is not None)
+            paths = write_report(tmp, self.cfg.tracking.run_name or self.cfg.model.name, results, checkpoint,
+                                 curves={"training": self.curve, "validation": valid})
             for p in paths.values():
                 self.tracker.log_artifact(p, "results")
             table = paths["results.md"].read_text()
         self.log(table.split("\n## Per body")[0].strip())
         return {name: f"results/{name}" for name in paths}
+
+    def _log_ledger(self) -> None:
+        """The fragment ledger's totals as `ledger.json` and `jsonwalker.ledger.*` tags (one value each, so no
+        single-dot charts), with the compact transport's bytes per transition."""
+        import json
+
+        summary = {k: int(v) for k, v in self.ledger.summary().items()}
+        summary["bytes_per_transition"] = round(self.sampled_bytes / max(1, self.sampled_steps), 1)
+        with tempfile.TemporaryDirectory() as tmp:
+            path = f"{tmp}/ledger.json"
+            with open(path, "w") as f:
+                json.dump(summary, f, indent=1)
+            self.tracker.log_artifact(path)
+        self.tracker.set_tags({f"jsonwalker.ledger.{k}": str(v) for k, v in summary.items()})
 
     def _interrupted(self) -> None:
         self.log("interrupted: stopping rollouts, writing a final checkpoint (Ctrl-C again to abort)")
@@ -628,8 +719,7 @@ class Driver:
                 except KeyboardInterrupt:
                     self._interrupted()
                     status = "KILLED"
-            summary = {f"ledger/{k}": v for k, v in self.ledger.summary().items()}
-            self.tracker.log_metrics(summary, step=self.env_steps)
+            self._log_ledger()
         except KeyboardInterrupt:
             status = "KILLED"  # during setup (or a second Ctrl-C): no final checkpoint
             raise
@@ -647,7 +737,8 @@ class Driver:
                          [{k: v for k, v in c.items() if k != "weights"} for c in self.checkpoints],
                          None if self.champion is None else {k: v for k, v in self.champion.items() if k != "weights"},
                          report, self.ledger,
-                         {"rollout": self.rollout_restarts, "validation": self.pool.restarts})
+                         {"rollout": self.rollout_restarts, "validation": self.pool.restarts},
+                         list(getattr(self, "media", [])))
 
     def _shutdown(self) -> None:
         for w in getattr(self, "workers", {}).values():

@@ -6,10 +6,9 @@
     todo = selection.restore(run_id)              # resume: the champion so far, and checkpoints never validated
 
 A checkpoint is a dict {"model_id", "step", "version"} (its LoggedModel, env steps, weights version).
-Validation metrics (`valid/return_mean`, `valid/return_std`, `valid/solved_fraction`, `valid/success_rate`,
-`valid/return/<body>` for up to 64 bodies) are logged once, at the checkpoint's step, with `model_id=`, so
-they show both in the run's history and on the LoggedModel; the per-body table goes to
-`validation/step-N.csv`. The score is the validation mean return (all bodies, all episodes; each body has
+Validation metrics (VALID_METRICS: `valid/return_mean`, `valid/solved_fraction`, `valid/success_rate`) are
+logged once, at the checkpoint's step, with `model_id=`, so they show both in the run's history and on the
+LoggedModel; the per-body table goes to `validation/step-N.csv` (no metric key per body). The score is the validation mean return (all bodies, all episodes; each body has
 the same number of episodes); a better score moves the registered model alias (`service.champion_alias`)
 to a new version of `tracking.register_as`, or of the experiment's name when that is empty, and sets the
 run tags `jsonwalker.champion_*`. Only the driver writes (MLflow's SQLite store allows one writer).
@@ -51,11 +50,12 @@ def model_metrics(model: Any) -> dict[str, float]:
     return {m.key: m.value for m in (model.metrics or [])}
 
 
+VALID_METRICS = ("valid/return_mean", "valid/solved_fraction", "valid/success_rate")
+
+
 def validation_metrics(result: EvalResult) -> dict[str, float]:
-    metrics = {k.replace("eval/", "valid/"): v for k, v in result.summary().items()}
-    if len(result.per_body) <= 64:
-        metrics.update({f"valid/return/{k}": v["mean"] for k, v in result.per_body.items()})
-    return metrics
+    summary = {k.replace("eval/", "valid/"): v for k, v in result.summary().items()}
+    return {k: summary[k] for k in VALID_METRICS}
 
 
 class ModelSelection:

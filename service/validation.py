@@ -74,6 +74,46 @@ class Evaluator:
         return {"returns": result.returns, "lengths": result.lengths, "pid": os.getpid()}
 
 
+    def video(self, version: Any, weights: dict[str, torch.Tensor], spec: str | Sequence[str], count: int,
+              seed: int, steps: int, overlay: bool = True) -> dict[str, Any]:
+        """An mp4 (bytes) of the policy walking `steps` steps on each of the first `count` bodies of `spec`,
+        the first body again with the body-grid overlay; with the returns and the seconds it took."""
+        import tempfile
+        import time
+
+        from bodies.video import save_video
+        from learner.render import record_episode
+
+        t0 = time.perf_counter()
+        if version != self.version:
+            self.policy.load_state_dict(weights)
+            self.version = version
+        bodies = self.bodies(spec)[:max(1, count)]
+        clips, returns = [], []
+        for i, body in enumerate(bodies + (bodies[:1] if overlay else [])):
+            frames, ret = record_episode(self.policy, body, seed=seed, max_episode_steps=steps,
+                                         hardcore=self.cfg.env.hardcore, obs_mode=self.cfg.env.obs_mode,
+                                         grid_overlay=overlay and i == len(bodies))
+            clips += frames
+            returns.append({"body": body.name, "return": ret, "overlay": overlay and i == len(bodies)})
+        with tempfile.TemporaryDirectory() as tmp:
+            path = save_video(clips, f"{tmp}/video.mp4")
+            data = path.read_bytes()
+        return {"mp4": data, "returns": returns, "seconds": time.perf_counter() - t0, "frames": len(clips)}
+
+    def sheet(self, dataset: str, split: str) -> dict[str, Any]:
+        """The PNG (bytes) of every body of a dataset split (bodies.sheet), and the seconds it took."""
+        import tempfile
+        import time
+
+        from bodies.sheet import save_sheet
+
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:
+            data = save_sheet(dataset, f"{tmp}/sheet.png", split=split).read_bytes()
+        return {"png": data, "seconds": time.perf_counter() - t0}
+
+
 EvaluatorActor = ray.remote(max_restarts=0, max_task_retries=0)(Evaluator)
 MAX_ATTEMPTS = 3  # a task whose actor dies this often is failing on its own, not unlucky
 
@@ -142,6 +182,11 @@ class ValidationPool:
             pass
         self.actors[i] = self._new_actor()
         self.restarts += 1
+
+    def side(self, method: str, *args: Any) -> Any:
+        """A one-off task (`video`, `sheet`) on the pool's first actor, queued behind its evaluation task: the
+        ObjectRef of its result. Pictures and videos are made here, off the training path."""
+        return getattr(self.actors[0], method).remote(*args)
 
     def shutdown(self) -> None:
         for a in self.actors:

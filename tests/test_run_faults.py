@@ -300,4 +300,4 @@ def test_a_lost_node_costs_its_fragments_not_the_job(mlflow_store, tiny_job, tmp
     assert lost and set(lost) <= {f"{w}:{s}" for w, s in out["removed"]}   # only fragments the node held
     assert out["steps"]["pending"] == 0 and out["restarts"]["rollout"] >= 1      # the lost node's actors replaced
     run = mlflow.MlflowClient().get_run(out["run_id"])
-    assert run.info.status == "FINISHED" and run.data.metrics["ledger/fragments_lost"] == len(lost)
+    assert run.info.status == "FINISHED" and run.data.tags["jsonwalker.ledger.fragments_lost"] == str(len(lost))

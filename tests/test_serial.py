@@ -36,7 +36,7 @@ def test_serial_run_checkpoints_resume_and_cli(store, capsys):
     run = client.get_run(result.run_id)
     assert run.data.params["algo.lr"] == "0.0003" and run.data.params["model.lstm"] == "8"
     for key in ("return_mean", "env_steps_per_s", "learner_samples_per_s", "policy_loss", "value_loss", "entropy",
-                "approx_kl", "clip_fraction", "grad_norm", "return/bipedal", "eval/return_mean"):
+                "approx_kl", "clip_fraction", "grad_norm", "episode_length_mean", "eval/return_mean"):
         assert key in run.data.metrics, key
     assert [m.step for m in client.get_metric_history(result.run_id, "policy_loss")] == [32, 64]
     models = mlflow.search_logged_models(experiment_ids=[run.info.experiment_id], output_format="list")

@@ -88,7 +88,6 @@ def test_killed_validation_actor_is_replaced_and_every_checkpoint_is_validated(f
     for m in models:
         metrics = model_metrics(m)
         assert "valid/return_mean" in metrics, m.model_id
-        assert {"valid/return/bipedal-s03-k0", "valid/return/bipedal-s07-k1"} <= set(metrics)
     client = mlflow.MlflowClient()
     tables = client.list_artifacts(result.run_id, "validation")
     assert len(tables) == len(models)

@@ -42,8 +42,17 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     assert config_from_dict(config) == cfg
     assert client.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"] == "custom_model_development"
     for key in ("env_steps_per_s", "sampled_steps_per_s", "learner_samples_per_s", "policy_lag_mean",
-                "policy_lag_max", "bytes_per_transition", "rollout_env_share", "policy_loss", "return_mean"):
+                "policy_lag_max", "rollout_busy_share", "policy_loss", "return_mean", "episode_length_mean"):
         assert client.get_metric_history(result.run_id, key), key
+    # a readable few metric keys: no key per body; system metrics from MLflow's monitor
+    keys = set(run.data.metrics)
+    assert len(keys) <= 40, sorted(keys)
+    assert not any(k.startswith(("return/", "valid/return/", "ledger/")) for k in keys), sorted(keys)
+    assert any(k.startswith("system/cpu") for k in keys) and any(k.startswith("system/system_memory") for k in keys)
+    assert int(run.data.tags["jsonwalker.ledger.env_steps_trained"]) == result.env_steps
+    trained = mlflow.artifacts.download_artifacts(run_id=result.run_id, artifact_path="training", dst_path=str(tmp_path / "t"))
+    tables = sorted(Path(trained).glob("step-*.csv"))
+    assert tables and [r["body"] for r in csv.DictReader(open(tables[-1]))] == ["bipedal-s01-k0", "bipedal-s04-k3"]
     assert max(lags) <= cfg.service.max_policy_lag
     steps = [m.step for m in client.get_metric_history(result.run_id, "env_steps_per_s")]
     assert steps == sorted(steps) and steps[-1] == result.env_steps
@@ -54,7 +63,6 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     models = logged_models(result.run_id)
     assert len(models) == len(files) == len(result.checkpoints) >= 2
     scores = {m.model_id: model_metrics(m)["valid/return_mean"] for m in models}
-    assert all(f"valid/return/{n}" in model_metrics(models[0]) for n in ("bipedal-s03-k0", "bipedal-s07-k1"))
     valid_steps = [m.step for m in client.get_metric_history(result.run_id, "valid/return_mean")]
     assert sorted(valid_steps) == sorted(c["step"] for c in result.checkpoints)
     assert len(client.list_artifacts(result.run_id, "validation")) == len(models)
@@ -71,7 +79,8 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
 
     # the final table: multitask (train bodies) and zero-shot (test bodies), markdown, CSV, plot
     assert {f.path for f in client.list_artifacts(result.run_id, "results")} == {
-        "results/results.md", "results/results.csv", "results/per_body.csv", "results/per_body.png"}
+        "results/results.md", "results/results.csv", "results/per_body.csv", "results/per_body.png",
+        "results/learning_curve.png"}
     local = mlflow.artifacts.download_artifacts(run_id=result.run_id, artifact_path="results", dst_path=str(tmp_path / "r"))
     rows = list(csv.DictReader(open(f"{local}/results.csv")))
     # the final episodes run on terrains of their own, never the validation ones
@@ -80,8 +89,26 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     assert [(r["split"], r["bodies"], r["episodes_per_body"]) for r in rows] == [("multitask", "2", "2"), ("zero-shot", "1", "2")]
     bodies = [r["body"] for r in csv.DictReader(open(f"{local}/per_body.csv"))]
     assert bodies == ["bipedal-s01-k0", "bipedal-s04-k3", "bipedal-s05-k0"]
-    assert "| model | multitask | zero-shot |" in open(f"{local}/results.md").read()
-    assert open(f"{local}/per_body.png", "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    md = open(f"{local}/results.md").read()
+    assert "| model | multitask | zero-shot |" in md and f"models:/{best}" in md   # says which checkpoint
+    from PIL import Image
+
+    for png in ("per_body.png", "learning_curve.png"):
+        with Image.open(f"{local}/{png}") as im:
+            assert im.format == "PNG" and im.size[0] <= 1000, (png, im.size)   # readable in the UI
+
+    # a video of the champion walking (validation bodies, one with the grid overlay), made off the training path
+    videos = [f.path for f in client.list_artifacts(result.run_id, "videos")]
+    assert videos and all(v.startswith("videos/champion-step-") and v.endswith(".mp4") for v in videos)
+    assert f"videos/champion-step-{result.champion['step']:09d}.mp4" in videos
+    import imageio.v2 as imageio
+
+    clip = mlflow.artifacts.download_artifacts(run_id=result.run_id, artifact_path=videos[-1], dst_path=str(tmp_path / "v"))
+    with imageio.get_reader(clip) as reader:
+        frames = [f for f in reader]
+    media = [m for m in result.media if m["kind"] == "video"]
+    assert len(frames) == media[-1]["frames"] >= 3 and frames[0].ndim == 3     # 2 bodies + 1 with the grid
+    assert media and sum(m["seconds"] for m in media) < 0.5 * result.seconds   # bounded: on the validation actor
     for key in ("final/multitask/solved_fraction", "final/zero-shot/solved_fraction"):
         assert key in run.data.metrics
 
@@ -90,7 +117,6 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     ledger.check()
     assert ledger.steps["trained"] == result.env_steps and ledger.rejected == 0
     assert set(ledger.next_seq) == {0, 1} and all(n >= 3 for n in ledger.next_seq.values())
-    assert run.data.metrics["ledger/env_steps_trained"] == result.env_steps
 
     # Table 1's tools on this real run: a committed row folder, the gathered table and figures, a zoo entry
     table1 = _load_benchmark("table1")
