@@ -107,7 +107,8 @@ def learning(args, console) -> Table:
         def hook(driver, m):
             if not metrics:
                 t0[0] = time.perf_counter()
-            metrics.append(dict(m, t=time.perf_counter()))
+            metrics.append(dict(m, t=time.perf_counter(),
+                                bytes_per_transition=driver.sampled_bytes / max(1, driver.sampled_steps)))
 
         Driver(cfg, progress=False, on_update=hook, log=lambda s: None).run()
     later = metrics[1:]  # from the end of the first update: start-up excluded

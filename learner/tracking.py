@@ -51,6 +51,7 @@ def setup() -> str:
     warnings.filterwarnings("ignore", message=".*pickle.*", module="mlflow")
     logging.getLogger("mlflow.pytorch").setLevel(logging.ERROR)
     logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)  # a locked store: our one line says it
+    logging.getLogger("mlflow.system_metrics").setLevel(logging.WARNING)
 
     uri = os.environ.get("MLFLOW_TRACKING_URI") or "sqlite:///mlflow.db"
     if uri.startswith("sqlite:///"):
@@ -404,6 +405,16 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def ui_url(experiment_id: str, run_id: str) -> str:
+    """Where the run opens in the MLflow UI, in its model-training mode (MLflow 3.18 starts in GenAI mode):
+    on the tracking server for an http(s) store, else on `mlflow ui`'s default address."""
+    import mlflow
+
+    uri = mlflow.get_tracking_uri()
+    base = uri.rstrip("/") if uri.startswith(("http://", "https://")) else "http://127.0.0.1:5000"
+    return f"{base}/#/experiments/{experiment_id}/runs/{run_id}?workflowType=machine_learning"
 
 
 class NotFoundError(ValueError):

@@ -248,6 +248,12 @@ class Driver:
         self.log(f"MLflow run {self.run_id} ({self.tracker_uri()}); Ray: {p.cluster_cpus:g} CPUs; "
                  f"{p.rollout_workers} rollout x {cfg.env.num_envs} envs, learner on {info['device']}, "
                  f"{p.validation_workers} validation actor(s){scaled}")
+        import mlflow
+
+        store = self.tracker_uri()
+        how = "" if store.startswith(("http://", "https://")) else f" (after `mlflow ui --backend-store-uri {store}`)"
+        experiment = tracking.retry(lambda: mlflow.get_run(self.run_id), "reading the run").info.experiment_id
+        self.log(f"MLflow UI: {tracking.ui_url(experiment, self.run_id)}{how}")
         if self.resume:
             self.log(f"resumed at {self.env_steps} env steps, iteration {self.iteration}")
         for note in notes:
@@ -641,6 +647,7 @@ class Driver:
         self.log(f"final evaluation of the champion (step {self.champion['step']}): {len(self.pool.body_names(multitask))} train bodies"
                  f"{' + test bodies' if self.test_spec else ''} x {episodes} episodes")
         self._collect_validation(self.pool.wait_all())
+        self._collect_sides(timeout=600.0)   # a video in flight may show an earlier champion: then one more
         self._maybe_video({**self.champion, "weights": weights}, final=True)
         self._collect_sides(timeout=600.0)
         return self._report()

@@ -162,7 +162,7 @@ def test_a_grid_model_job_runs_end_to_end(ray_session, mlflow_store, tiny_job):
     assert result.ledger.steps["trained"] == result.env_steps and result.ledger.rejected == 0
     run = mlflow.MlflowClient().get_run(result.run_id)
     assert run.data.params["env.obs_mode"] == "grid" and run.data.params["model.name"] == "cnn"
-    assert run.data.metrics["bytes_per_transition"] < 2000  # compact grids (a dense one is 46 KB)
+    assert float(run.data.tags["jsonwalker.ledger.bytes_per_transition"]) < 2000  # compact grids (a dense one is 46 KB)
     assert result.champion and "final/zero-shot/solved_fraction" in run.data.metrics
 
 
