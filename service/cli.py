@@ -279,8 +279,8 @@ def _zoo_list(args: argparse.Namespace) -> int:
         print("the zoo is empty")
         return 0
     table = Table(title="jsonwalker zoo: champions shipped with the package (use as --model zoo:NAME)")
-    for col in ("name", "model", "multitask", "zero-shot", "env steps", "minutes", "commit"):
-        table.add_column(col, justify="left" if col in ("name", "model", "commit") else "right")
+    for col in ("name", "multitask", "zero-shot", "env steps", "minutes", "commit"):
+        table.add_column(col, justify="left" if col in ("name", "commit") else "right", no_wrap=col == "name")
 
     def pct(key: str, r: dict) -> str:
         if key not in r:
@@ -289,9 +289,9 @@ def _zoo_list(args: argparse.Namespace) -> int:
         return f"{100 * r[key]:.1f}%" + (f" [{100 * lo:.0f}, {100 * hi:.0f}]" if lo is not None else "")
 
     for e in items:
-        table.add_row(e.name, e.model, pct("multitask", e.results), pct("zero_shot", e.results),
-                      f"{e.env_steps:,}", f"{e.minutes:.0f}", e.commit[:10])
-    console = Console()
+        table.add_row(e.name, pct("multitask", e.results), pct("zero_shot", e.results),
+                      f"{e.env_steps:,}", f"{e.minutes:.0f}", e.commit[:7])
+    console = Console() if sys.stdout.isatty() else Console(width=120)  # a pipe or file: no squeezed columns
     console.print(table)
     for e in items:
         console.print(f"[bold]{e.name}[/bold]: {e.command}")
