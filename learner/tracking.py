@@ -364,7 +364,7 @@ class Tracker:
             out.write_text(json.dumps([{"step": s, "timestamp_ms": ms, "metrics": m} for s, ms, m in self._pending]))
             self.log(f"MLflow: {len(self._pending)} metric rows could not be stored ({self._outage}); kept in {out}")
         try:
-            retry(lambda: mlflow.end_run(status=status), f"ending the run as {status}", log=self.log)
+            retry(lambda: mlflow.end_run(status=status), f"ending the run as {status}", attempts=3, log=self.log)
         except Exception as exc:
             self.log(f"MLflow: could not mark run {self.run_id} {status}: {_short(exc)}")
             ok = False

@@ -188,6 +188,37 @@ def test_evaluate_and_render_need_no_training_body_files(mlflow_store, tiny_job,
 # -- §4: faults do not end the job -----------------------------------------------------------------------------
 
 
+def test_an_mlflow_error_at_the_end_neither_hides_the_crash_nor_leaves_actors(ray_session, mlflow_store, tiny_job,
+                                                                                monkeypatch):
+    from mlflow.exceptions import MlflowException
+
+    cfg = load_config(CONFIG, tiny_job)
+    real_end = mlflow.end_run
+
+    handles = []
+
+    def crash(driver, metrics):
+        if driver.iteration == 2:
+            handles.extend([driver.learner, *driver.pool.actors, *(w.handle for w in driver.workers.values())])
+            raise RuntimeError("boom")
+
+    def store_gone(*args, **kwargs):
+        raise MlflowException("the tracking server went away")
+
+    driver = Driver(cfg, progress=False, on_update=crash)
+    monkeypatch.setattr(mlflow, "end_run", store_gone)
+    try:
+        with pytest.raises(RuntimeError, match="boom"):
+            driver.run()
+    finally:
+        monkeypatch.undo()
+        real_end()
+    assert len(handles) >= 4
+    for handle in handles:                                   # the actors were stopped all the same
+        with pytest.raises(ray.exceptions.RayActorError):
+            ray.get(handle.__ray_ready__.remote(), timeout=60)
+
+
 def test_the_learner_actors_death_does_not_end_the_job(ray_session, mlflow_store, tiny_job):
     cfg = load_config(CONFIG, tiny_job + ["train.total_steps=2048"])
     events = {}
