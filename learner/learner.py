@@ -66,6 +66,18 @@ def to_batch(frag: Fragment, device: torch.device, grid_shape: tuple[int, int, i
                  state={k: t(v) for k, v in frag.state.items()})
 
 
+def restored_learner(cfg: Config, ckpt: dict[str, Any], run_id: str, **kw: Any) -> "Learner":
+    """A Learner for `cfg` restored from run `run_id`'s checkpoint (`--resume`); a ValueError naming the run when
+    the config does not fit the checkpoint (other sizes, another model), before anything else is touched."""
+    learner = Learner(cfg, **kw)
+    try:
+        learner.restore(ckpt)
+    except (RuntimeError, KeyError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(f"--resume {run_id}: the config does not fit the run's checkpoint ({first})") from None
+    return learner
+
+
 class Learner:
     def __init__(self, cfg: Config, device: str | torch.device | None = None, bodies=None):
         self.cfg = cfg

@@ -29,7 +29,7 @@ import torch
 
 from learner.config import Config
 from learner.envs import resolve_bodies
-from learner.learner import Learner
+from learner.learner import Learner, restored_learner
 from learner.sampler import Sampler
 from learner.tracking import RUN_METRICS
 
@@ -49,22 +49,16 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
                  log: Callable[[str], None] = print) -> TrainResult:
     if cfg.train.threads:
         torch.set_num_threads(cfg.train.threads)
-    ckpt = None
     if track and resume:
-        from learner.tracking import assert_not_live, resume_checkpoint
+        from learner.tracking import open_for_resume
 
-        assert_not_live(resume)
-        ckpt, source, skipped = resume_checkpoint(resume)
-        for s in skipped:
-            log(f"skipped checkpoint {s}: not intact")
-    learner = Learner(cfg)
-    if ckpt is not None:
-        try:
-            learner.restore(ckpt)
-        except (RuntimeError, KeyError, ValueError) as exc:
-            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise ValueError(f"--resume {resume}: the config does not fit the run's checkpoint ({first})") from None
-        log(f"resumed run {resume} from {source} at {learner.env_steps} env steps, iteration {learner.iteration}")
+        ckpt, notes = open_for_resume(resume)
+        learner = restored_learner(cfg, ckpt, resume)
+        for note in notes:
+            log(note)
+        log(f"resumed run {resume} at {learner.env_steps} env steps, iteration {learner.iteration}")
+    else:
+        learner = Learner(cfg)
     eval_bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)
     sampler = Sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
     tracker = None

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import socket
 import sys
 import tempfile
@@ -214,8 +215,8 @@ HEARTBEAT_STALE_S = 120.0    # a RUNNING run with an older heartbeat has no live
 class Tracker:
     """The job's MLflow run: buffered, retried writes and a heartbeat thread (see the module docstring)."""
 
-    def __init__(self, run_id: str, log: Callable[[str], None] | None = None):
-        self.run_id = run_id
+    def __init__(self, run_id: str, experiment_id: str, log: Callable[[str], None] | None = None):
+        self.run_id, self.experiment_id = run_id, experiment_id
         self.log = log or _stderr
         self._pending: list[tuple[int, int, dict[str, float]]] = []     # (step, ms, metrics) not yet stored
         self._retry_at = 0.0
@@ -257,7 +258,7 @@ class Tracker:
 
             retry(lambda: mlflow.log_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), "config.yaml"),
                   "logging config.yaml", log=log)
-        return cls(run.info.run_id, log)
+        return cls(run.info.run_id, run.info.experiment_id, log)
 
     def _heartbeat(self) -> None:
         import mlflow
@@ -326,7 +327,7 @@ class Tracker:
             retry(upload, f"uploading checkpoint step-{step:09d}", log=self.log)
             if policy is None:
                 return None
-            file = save_checkpoint(ckpt, Path(tmp) / CHECKPOINT_FILE)
+            file = Path(shutil.copyfile(path, Path(tmp) / CHECKPOINT_FILE))
             info = retry(lambda: mlflow.pytorch.log_model(
                 policy, name=f"step-{step:09d}", serialization_format="pickle", step=step,
                 extra_files=[str(file)], pip_requirements=["torch", "jsonwalker"],
@@ -428,6 +429,14 @@ def _mlflow_error(what: str, exc: Exception, store: str) -> ValueError:
     if code == "RESOURCE_DOES_NOT_EXIST" or "not found" in message.lower():
         return NotFoundError(f"{what}: {message} (MLflow store {store})")
     return ValueError(f"{what}: {message}")
+
+
+def open_for_resume(run_id: str) -> tuple[dict[str, Any], list[str]]:
+    """What `--resume RUN_ID` continues from: the run's newest intact checkpoint, and lines saying which one and
+    which newer ones were skipped. ValueError if a live job is writing the run (assert_not_live)."""
+    assert_not_live(run_id)
+    ckpt, source, skipped = resume_checkpoint(run_id)
+    return ckpt, [f"skipped checkpoint {s}: not intact" for s in skipped] + [f"resuming from {source}"]
 
 
 def resume_checkpoint(run_id: str) -> tuple[dict[str, Any], str, list[str]]:

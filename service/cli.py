@@ -238,14 +238,17 @@ def _evaluate(args: argparse.Namespace) -> int:
     from learner.checkpoint import bodies_for, policy_from_checkpoint, resolve_checkpoint
     from learner.envs import resolve_bodies
 
+    ckpt = bodies = None
     if args.bodies is not None:
-        try:  # a bad --bodies is reported before the model is loaded, unless the checkpoint carries them
-            resolve_bodies(args.bodies)
-        except ValueError:
-            if not Path(args.model).exists() and not args.model.startswith(("zoo:", "models:/", "runs:/")):
-                raise
-    ckpt = resolve_checkpoint(args.model)
-    bodies = bodies_for(args.bodies, ckpt)
+        try:
+            bodies = resolve_bodies(args.bodies)
+        except ValueError as bad:  # unless the model loads and carries them, the bodies are the fault named
+            try:
+                ckpt = resolve_checkpoint(args.model)
+            except ValueError:
+                raise bad from None
+    ckpt = ckpt or resolve_checkpoint(args.model)
+    bodies = bodies or bodies_for(args.bodies, ckpt)
     from learner.evaluate import evaluate, evaluation_pairs
 
     policy, cfg = policy_from_checkpoint(ckpt)

@@ -147,14 +147,11 @@ class Driver:
         checkpoint to resume (newest intact, not a run a live job writes) and the config against it; the
         train, validation, test and multitask bodies against the policy's sizes."""
         from learner.evaluate import check_fits
-        from learner.learner import Learner
+        from learner.learner import restored_learner
 
         ckpt, notes = None, []
         if self.resume:
-            tracking.assert_not_live(self.resume)
-            ckpt, source, skipped = tracking.resume_checkpoint(self.resume)
-            notes += [f"skipped checkpoint {s}: not intact" for s in skipped]
-            notes.append(f"resuming from {source}")
+            ckpt, notes = tracking.open_for_resume(self.resume)
             saved = config_from_dict(ckpt["config"], f"run {self.resume}")
             if self.cfg is None:
                 self.cfg = saved
@@ -168,11 +165,7 @@ class Driver:
         self.bodies = resolve_bodies(self.train_spec)
         self.body_names = tuple(b.name for b in self.bodies)
         if ckpt is not None:  # the learner actor restores the same way: a mismatch is an error now, not a FAILED run
-            try:
-                Learner(cfg, device="cpu", bodies=self.bodies).restore(ckpt)
-            except (RuntimeError, KeyError, ValueError) as exc:
-                first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-                raise ValueError(f"--resume {self.resume}: the config does not fit the run's checkpoint ({first})") from None
+            restored_learner(cfg, ckpt, self.resume, device="cpu", bodies=self.bodies)
         self.policy = build_policy(cfg, self.bodies)       # the driver's copy, for logging LoggedModels
         multitask = cfg.service.multitask_bodies
         for key, spec in (("service.valid_bodies", self.valid_spec), ("service.test_bodies", self.test_spec),
@@ -185,7 +178,6 @@ class Driver:
         return ckpt, notes
 
     def _setup(self) -> None:
-
         ckpt, notes = self._prepare()
         cfg = self.cfg
         torch.set_num_threads(1)
@@ -227,7 +219,7 @@ class Driver:
         self.curve: list[tuple[int, float | None]] = []         # (env steps, training return) per update
         self.per_body: dict[str, deque] = {}
         self.sampled_steps = self.sampled_bytes = 0
-        self.window = {"t": time.perf_counter(), "trained": self.env_steps, "sampled": 0, "env_s": 0.0, "busy_s": 0.0}
+        self.window = {"t": time.perf_counter(), "trained": self.env_steps, "sampled": 0, "busy_s": 0.0}
         self.final: dict[str, EvalResult] = {}
         self.sides: list[tuple[Any, str, dict[str, Any]]] = []     # (ref, kind, info) of media tasks in flight
         self.media: list[dict[str, Any]] = []
@@ -248,12 +240,9 @@ class Driver:
         self.log(f"MLflow run {self.run_id} ({self.tracker_uri()}); Ray: {p.cluster_cpus:g} CPUs; "
                  f"{p.rollout_workers} rollout x {cfg.env.num_envs} envs, learner on {info['device']}, "
                  f"{p.validation_workers} validation actor(s){scaled}")
-        import mlflow
-
         store = self.tracker_uri()
         how = "" if store.startswith(("http://", "https://")) else f" (after `mlflow ui --backend-store-uri {store}`)"
-        experiment = tracking.retry(lambda: mlflow.get_run(self.run_id), "reading the run").info.experiment_id
-        self.log(f"MLflow UI: {tracking.ui_url(experiment, self.run_id)}{how}")
+        self.log(f"MLflow UI: {tracking.ui_url(self.tracker.experiment_id, self.run_id)}{how}")
         if self.resume:
             self.log(f"resumed at {self.env_steps} env steps, iteration {self.iteration}")
         for note in notes:
@@ -358,7 +347,6 @@ class Driver:
         self.sampled_steps += tag.env_steps
         self.sampled_bytes += tag.nbytes
         self.window["sampled"] += tag.env_steps
-        self.window["env_s"] += tag.env_seconds
         self.window["busy_s"] += tag.sample_seconds
         ep = meta["episodes"]
         for b, r, n in zip(ep["body_id"], ep["return"], ep["length"]):
@@ -437,7 +425,7 @@ class Driver:
         if self.recent:
             m["return_mean"] = float(np.mean(self.recent))
             m["episode_length_mean"] = float(np.mean(self.recent_lengths))
-        self.window = {"t": now, "trained": self.env_steps, "sampled": 0, "env_s": 0.0, "busy_s": 0.0}
+        self.window = {"t": now, "trained": self.env_steps, "sampled": 0, "busy_s": 0.0}
         self.curve.append((self.env_steps, m.get("return_mean")))
         if self.iteration % max(1, self.cfg.train.log_every) == 0:
             self.tracker.log_metrics({k: v for k, v in m.items() if k in tracking.RUN_METRICS}, step=self.env_steps)
