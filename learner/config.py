@@ -367,6 +367,11 @@ def validate(cfg: Config, source: str = "config") -> None:
          "max_policy_lag, eval_chunk >= 0)")
     need(min(sv.rollout_cpus, sv.learner_cpus, sv.validation_cpus) >= 0, "service.*_cpus must be >= 0")
     need(0 <= sv.validation_nice <= 19, f"service.validation_nice must be in 0..19, got {sv.validation_nice}")
+    t = cfg.tracking
+    need(math.isfinite(t.video_every_minutes) and t.video_every_minutes >= 0,
+         f"tracking.video_every_minutes must be >= 0 (0: no videos), not {t.video_every_minutes}")
+    need(t.video_bodies >= 1 and t.video_steps >= 1,
+         f"tracking.video_bodies and tracking.video_steps must be >= 1, not {t.video_bodies} and {t.video_steps}")
     ev = cfg.eval
     valid_n = max(ev.episodes, sv.valid_episodes)
     need(ev.final_seed >= ev.seed + valid_n or ev.final_seed + sv.final_episodes <= ev.seed,
