@@ -112,6 +112,8 @@ class Learner:
         start = time.perf_counter()
         self.policy.train()
         batch = to_batch(frag, self.device, self.policy.spec.grid_shape)
+        batch = dataclasses.replace(batch, obs=self.policy.model_inputs(batch.obs),
+                                    next_obs=self.policy.model_inputs(batch.next_obs))
         lr = self._lr()
         for group in self.optimizer.param_groups:
             group["lr"] = lr

@@ -104,6 +104,12 @@ class Policy(nn.Module):
         """(mean T x N x A, log_std broadcastable to it, value head T x N, state after the last step)."""
         raise NotImplementedError
 
+    def model_inputs(self, obs: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """The observation entries this model reads, in the form it reads them (idempotent): the learner applies
+        it to a batch once, before copying it into minibatches every epoch, so a model that reads a few grid
+        channels does not carry all of them through the update."""
+        return obs
+
     def update_normalizers(self, obs: dict[str, torch.Tensor]) -> None:
         """Learner only, after training on `obs`: merge the raw observations' statistics (so the data is
         trained on with the statistics it was sampled with)."""
@@ -211,6 +217,10 @@ class MLPPolicy(Policy):
     def features(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
         return self.obs_norm(obs["flat"], obs["flat_size"])
 
+    def embed(self, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The hidden layers' output for each frame (T x N x hidden[-1])."""
+        return self.trunk(self.features(obs))
+
     def initial_state(self, n: int, device: torch.device | str | None = None) -> State:
         if not self.recurrent:
             return {}
@@ -218,7 +228,7 @@ class MLPPolicy(Policy):
         return {"h": z, "c": z.clone()}
 
     def core(self, obs, state, starts):
-        feat = self.trunk(self.features(obs))
+        feat = self.embed(obs)
         if self.lstm is not None:
             out, state = self.lstm(feat, state, starts)
             feat = torch.cat([feat, out], -1)
@@ -233,7 +243,7 @@ class MLPPolicy(Policy):
         """Recurrent state before each step (before its reset): the start states of BPTT chunks."""
         if self.lstm is None:
             return [{} for _ in range(starts.shape[0])]
-        return self.lstm.step_states(self.trunk(self.features(obs)), state, starts)
+        return self.lstm.step_states(self.embed(obs), state, starts)
 
 
 class FlatMLPPolicy(MLPPolicy):
@@ -243,9 +253,32 @@ class FlatMLPPolicy(MLPPolicy):
         c, h, w = self.spec.grid_shape
         return self.spec.obs_dim + len(self.spec.occupancy_channels) * h * w
 
+    def model_inputs(self, obs):
+        """The flat state and the occupied cells of the occupancy channels: `cells` (..., K) positions in the
+        flattened channels and `weights` (..., K) their values, K the most any frame has (0 pads)."""
+        if "body_grid" not in obs:
+            return obs
+        occ = obs["body_grid"][..., list(self.spec.occupancy_channels), :, :].flatten(-3)
+        k = max(1, int((occ != 0).sum(-1).max()))
+        weights, cells = occ.topk(k, -1)
+        return {"flat": obs["flat"], "flat_size": obs["flat_size"], "cells": cells, "weights": weights}
+
     def features(self, obs):
-        grid = obs["body_grid"][..., list(self.spec.occupancy_channels), :, :]
-        return torch.cat([self.obs_norm(obs["flat"], obs["flat_size"]), grid.flatten(-3)], -1)
+        obs = self.model_inputs(obs)
+        occ = obs["weights"].new_zeros(*obs["cells"].shape[:-1], self.input_size() - self.spec.obs_dim)
+        occ.scatter_add_(-1, obs["cells"], obs["weights"])
+        return torch.cat([self.obs_norm(obs["flat"], obs["flat_size"]), occ], -1)
+
+    def embed(self, obs):
+        """`features` through the trunk, the first layer's occupancy part summed over the occupied cells only
+        (a body covers a few dozen of the 1,152 cells: the dense product was most of FlatMLP's update time)."""
+        obs = self.model_inputs(obs)
+        first, d = self.trunk[0], self.spec.obs_dim
+        x = nn.functional.linear(self.obs_norm(obs["flat"], obs["flat_size"]), first.weight[:, :d], first.bias)
+        k = obs["cells"].shape[-1]
+        y = nn.functional.embedding_bag(obs["cells"].reshape(-1, k), first.weight[:, d:].T.contiguous(), mode="sum",
+                                        per_sample_weights=obs["weights"].reshape(-1, k))
+        return self.trunk[1:](x + y.reshape(x.shape))
 
 
 def build_model(cfg: ModelConfig, spec: ModelSpec, normalize_obs: bool = True,

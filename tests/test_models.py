@@ -171,6 +171,23 @@ def test_recurrent_state_resets_at_episode_starts(family):
         assert torch.allclose(m4, mean[2:], atol=1e-5)
 
 
+def test_flatmlp_sparse_first_layer_equals_the_dense_product():
+    """FlatMLP sums its first layer over the occupied cells only: the same outputs and gradients as the dense
+    product over [flat state, all occupancy cells], on real bodies, and model_inputs may be applied first."""
+    torch.manual_seed(0)
+    model = build_model(SMALL["flatmlp"], spec_for("flat+grid"))
+    for body in ("bipedal", "centipede"):
+        obs = episode_obs(body, "flat+grid", 12)
+        dense = model.trunk(model.features(obs))
+        sparse = model.embed(obs)
+        assert dense.abs().max() > 0 and model.features(obs)[..., model.spec.obs_dim:].count_nonzero() > 0
+        torch.testing.assert_close(sparse, dense, rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(model.embed(model.model_inputs(obs)), sparse, rtol=0, atol=0)
+        g_dense = torch.autograd.grad(dense.square().sum(), model.trunk[0].weight)[0]
+        g_sparse = torch.autograd.grad(model.embed(obs).square().sum(), model.trunk[0].weight)[0]
+        torch.testing.assert_close(g_sparse, g_dense, rtol=1e-4, atol=1e-5)
+
+
 def test_unknown_model_name():
     with pytest.raises(ValueError, match="unknown model"):
         build_model(ModelConfig(name="transformer"), ModelSpec(obs_dim=3, action_dim=1))
