@@ -191,6 +191,35 @@ def test_grid_fragments_travel_compact_and_train():
     assert all(math.isfinite(m[k]) for k in ("policy_loss", "value_loss", "entropy"))
 
 
+def test_flatmlp_update_equals_the_dense_models():
+    """FlatMLP's learner path (the batch reduced to the occupied cells, the sparse first layer) trains to the
+    weights the dense product gives, also when the step after the fragment shows a bigger body."""
+    import copy
+
+    from learner.models import FlatMLPPolicy, MLPPolicy
+
+    over = ["model.name=flatmlp", "model.hidden=[32, 32]", "model.lstm=16", "env.obs_mode=flat+grid",
+            "env.num_envs=2", "env.pad_obs=155", "env.pad_action=20", "algo.fragment_length=8", "algo.epochs=2",
+            "algo.minibatches=2"]
+    frag = Sampler(load_config(None, over + ["env.bodies=[bipedal]"]), seed=1).sample()
+    frag.next_obs = Sampler(load_config(None, over + ["env.bodies=[centipede]"]), seed=1).sample().next_obs
+    cfg = load_config(None, over + ["env.bodies=[bipedal, centipede]"])
+    sparse = Learner(cfg)
+    dense = copy.deepcopy(sparse)
+    p = dense.policy
+    p.model_inputs = lambda obs: obs
+    p.features = lambda obs: torch.cat([p.obs_norm(obs["flat"], obs["flat_size"]),
+                                        obs["body_grid"][..., list(p.spec.occupancy_channels), :, :].flatten(-3)], -1)
+    p.embed = lambda obs: MLPPolicy.embed(p, obs)
+    assert isinstance(sparse.policy, FlatMLPPolicy)
+    sparse.update(frag)
+    dense.update(frag)
+    after, ref = sparse.policy.state_dict(), dense.policy.state_dict()
+    assert any(not torch.equal(ref[k], Learner(cfg).policy.state_dict()[k]) for k in ref)
+    for k in ref:
+        torch.testing.assert_close(after[k], ref[k], rtol=1e-4, atol=1e-5)
+
+
 def test_table1_rows_share_one_recipe():
     """The four Table 1 rows: the same algorithm, budget, validation and final protocol; the paper splits."""
     from dataclasses import asdict
