@@ -5,8 +5,11 @@
 
 Target: a 100-episode deterministic mean return >= 300 on the canonical body (BipedalWalker-v3 "solved");
 RL Zoo's PPO reaches 213 +- 129 after 5M steps. Trains in serial mode (one process) until
-train.total_steps or the wall-clock limit, then evaluates the final policy on 100 fixed (body, seed) pairs
-and logs the result to the same MLflow run. Prints env steps, wall clock, mean/std return, the run id.
+train.total_steps or the wall-clock limit, evaluating the policy every eval.every updates on 100 fixed
+(body, seed) pairs (eval.episodes, 100 unless overridden), then evaluates the final policy the same way
+and logs the result to the same MLflow run. Prints env steps, wall clock, mean/std return, the run id, and
+the time to solve: the wall clock (and the wall clock net of the periodic evaluations) at which a periodic
+evaluation first reached a mean of 300. With --resume, times count from the resume.
 MLflow store: MLFLOW_TRACKING_URI, else sqlite:///benchmarks/runs/mlflow.db (artifacts next to it).
 """
 
@@ -42,7 +45,7 @@ def main() -> int:
     from learner.tracking import Tracker, latest_checkpoint
     from learner.checkpoint import policy_from_checkpoint
 
-    cfg = load_config(args.config, args.set)
+    cfg = load_config(args.config, ["eval.episodes=100", *args.set])
     start = time.perf_counter()
     result = train_serial(cfg, resume=args.resume, max_seconds=args.minutes * 60)
     train_seconds = time.perf_counter() - start
@@ -68,8 +71,27 @@ def main() -> int:
     for name, stats in ev.per_body.items():
         print(f"{name:12s}  mean {stats['mean']:.1f} +- {stats['std']:.1f} over {stats['episodes']} episodes, "
               f"success rate (>= 300) {stats['success_rate']:.2f}, {'SOLVED (>= 300)' if stats['mean'] >= 300 else 'not solved'}")
+    print(f"time to 300   {time_to_solve(result.run_id)}")
     print(f"MLflow run    {result.run_id} ({os.environ['MLFLOW_TRACKING_URI']})")
     return 0
+
+
+def time_to_solve(run_id: str, target: float = 300.0) -> str:
+    """When the periodic evaluation's mean first reached `target`: env steps, wall clock, wall clock net of the
+    evaluations (from the run's eval/* metric histories)."""
+    from mlflow import MlflowClient
+
+    client = MlflowClient()
+    hist = {k: {m.step: m.value for m in client.get_metric_history(run_id, f"eval/{k}")}
+            for k in ("return_mean", "wall_seconds", "eval_seconds")}
+    for step in sorted(hist["return_mean"]):
+        if hist["return_mean"][step] >= target:
+            wall, spent = hist["wall_seconds"].get(step), hist["eval_seconds"].get(step, 0.0)
+            if wall is None:
+                return f"{step} env steps (no wall clock logged)"
+            return (f"{step} env steps, {wall / 60:.1f} min wall clock, {(wall - spent) / 60:.1f} min without "
+                    f"the periodic evaluations (mean {hist['return_mean'][step]:.1f})")
+    return f"not reached (best periodic mean {max(hist['return_mean'].values(), default=float('nan')):.1f})"
 
 
 if __name__ == "__main__":

@@ -73,6 +73,7 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
     recent: deque[float] = deque(maxlen=100)
     lengths: deque[int] = deque(maxlen=100)
     start = time.perf_counter()
+    eval_seconds = 0.0  # spent in the periodic evaluations (eval/eval_seconds): time to solve net of measuring
     model_id = None
     if tracker:
         log(f"MLflow run {tracker.run_id}")
@@ -108,7 +109,10 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
                 metrics["episode_length_mean"] = float(np.mean(lengths))
             it = learner.iteration
             if cfg.eval.every and it % cfg.eval.every == 0:
+                t_eval = time.perf_counter()
                 metrics.update(_evaluate(cfg, learner, eval_bodies).summary())
+                eval_seconds += time.perf_counter() - t_eval
+                metrics.update({"eval/wall_seconds": time.perf_counter() - start, "eval/eval_seconds": eval_seconds})
             if tracker and it % max(1, cfg.train.log_every) == 0:
                 tracker.log_metrics({k: v for k, v in metrics.items() if k in RUN_METRICS or k.startswith("eval/")
                                      or k in ("sample_steps_per_s", "episodes")}, step=learner.env_steps)

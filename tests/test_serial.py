@@ -1,6 +1,7 @@
 """A tiny serial training job end to end: real envs, a real MLflow SQLite store, checkpoints, resume, CLI."""
 
 import json
+import sys
 
 import mlflow
 import pytest
@@ -39,6 +40,14 @@ def test_serial_run_checkpoints_resume_and_cli(store, capsys):
                 "approx_kl", "clip_fraction", "grad_norm", "episode_length_mean", "eval/return_mean"):
         assert key in run.data.metrics, key
     assert [m.step for m in client.get_metric_history(result.run_id, "policy_loss")] == [32, 64]
+    wall, spent = run.data.metrics["eval/wall_seconds"], run.data.metrics["eval/eval_seconds"]
+    assert 0 < spent < wall < result.seconds
+    sys.path.insert(0, str(CONFIGS.parent / "benchmarks"))
+    from learning_canonical import time_to_solve
+
+    mean = run.data.metrics["eval/return_mean"]
+    assert time_to_solve(result.run_id, target=mean - 1).startswith("64 env steps, ")  # the eval at update 2
+    assert time_to_solve(result.run_id, target=mean + 1).startswith("not reached")
     models = mlflow.search_logged_models(experiment_ids=[run.info.experiment_id], output_format="list")
     assert sorted(int(m.params["env_steps"]) for m in models) == [32, 64]  # one LoggedModel per checkpoint
     assert {m.source_run_id for m in models} == {result.run_id}
