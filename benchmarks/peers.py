@@ -14,7 +14,8 @@ threads. Env steps/s include learning: after one warm-up update, the wall clock 
 - ours-service: `service.driver.Driver`, 2 rollout actors x 16 envs x 256 steps + the learner actor (Ray start
                 and the end-of-job evaluation excluded: the rate between the first and the last update).
 Also ours at the Table 1 recipe, for scale (not equal settings): `ours-lstm` (the MLP + LSTM 128 serial),
-`ours-convlstm` (configs/paper-convlstm-cpu.yaml serial, PPO, the recipe's batch).
+`ours-convlstm` (configs/paper-convlstm-cpu.yaml's 8-16-16 ConvLSTM serial on paper-bipedal:train with the
+recipe's PPO, 32 envs x 64 steps per update: a quarter of the recipe's batch, one timed update, for time).
 Every measurement runs in its own subprocess (fresh imports, Ray started and stopped inside), the contenders
 take turns for `--rounds` rounds, and the table gives medians and each one's ratio to the best peer.
 """
@@ -34,6 +35,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 SETTINGS = dict(hidden=[256, 256, 128, 128], batch=8192, epochs=10, minibatch=2048, gamma=0.99, gae_lambda=0.95,
                 clip=0.2, lr=3e-4)
+RECIPE = ["algo.name=ppo", "algo.epochs=10", "algo.minibatches=4", "algo.gae_lambda=0.95", "algo.lr=3e-4",
+          "algo.adam_eps=1e-5", "algo.amsgrad=false", "algo.ent_coef=0", "algo.normalize_advantages=true",
+          "algo.reward_clip=0"]  # the Table 1 recipe's algorithm (configs/table1/mlp.yaml)
 PEERS = ("sb3", "sb3-subproc", "rllib")
 OURS = ("ours-serial", "ours-service", "ours-lstm", "ours-convlstm")
 
@@ -101,16 +105,12 @@ def run_one(name: str, updates: int, threads: int) -> dict[str, float]:
                           lr=s["lr"])
                 .rl_module(model_config=DefaultModelConfig(fcnet_hiddens=s["hidden"], vf_share_layers=False))
                 .build_algo())
-        algo.train()
-
-        def sampled() -> int:
-            from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME
-
-            return int(algo.metrics.peek((ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME)))
-        first, t0 = sampled(), time.perf_counter()
+        def sampled(result) -> int:
+            return int(result["env_runners"]["num_env_steps_sampled_lifetime"])
+        first, t0 = sampled(algo.train()), time.perf_counter()
         for _ in range(updates):
-            algo.train()
-        out = {"env_steps": sampled() - first, "seconds": time.perf_counter() - t0}
+            last = algo.train()
+        out = {"env_steps": sampled(last) - first, "seconds": time.perf_counter() - t0}
         algo.stop()
         ray.shutdown()
         return out
@@ -124,9 +124,9 @@ def run_one(name: str, updates: int, threads: int) -> dict[str, float]:
         from learner.config import load_config
 
         cfg = load_config(ROOT / "configs" / "paper-convlstm-cpu.yaml",
-                          ["algo.name=ppo", "env.bodies=bipedal", "env.num_envs=16", "algo.fragment_length=256",
-                           f"algo.epochs={s['epochs']}", "algo.minibatches=4", f"train.threads={threads}"])
-        return dict(zip(("env_steps", "seconds"), _serial(cfg, updates)))
+                          [*RECIPE, "env.bodies=paper-bipedal:train", "env.num_envs=32", "algo.fragment_length=64",
+                           f"train.threads={threads}"])
+        return dict(zip(("env_steps", "seconds"), _serial(cfg, 1)))
     if name == "ours-service":
         from service.driver import Driver
 

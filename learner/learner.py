@@ -112,9 +112,11 @@ class Learner:
         start = time.perf_counter()
         self.policy.train()
         batch = to_batch(frag, self.device, self.policy.spec.grid_shape)
-        joined = self.policy.model_inputs({k: torch.cat([v, batch.next_obs[k].unsqueeze(0)]) for k, v in batch.obs.items()})
-        batch = dataclasses.replace(batch, obs={k: v[:-1] for k, v in joined.items()},
-                                    next_obs={k: v[-1] for k, v in joined.items()})
+        if type(self.policy).model_inputs is not Policy.model_inputs:  # one call: one layout for both parts
+            joined = self.policy.model_inputs({k: torch.cat([v, batch.next_obs[k].unsqueeze(0)])
+                                               for k, v in batch.obs.items()})
+            batch = dataclasses.replace(batch, obs={k: v[:-1] for k, v in joined.items()},
+                                        next_obs={k: v[-1] for k, v in joined.items()})
         lr = self._lr()
         for group in self.optimizer.param_groups:
             group["lr"] = lr
