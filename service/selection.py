@@ -76,11 +76,34 @@ class ModelSelection:
             self.tracker.log_artifact(result.write(Path(tmp) / f"step-{checkpoint['step']:09d}.csv"), "validation")
         checkpoint["score"] = score = metrics["valid/return_mean"]
         checkpoint["solved_fraction"] = metrics["valid/solved_fraction"]
-        if self.champion is not None and score <= self.champion["score"]:
-            return False
-        self.champion = checkpoint
-        self._register()
-        return True
+        previous = self.champion
+        best = previous is None or score > previous["score"]
+        if best:
+            self.champion = checkpoint
+            self._register()
+        self._describe(checkpoint, result, previous, best)
+        return best
+
+    def _describe(self, c: dict[str, Any], result: EvalResult, previous: dict[str, Any] | None, best: bool) -> None:
+        """The LoggedModel's description (its page in the UI) and tags: step, validation scores, champion or not."""
+        if not c.get("model_id"):
+            return
+        import mlflow
+
+        from learner.tracking import retry
+
+        episodes = {v["episodes"] for v in result.per_body.values()}
+        verdict = (f"It became the champion (`{self.alias}`, version {c.get('registered_version')} of `{self.name}`)"
+                   + (f", beating step {previous['step']:,} ({previous['score']:.1f})." if previous else ", the first one.")
+                   if best else f"Not the champion: step {previous['step']:,} scored {previous['score']:.1f}.")
+        note = (f"Checkpoint at {c['step']:,} env steps. Validation on {len(result.returns)} bodies x "
+                f"{'/'.join(str(e) for e in sorted(episodes))} episodes: mean return {c['score']:.1f}, "
+                f"{100 * c['solved_fraction']:.0f}% of the bodies solved (mean return > 200). {verdict} "
+                f"Per-body table: artifact `validation/step-{c['step']:09d}.csv` of run {self.tracker.run_id}.")
+        tags = {"mlflow.note.content": note, "env_steps": str(c["step"]), "valid_return_mean": f"{c['score']:.2f}",
+                "valid_solved_fraction": f"{c['solved_fraction']:.3f}", "champion": "yes" if best else "no"}
+        retry(lambda: mlflow.MlflowClient().set_logged_model_tags(c["model_id"], tags),
+              f"describing model step-{c['step']:09d}", log=self.tracker.log)
 
     def _register(self) -> None:
         from learner.tracking import register_model
