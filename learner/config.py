@@ -32,6 +32,8 @@ class EnvConfig:
     num_envs: int = 16                 # envs stepped together by one sampler (batched inference)
     obs_mode: str = "flat"             # "flat", or "grid" / "flat+grid" for the grid models
     grid_lidar: bool = False           # grid modes: the body grid's lidar channel (21 channels; bodies.grid)
+    grid_cells: int = 24               # grid modes: cells per side, each 0.453 m as the paper's (12: the centre
+                                       # 5.4 m, where every paper-bipedal body moves; a quarter of the compute)
     pad_obs: int = 0                   # 0: the largest body's size (flat observation)
     pad_action: int = 0                # 0: the largest body's number of motors
     seed: int = 0                      # seeds the body/terrain stream of the sampler
@@ -349,6 +351,9 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(cfg.algo.name in ("ppo", "a2c"), f"unknown algo.name '{cfg.algo.name}' (ppo or a2c)")
     need(cfg.env.obs_mode in ("flat", "grid", "flat+grid"), f"unknown env.obs_mode '{cfg.env.obs_mode}'")
     need(not cfg.env.grid_lidar or cfg.env.obs_mode != "flat", "env.grid_lidar needs a grid env.obs_mode")
+    need(isinstance(cfg.env.grid_cells, int) and not isinstance(cfg.env.grid_cells, bool) and cfg.env.grid_cells >= 4,
+         f"env.grid_cells must be an integer >= 4, not {cfg.env.grid_cells!r}")
+    need(cfg.env.grid_cells == 24 or cfg.env.obs_mode != "flat", "env.grid_cells needs a grid env.obs_mode")
     need(cfg.algo.lr_schedule in ("constant", "linear"), f"unknown algo.lr_schedule '{cfg.algo.lr_schedule}'")
     need(cfg.train.device in ("auto", "cpu", "cuda"), f"unknown train.device '{cfg.train.device}'")
     need(cfg.train.total_steps > 0, f"train.total_steps must be > 0, not {cfg.train.total_steps}")

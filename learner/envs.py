@@ -79,16 +79,24 @@ class EnvSizes:
         return EnvSizes(cfg.pad_obs or obs, cfg.pad_action or act)
 
 
+PAPER_GRID = GridSpec()
+
+
 def grid_spec(cfg: EnvConfig) -> GridSpec:
-    """The body grid of the config's grid modes: the paper's 24 x 24 x 20, or 21 with `grid_lidar`."""
-    return GridSpec(lidar=cfg.grid_lidar)
+    """The body grid of the config's grid modes: the paper's 24 x 24 x 20, or 21 with `grid_lidar`; with
+    `grid_cells` n, n x n cells of the paper's size round the Hull (the centre n x n of the paper's grid, for
+    the cells a body reaches; parts beyond clamp to its edge)."""
+    n = cfg.grid_cells
+    if n == PAPER_GRID.width:
+        return GridSpec(lidar=cfg.grid_lidar)
+    return GridSpec(width=n, height=n, extent=PAPER_GRID.extent * n / PAPER_GRID.width, lidar=cfg.grid_lidar)
 
 
 def env_kwargs(cfg: EnvConfig, sizes: EnvSizes) -> dict[str, Any]:
     kw: dict[str, Any] = dict(hardcore=cfg.hardcore, pad_obs=sizes.obs, pad_action=sizes.action)
     if cfg.obs_mode != "flat":
         kw["obs_mode"] = cfg.obs_mode
-    if cfg.grid_lidar:
+    if cfg.grid_lidar or cfg.grid_cells != PAPER_GRID.width:
         kw["grid"] = grid_spec(cfg)
     return kw
 

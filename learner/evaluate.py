@@ -115,7 +115,8 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     sizes = EnvSizes(spec.obs_dim, spec.action_dim)
     check_fits(spec, bodies)
     env_cfg = EnvConfig(hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode,
-                        grid_lidar=spec.grid_lidar, pad_obs=sizes.obs, pad_action=sizes.action)
+                        grid_lidar=spec.grid_lidar, grid_cells=spec.grid_shape[1] or 24,
+                        pad_obs=sizes.obs, pad_action=sizes.action)
     n = max(1, min(num_envs, len(pairs)))
     envs = [make_env(env_cfg, bodies[0], sizes, flat=True) for _ in range(n)]
     grids = None  # grid modes: all envs' grids encoded in one batch, as the sampler does (the same grids)

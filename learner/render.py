@@ -29,7 +29,8 @@ def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_
     spec = policy.spec
     sizes = EnvSizes(spec.obs_dim, spec.action_dim)
     env = make_env(EnvConfig(hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode,
-                             grid_lidar=spec.grid_lidar, pad_obs=sizes.obs, pad_action=sizes.action), body, sizes,
+                             grid_lidar=spec.grid_lidar, grid_cells=spec.grid_shape[1] or 24,
+                             pad_obs=sizes.obs, pad_action=sizes.action), body, sizes,
                    render_mode="rgb_array", render_grid=grid_overlay)
     obs, _ = env.reset(seed=seed)
     state = policy.initial_state(1)
