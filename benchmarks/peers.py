@@ -10,7 +10,9 @@ threads. Env steps/s include learning: after one warm-up update, the wall clock 
 - sb3:          Stable-Baselines3 PPO, 32 envs in one process (DummyVecEnv) x 256 steps.
 - sb3-subproc:  2 envs in SubprocVecEnv workers (one per core) x 4096 steps.
 - rllib:        RLlib PPO (new API stack), 2 env runners x 16 envs, the learner in the driver.
-- ours-serial:  `learner.sampler.Sampler` + `learner.learner.Learner` in one process, 32 envs x 256 steps.
+- ours-serial:  the serial loop (`learner.serial`): `learner.learner.Learner` in the process, the 32 envs x 256
+                steps in one `learner.sampler_pool` worker per torch thread (`train.sampler_workers`).
+- ours-serial-1: the same with one `learner.sampler.Sampler` in the learning process (sampler_workers 1).
 - ours-service: `service.driver.Driver`, 2 rollout actors x 16 envs x 256 steps + the learner actor (Ray start
                 and the end-of-job evaluation excluded: the rate between the first and the last update).
 Also ours at the Table 1 recipe, for scale (not equal settings): `ours-lstm` (the MLP + LSTM 128 serial),
@@ -39,7 +41,7 @@ RECIPE = ["algo.name=ppo", "algo.epochs=10", "algo.minibatches=4", "algo.gae_lam
           "algo.adam_eps=1e-5", "algo.amsgrad=false", "algo.ent_coef=0", "algo.normalize_advantages=true",
           "algo.reward_clip=0"]  # the Table 1 recipe's algorithm (configs/table1/mlp.yaml)
 PEERS = ("sb3", "sb3-subproc", "rllib")
-OURS = ("ours-serial", "ours-service", "ours-lstm", "ours-convlstm")
+OURS = ("ours-serial", "ours-serial-1", "ours-service", "ours-lstm", "ours-convlstm")
 
 
 def _ours_cfg(extra: list[str], preset: str = "canonical-mlp"):
@@ -56,8 +58,11 @@ def _serial(cfg, updates: int) -> tuple[int, float]:
     """The serial loop (sample, update, new weights) as `learner.serial` runs it, without tracking."""
     from learner.learner import Learner
     from learner.sampler import Sampler
+    from learner.sampler_pool import SamplerPool
 
-    learner, sampler = Learner(cfg), Sampler(cfg, seed=0)
+    workers = cfg.train.sampler_workers
+    learner = Learner(cfg)
+    sampler = Sampler(cfg, seed=0) if workers == 1 else SamplerPool(cfg, 0, workers)
     steps, t0 = 0, 0.0
     for i in range(updates + 1):
         if i == 1:
@@ -114,12 +119,14 @@ def run_one(name: str, updates: int, threads: int) -> dict[str, float]:
         algo.stop()
         ray.shutdown()
         return out
-    if name == "ours-serial":
+    if name in ("ours-serial", "ours-serial-1"):
         return dict(zip(("env_steps", "seconds"), _serial(_ours_cfg(
             ["model.lstm=0", "env.num_envs=32", "algo.fragment_length=256", f"train.threads={threads}",
-             f"algo.minibatches={s['batch'] // s['minibatch']}"]), updates)))
+             f"algo.minibatches={s['batch'] // s['minibatch']}",
+             f"train.sampler_workers={1 if name == 'ours-serial-1' else threads}"]), updates)))
     if name == "ours-lstm":
-        return dict(zip(("env_steps", "seconds"), _serial(_ours_cfg([f"train.threads={threads}"]), updates)))
+        return dict(zip(("env_steps", "seconds"), _serial(_ours_cfg(
+            [f"train.threads={threads}", f"train.sampler_workers={threads}"]), updates)))
     if name == "ours-convlstm":
         from learner.config import load_config
 

@@ -28,5 +28,6 @@ train:
   total_steps: 10000000
   checkpoint_every: 50
   threads: 2
+  sampler_workers: 2       # --serial: the 32 envs step in 2 processes (learner.sampler_pool), one per core
 tracking:
   experiment: canonical-mlp

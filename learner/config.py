@@ -99,6 +99,7 @@ class TrainConfig:
     log_every: int = 1
     device: str = "auto"               # auto (cuda when present) | cpu | cuda
     threads: int = 0                   # torch threads (0: leave torch's default)
+    sampler_workers: int = 1           # serial mode: processes stepping the envs at once (learner.sampler_pool)
     seed: int = 0                      # torch seed
 
 
@@ -353,6 +354,9 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(not cfg.env.grid_lidar or cfg.env.obs_mode != "flat", "env.grid_lidar needs a grid env.obs_mode")
     need(isinstance(cfg.env.grid_cells, int) and not isinstance(cfg.env.grid_cells, bool) and cfg.env.grid_cells >= 4,
          f"env.grid_cells must be an integer >= 4, not {cfg.env.grid_cells!r}")
+    need(isinstance(cfg.train.sampler_workers, int) and 1 <= cfg.train.sampler_workers <= cfg.env.num_envs,
+         f"train.sampler_workers must be an integer from 1 to env.num_envs ({cfg.env.num_envs}), "
+         f"not {cfg.train.sampler_workers!r}")
     need(cfg.env.grid_cells == 24 or cfg.env.obs_mode != "flat", "env.grid_cells needs a grid env.obs_mode")
     need(cfg.algo.lr_schedule in ("constant", "linear"), f"unknown algo.lr_schedule '{cfg.algo.lr_schedule}'")
     need(cfg.train.device in ("auto", "cpu", "cuda"), f"unknown train.device '{cfg.train.device}'")

@@ -3,6 +3,7 @@
 The loop the distributed service is measured against, and the easiest one to debug:
 
     sample a fragment with the current weights -> learner.update(fragment) -> log metrics
+    (with train.sampler_workers W > 1 the envs step in W processes at once: learner.sampler_pool)
     every train.checkpoint_every iterations: checkpoint to MLflow; every eval.every: deterministic eval
 
 Metrics per iteration (MLflow step = env steps; learner.tracking.RUN_METRICS and eval/*): return_mean
@@ -31,6 +32,7 @@ from learner.config import Config
 from learner.envs import resolve_bodies
 from learner.learner import Learner, restored_learner
 from learner.sampler import Sampler
+from learner.sampler_pool import SamplerPool
 from learner.tracking import RUN_METRICS
 
 
@@ -60,7 +62,9 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
     else:
         learner = Learner(cfg)
     eval_bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)
-    sampler = Sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
+    seed = cfg.env.seed + 7919 * learner.iteration
+    workers = cfg.train.sampler_workers
+    sampler = Sampler(cfg, seed=seed) if workers == 1 else SamplerPool(cfg, seed, workers)
     tracker = None
     if track:
         from learner.tracking import Tracker

@@ -1,0 +1,62 @@
+"""The serial mode's multi-process sampler (learner.sampler_pool): W workers' envs side by side in one fragment,
+the same seed giving the same fragments, worker errors raised in the parent, and a serial run on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from learner.config import ConfigError, load_config
+from learner.learner import Learner
+from learner.sampler_pool import SamplerPool, shares
+
+OVERRIDES = ["env.num_envs=3", "algo.fragment_length=16", "model.lstm=0", "env.bodies=[bipedal, dog]",
+             "algo.epochs=1", "algo.minibatches=1"]
+
+
+def test_shares_split_the_envs_evenly():
+    assert shares(32, 2) == [16, 16] and shares(3, 2) == [2, 1] and shares(5, 5) == [1] * 5
+
+
+def test_a_pool_samples_all_envs_at_once_and_repeats_with_its_seed():
+    cfg = load_config(None, OVERRIDES)
+    learner = Learner(cfg)
+    frags = []
+    for _ in range(2):
+        pool = SamplerPool(cfg, seed=4, workers=2)
+        try:
+            pool.set_weights(*reversed(learner.weights()))
+            frags.append([pool.sample(), pool.sample()])
+        finally:
+            pool.close()
+        assert not pool.procs
+    (a1, a2), (b1, b2) = frags
+    assert a1.actions.shape == (16, 3, 8) and a1.env_steps == 48 and a1.obs["flat"].shape[1] == 3
+    for x, y in ((a1, b1), (a2, b2)):
+        np.testing.assert_array_equal(x.actions, y.actions)
+        np.testing.assert_array_equal(x.obs["flat"], y.obs["flat"])
+        np.testing.assert_array_equal(x.body_ids, y.body_ids)
+    assert not np.array_equal(a1.obs["flat"][:, 0], a1.obs["flat"][:, 2])  # the workers' envs differ
+    assert np.isfinite(learner.update(a1)["approx_kl"])
+
+
+def test_a_worker_error_is_raised_with_its_traceback():
+    cfg = load_config(None, OVERRIDES)
+    pool = SamplerPool(cfg, seed=0, workers=2)
+    try:
+        with pytest.raises(RuntimeError, match="sampler worker 0 failed(.|\n)*state_dict"):
+            pool.set_weights({"no_such_weight": torch.zeros(1)}, 1)  # its load_state_dict refuses it
+    finally:
+        pool.close()
+
+
+def test_sampler_workers_is_checked_and_a_serial_run_uses_them():
+    with pytest.raises(ConfigError, match="sampler_workers"):
+        load_config(None, [*OVERRIDES, "train.sampler_workers=4"])  # more workers than envs
+    from learner.serial import train_serial
+
+    cfg = load_config(None, [*OVERRIDES, "train.sampler_workers=2", "train.total_steps=96",
+                             "train.checkpoint_every=0", "eval.every=0"])
+    result = train_serial(cfg, track=False, log=lambda line: None)
+    assert result.status == "FINISHED" and result.env_steps == 96 and result.iterations == 2
