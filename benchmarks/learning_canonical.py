@@ -2,6 +2,7 @@
 
     python benchmarks/learning_canonical.py [--config configs/canonical-mlp.yaml] [--minutes 95] [--resume RUN_ID]
                                             [KEY=VALUE ...]
+    python benchmarks/learning_canonical.py --plot RUN_ID=LABEL [RUN_ID=LABEL ...] --out curve.png
 
 Target: a 100-episode deterministic mean return >= 300 on the canonical body (BipedalWalker-v3 "solved");
 RL Zoo's PPO reaches 213 +- 129 after 5M steps. Trains in serial mode (one process) until
@@ -30,8 +31,15 @@ def main() -> int:
     parser.add_argument("--minutes", type=float, default=95.0, help="wall-clock limit for training")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--resume", metavar="RUN_ID", help="continue this run from its last checkpoint first")
+    parser.add_argument("--plot", nargs="+", metavar="RUN_ID=LABEL",
+                        help="no training: draw these runs' curves (training and periodic evaluation return "
+                             "against env steps and wall clock) into --out")
+    parser.add_argument("--out", default="learning_canonical.png")
     parser.add_argument("set", nargs="*", metavar="KEY=VALUE", help="config overrides")
     args = parser.parse_args()
+    if args.plot:
+        plot_runs(dict(a.split("=", 1) for a in args.plot), Path(args.out))
+        return 0
 
     runs = ROOT / "benchmarks" / "runs"
     runs.mkdir(parents=True, exist_ok=True)
@@ -92,6 +100,42 @@ def time_to_solve(run_id: str, target: float = 300.0) -> str:
             return (f"{step} env steps, {wall / 60:.1f} min wall clock, {(wall - spent) / 60:.1f} min without "
                     f"the periodic evaluations (mean {hist['return_mean'][step]:.1f})")
     return f"not reached (best periodic mean {max(hist['return_mean'].values(), default=float('nan')):.1f})"
+
+
+def plot_runs(runs: dict[str, str], out: Path, target: float = 300.0) -> None:
+    """Training return (last 100 episodes) and the periodic evaluations' mean against env steps, and the
+    evaluations against wall clock, for each run (MLFLOW_TRACKING_URI's)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mlflow import MlflowClient
+
+    client = MlflowClient()
+    fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    for k, (run_id, label) in enumerate(runs.items()):
+        colour = f"C{k}"
+        train = sorted((m.step, m.value) for m in client.get_metric_history(run_id, "return_mean"))
+        evals = sorted((m.step, m.value) for m in client.get_metric_history(run_id, "eval/return_mean"))
+        wall = {m.step: m.value for m in client.get_metric_history(run_id, "eval/wall_seconds")}
+        by_steps.plot([s / 1e6 for s, _ in train], [v for _, v in train], color=colour, alpha=0.5, lw=1,
+                      label=f"{label}: training")
+        by_steps.plot([s / 1e6 for s, _ in evals], [v for _, v in evals], "o-", color=colour, ms=3,
+                      label=f"{label}: evaluation (100 episodes)")
+        by_time.plot([wall[s] / 60 for s, _ in evals if s in wall], [v for s, v in evals if s in wall], "o-",
+                     color=colour, ms=3, label=label)
+    for ax, xlabel in ((by_steps, "env steps (millions)"), (by_time, "wall clock (minutes, evaluations included)")):
+        ax.axhline(target, color="k", ls="--", lw=0.8)
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    by_steps.set_ylabel("mean episode return")
+    by_steps.legend(fontsize=7, loc="lower right")
+    by_time.legend(fontsize=7, loc="lower right")
+    fig.suptitle("canonical walker, PPO serial (dashed: solved, 300)", fontsize=10)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    print(f"wrote {out}")
 
 
 if __name__ == "__main__":
