@@ -698,12 +698,13 @@ class Driver:
         status, report = "FAILED", {}
         try:
             self._setup()
-            if hasattr(signal, "SIGTERM") and _main_thread():
-                previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+            if _main_thread():
+                previous = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
             with self.progress:
                 try:
                     self._feed_workers()
                     while self.env_steps < self.cfg.train.total_steps:
+                        _interrupt_if_signalled()
                         if self.max_seconds and time.perf_counter() - self.t0 > self.max_seconds:
                             self.log(f"stopping training: wall-clock limit of {self.max_seconds:.0f} s reached")
                             break
@@ -719,8 +720,9 @@ class Driver:
             status = "KILLED"  # during setup (or a second Ctrl-C): no final checkpoint
             raise
         finally:
-            if previous is not None:
-                signal.signal(signal.SIGTERM, previous)
+            for sig, handler in (previous or {}).items():
+                signal.signal(sig, handler)
+            _SIGNALLED.clear()
             for what, close in (("ending the MLflow run", lambda: self.tracker.end(status) if hasattr(self, "tracker")
                                  else None), ("stopping the actors", self._shutdown),
                                 ("stopping Ray", ray.shutdown if started else lambda: None)):
@@ -762,8 +764,20 @@ def _main_thread() -> bool:
     return threading.current_thread() is threading.main_thread()
 
 
+_SIGNALLED: list[int] = []
+
+
 def _raise_interrupt(signum, frame) -> None:
+    """Ctrl-C / SIGTERM: raise KeyboardInterrupt, and remember the signal. A KeyboardInterrupt raised while the
+    main thread runs one of Ray's Cython callbacks is printed as "Exception ignored" and lost (ray#7734), so
+    the training loop also checks the record (`_interrupt_if_signalled`) and the stop still comes."""
+    _SIGNALLED.append(signum)
     raise KeyboardInterrupt(f"signal {signum}")
+
+
+def _interrupt_if_signalled() -> None:
+    if _SIGNALLED:
+        raise KeyboardInterrupt(f"signal {_SIGNALLED[-1]}")
 
 
 def train(cfg: Config | None = None, resume: str | None = None, progress: bool = True, **kw: Any) -> JobResult:

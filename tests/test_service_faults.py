@@ -172,3 +172,20 @@ def test_ctrl_c_stops_cleanly_with_a_final_checkpoint(ray_session, mlflow_store,
     stopped = int(out.split("stopped at ")[1].split()[0])
     files = [f.path for f in client.list_artifacts(run_id, "checkpoints")]
     assert files[-1] == f"checkpoints/step-{stopped:09d}.pt"
+
+
+def test_an_interrupt_swallowed_by_a_library_still_stops_the_job():
+    """Ray prints a KeyboardInterrupt raised inside one of its Cython callbacks as "Exception ignored" and goes
+    on (ray#7734); the driver's handler also records the signal, and its loop stops at the next step."""
+    from service import driver
+
+    try:
+        driver._raise_interrupt(signal.SIGINT, None)
+    except KeyboardInterrupt:
+        pass  # what such a callback does with it
+    try:
+        with pytest.raises(KeyboardInterrupt, match=str(int(signal.SIGINT))):
+            driver._interrupt_if_signalled()
+    finally:
+        driver._SIGNALLED.clear()
+    driver._interrupt_if_signalled()  # nothing recorded: no interrupt
