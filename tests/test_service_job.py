@@ -77,14 +77,18 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
     assert f"{result.champion['step']:,} env steps" in version.description and "champion" in version.description
     assert len({m.name for m in models}) == len(models) and all(m.name.startswith("step-") for m in models)
     # each checkpoint's model page says its step, its validation scores and whether it won
-    running_best = float("-inf")
-    for m in sorted(models, key=lambda m: int(m.params["env_steps"])):
-        step = int(m.params["env_steps"])
-        assert m.tags["env_steps"] == str(step) and f"Checkpoint at {step:,} env steps" in m.tags["mlflow.note.content"]
-        assert m.tags["champion"] == ("yes" if scores[m.model_id] > running_best else "no")
-        assert f"validation/step-{step:09d}.csv" in m.tags["mlflow.note.content"]
-        running_best = max(running_best, scores[m.model_id])
-    assert "It became the champion" in next(m for m in models if m.model_id == best).tags["mlflow.note.content"]
+    # (validations finish in any order: a checkpoint is the champion if it beat every one validated before it)
+    for m in models:
+        step, note = int(m.params["env_steps"]), m.tags["mlflow.note.content"]
+        assert m.tags["env_steps"] == str(step) and f"Checkpoint at {step:,} env steps" in note
+        assert f"validation/step-{step:09d}.csv" in note and f"mean return {scores[m.model_id]:.1f}" in note
+        if m.tags["champion"] == "yes":
+            assert "It became the champion" in note
+        else:
+            assert m.tags["champion"] == "no" and m.model_id != best
+            winner = float(note.split("Not the champion: step ")[1].split(" scored ")[1].rstrip(". ").split()[0].rstrip("."))
+            assert winner >= round(scores[m.model_id], 1)
+    assert next(m for m in models if m.model_id == best).tags["champion"] == "yes"
 
     # the final table: multitask (train bodies) and zero-shot (test bodies), markdown, CSV, plot
     assert {f.path for f in client.list_artifacts(result.run_id, "results")} == {
