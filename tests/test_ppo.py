@@ -238,3 +238,4 @@ def test_table1_rows_share_one_recipe():
     assert rows["canonical-mlp"].env.bodies == "bipedal"
     assert [rows[r].model.name for r in rows] == ["mlp", "flatmlp", "convlstm", "mlp"]
     assert rows["convlstm"].env.obs_mode == "grid" and rows["flatmlp"].env.obs_mode == "flat+grid"
+    assert rows["convlstm"].env.grid_cells == 12 and rows["flatmlp"].env.grid_cells == 24

@@ -6,6 +6,9 @@
 env:
   bodies: paper-bipedal:train
   obs_mode: grid
+  grid_cells: 12                   # the centre 12 x 12 of the paper's 24 x 24: every paper-bipedal body moves
+                                   # inside it (its grid is the paper grid's centre, bit for bit); 2.3x the
+                                   # CPU speed (learner_speed: 21 -> 49 env steps/s serial at this recipe)
   num_envs: 16                     # per rollout actor
 model:
   name: convlstm
