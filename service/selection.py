@@ -96,7 +96,7 @@ class ModelSelection:
         verdict = (f"It became the champion (`{self.alias}`, version {c.get('registered_version')} of `{self.name}`)"
                    + (f", beating step {previous['step']:,} ({previous['score']:.1f})." if previous else ", the first one.")
                    if best else f"Not the champion: step {previous['step']:,} scored {previous['score']:.1f}.")
-        note = (f"Checkpoint at {c['step']:,} env steps. Validation on {len(result.returns)} bodies x "
+        note = (f"Checkpoint at {c['step']:,} env steps. Validation on {len(result.per_body)} bodies x "
                 f"{'/'.join(str(e) for e in sorted(episodes))} episodes: mean return {c['score']:.1f}, "
                 f"{100 * c['solved_fraction']:.0f}% of the bodies solved (mean return > 200). {verdict} "
                 f"Per-body table: artifact `validation/step-{c['step']:09d}.csv` of run {self.tracker.run_id}.")

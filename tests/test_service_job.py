@@ -82,6 +82,7 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
         step, note = int(m.params["env_steps"]), m.tags["mlflow.note.content"]
         assert m.tags["env_steps"] == str(step) and f"Checkpoint at {step:,} env steps" in note
         assert f"validation/step-{step:09d}.csv" in note and f"mean return {scores[m.model_id]:.1f}" in note
+        assert f"Validation on 2 bodies x {cfg.service.valid_episodes} episodes" in note
         if m.tags["champion"] == "yes":
             assert "It became the champion" in note
         else:
