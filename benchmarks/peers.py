@@ -57,12 +57,9 @@ def _ours_cfg(extra: list[str], preset: str = "canonical-mlp"):
 def _serial(cfg, updates: int) -> tuple[int, float]:
     """The serial loop (sample, update, new weights) as `learner.serial` runs it, without tracking."""
     from learner.learner import Learner
-    from learner.sampler import Sampler
-    from learner.sampler_pool import SamplerPool
+    from learner.sampler_pool import make_sampler
 
-    workers = cfg.train.sampler_workers
-    learner = Learner(cfg)
-    sampler = Sampler(cfg, seed=0) if workers == 1 else SamplerPool(cfg, 0, workers)
+    learner, sampler = Learner(cfg), make_sampler(cfg, seed=0)
     steps, t0 = 0, 0.0
     for i in range(updates + 1):
         if i == 1:

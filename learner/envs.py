@@ -92,6 +92,13 @@ def grid_spec(cfg: EnvConfig) -> GridSpec:
     return GridSpec(width=n, height=n, extent=PAPER_GRID.extent * n / PAPER_GRID.width, lidar=cfg.grid_lidar)
 
 
+def policy_env_config(spec: "ModelSpec", **kw: Any) -> EnvConfig:
+    """An EnvConfig (plus `kw`) whose envs a policy built for `spec` drives: padded, and its grid laid out
+    (lidar channel, cells), as the policy was built."""
+    return EnvConfig(grid_lidar=spec.grid_lidar, grid_cells=spec.grid_shape[1] or PAPER_GRID.width,
+                     pad_obs=spec.obs_dim, pad_action=spec.action_dim, **kw)
+
+
 def env_kwargs(cfg: EnvConfig, sizes: EnvSizes) -> dict[str, Any]:
     kw: dict[str, Any] = dict(hardcore=cfg.hardcore, pad_obs=sizes.obs, pad_action=sizes.action)
     if cfg.obs_mode != "flat":

@@ -26,8 +26,7 @@ import torch
 
 from bodies import Body
 from bodies.grid_observations import GridObservations
-from learner.config import EnvConfig
-from learner.envs import EnvSizes, grid_spec, make_env
+from learner.envs import EnvSizes, grid_spec, make_env, policy_env_config
 from learner.models import Policy
 from learner.observations import obs_to_torch, with_flat_size
 
@@ -114,9 +113,7 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     spec = policy.spec
     sizes = EnvSizes(spec.obs_dim, spec.action_dim)
     check_fits(spec, bodies)
-    env_cfg = EnvConfig(hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode,
-                        grid_lidar=spec.grid_lidar, grid_cells=spec.grid_shape[1] or 24,
-                        pad_obs=sizes.obs, pad_action=sizes.action)
+    env_cfg = policy_env_config(spec, hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode)
     n = max(1, min(num_envs, len(pairs)))
     envs = [make_env(env_cfg, bodies[0], sizes, flat=True) for _ in range(n)]
     grids = None  # grid modes: all envs' grids encoded in one batch, as the sampler does (the same grids)

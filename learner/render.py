@@ -13,8 +13,7 @@ import numpy as np
 import torch
 
 from bodies import Body, load_body
-from learner.config import EnvConfig
-from learner.envs import EnvSizes, make_env
+from learner.envs import EnvSizes, make_env, policy_env_config
 from learner.models import Policy
 from learner.observations import obs_to_torch, with_flat_size
 
@@ -28,10 +27,8 @@ def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_
     body = load_body(body)
     spec = policy.spec
     sizes = EnvSizes(spec.obs_dim, spec.action_dim)
-    env = make_env(EnvConfig(hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode,
-                             grid_lidar=spec.grid_lidar, grid_cells=spec.grid_shape[1] or 24,
-                             pad_obs=sizes.obs, pad_action=sizes.action), body, sizes,
-                   render_mode="rgb_array", render_grid=grid_overlay)
+    env_cfg = policy_env_config(spec, hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode)
+    env = make_env(env_cfg, body, sizes, render_mode="rgb_array", render_grid=grid_overlay)
     obs, _ = env.reset(seed=seed)
     state = policy.initial_state(1)
     mask = torch.as_tensor(np.arange(sizes.action)[None] < body.action_size)

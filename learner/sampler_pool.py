@@ -20,10 +20,13 @@ from __future__ import annotations
 import dataclasses
 import multiprocessing as mp
 import traceback
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from learner.config import Config
 from learner.fragments import Fragment, concat
+
+if TYPE_CHECKING:
+    from learner.sampler import Sampler
 
 SEED_STRIDE = 104729
 
@@ -62,6 +65,14 @@ def _worker(conn: Any, cfg: Config, seed: int) -> None:
         if sampler is not None:
             sampler.close()
         conn.close()
+
+
+def make_sampler(cfg: Config, seed: int) -> "Sampler | SamplerPool":
+    """The serial loop's sampler: a `Sampler` in this process, or a pool of `cfg.train.sampler_workers`."""
+    from learner.sampler import Sampler
+
+    workers = cfg.train.sampler_workers
+    return Sampler(cfg, seed=seed) if workers == 1 else SamplerPool(cfg, seed, workers)
 
 
 class SamplerPool:

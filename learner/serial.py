@@ -31,8 +31,7 @@ import torch
 from learner.config import Config
 from learner.envs import resolve_bodies
 from learner.learner import Learner, restored_learner
-from learner.sampler import Sampler
-from learner.sampler_pool import SamplerPool
+from learner.sampler_pool import make_sampler
 from learner.tracking import RUN_METRICS
 
 
@@ -62,9 +61,7 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
     else:
         learner = Learner(cfg)
     eval_bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)
-    seed = cfg.env.seed + 7919 * learner.iteration
-    workers = cfg.train.sampler_workers
-    sampler = Sampler(cfg, seed=seed) if workers == 1 else SamplerPool(cfg, seed, workers)
+    sampler = make_sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
     tracker = None
     if track:
         from learner.tracking import Tracker
