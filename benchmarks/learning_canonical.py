@@ -38,6 +38,9 @@ def main() -> int:
     parser.add_argument("set", nargs="*", metavar="KEY=VALUE", help="config overrides")
     args = parser.parse_args()
     if args.plot:
+        bad = [a for a in args.plot if "=" not in a]
+        if bad:
+            parser.error(f"--plot takes RUN_ID=LABEL, not {bad[0]!r}")
         plot_runs(dict(a.split("=", 1) for a in args.plot), Path(args.out))
         return 0
 
