@@ -107,7 +107,7 @@ class TrainConfig:
 class TrackingConfig:
     experiment: str = "jsonwalker"
     run_name: str = ""
-    register_as: str = ""              # registered model name for the final checkpoint ("" = none)
+    register_as: str = ""              # registered model name of the checkpoints ("": the experiment's name)
     video_every_minutes: float = 10.0  # a video of a new champion at most this often, and one at the end (0: none)
     video_bodies: int = 2              # validation bodies in the video (the first also with the grid overlay)
     video_steps: int = 300             # env steps per body in the video

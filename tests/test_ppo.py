@@ -221,15 +221,24 @@ def test_flatmlp_update_equals_the_dense_models():
 
 
 def test_table1_rows_share_one_recipe():
-    """The four Table 1 rows: the same algorithm, budget, validation and final protocol; the paper splits."""
+    """The four Table 1 rows: the same algorithm, budget, validation and final protocol; the paper splits.
+
+    The ConvLSTM's update is sized for a grid model on 2 cores (fewer epochs, more minibatches, truncated
+    backprop); everything else of the algorithm, and the samples per update, are the MLP's."""
     from dataclasses import asdict
 
     from service.driver import split_specs
 
     rows = {r: load_config(CONFIGS / "table1" / f"{r}.yaml") for r in ("mlp", "flatmlp", "convlstm", "canonical-mlp")}
     mlp = rows["mlp"]
+    sizing = ("epochs", "minibatches", "bptt_length")
     for name, cfg in rows.items():
-        assert asdict(cfg.algo) == asdict(mlp.algo), name
+        algo, ref = asdict(cfg.algo), asdict(mlp.algo)
+        if name == "convlstm":
+            for k in sizing:
+                algo.pop(k), ref.pop(k)
+        assert algo == ref, name
+        assert cfg.service.rollout_workers * cfg.env.num_envs * cfg.algo.fragment_length == 8192, name
         assert cfg.train.total_steps == mlp.train.total_steps and cfg.env.num_envs == mlp.env.num_envs, name
         assert (cfg.service.valid_episodes, cfg.service.final_episodes) == (mlp.service.valid_episodes, 100), name
         train, valid, test = split_specs(cfg)
@@ -239,3 +248,5 @@ def test_table1_rows_share_one_recipe():
     assert [rows[r].model.name for r in rows] == ["mlp", "flatmlp", "convlstm", "mlp"]
     assert rows["convlstm"].env.obs_mode == "grid" and rows["flatmlp"].env.obs_mode == "flat+grid"
     assert rows["convlstm"].env.grid_cells == 12 and rows["flatmlp"].env.grid_cells == 24
+    c = rows["convlstm"].algo
+    assert (c.epochs, c.minibatches, c.bptt_length) == (4, 8, 16) and mlp.algo.epochs == 10

@@ -1,7 +1,12 @@
 # Table 1, row "ConvLSTM": body-space grid in, motor-space grid out (obs_mode grid, 20 channels as the
-# paper), a CPU-sized ConvLSTM (8-16-16 channels, first kernel 4; the paper's 32-64-128-128 is
+# paper), a CPU-sized ConvLSTM (8-8-8 channels, first kernel 4; the paper's 32-64-128-128 is
 # configs/paper-convlstm.yaml, for a GPU). The Table 1 recipe of configs/table1/mlp.yaml (same algorithm,
-# same env-step budget). One command:
+# same env-step budget, same samples per update), with the update sized for a grid model on 2 cores:
+# 4 epochs of 8 minibatches (32 gradient steps per update; the MLP's 10 x 4 make 40) and truncated
+# backprop through 16-step chunks whose start states are recomputed (whole 256-step sequences put a batch
+# of 8 through each step: 2.2x slower). Learner speed on 2 cores, benchmarks/learner_speed.py, 12 x 12 grid:
+# 8-16-16 x 10 epochs x whole sequences 51 samples/s; x bptt 16: 118; x 4 epochs: 248; 8-8-8: 465.
+# One command:
 #   jsonwalker train --config configs/table1/convlstm.yaml
 env:
   bodies: paper-bipedal:train
@@ -12,7 +17,7 @@ env:
   num_envs: 16                     # per rollout actor
 model:
   name: convlstm
-  channels: [8, 16, 16]
+  channels: [8, 8, 8]
   first_kernel: 4
   kernel: 3
   init_log_std: -0.5
@@ -23,8 +28,9 @@ algo:
   gae_lambda: 0.95
   lr: 3.0e-4
   lr_schedule: linear
-  epochs: 10
-  minibatches: 4
+  epochs: 4
+  minibatches: 8
+  bptt_length: 16
   clip: 0.2
   vf_coef: 0.5
   ent_coef: 0.0
@@ -32,7 +38,8 @@ algo:
 train:
   total_steps: 6000000
   checkpoint_every: 60             # iterations: a validated checkpoint every 491,520 env steps
-  threads: 1                       # the learner's torch threads: 2 threads on 2 shared cores ran at half speed
+  threads: 2                       # the grid learner is the bottleneck (the actors wait on the policy lag):
+                                   # service, 3.5 min: 380 env steps/s with 2 threads, 300 with 1
 tracking:
   experiment: table1
   run_name: table1-convlstm
