@@ -30,6 +30,7 @@ from learner.config import ModelConfig
 from learner.grids import gather_motors, motor_value
 from learner.models import ModelSpec, Policy, State
 from learner.normalizer import RunningNorm
+from learner.sparse_conv import occupied_conv2d
 
 
 class GridNorm(RunningNorm):
@@ -144,8 +145,10 @@ class ConvLSTMCell(nn.Module):
         self.x_conv = nn.Conv2d(inputs, 4 * hidden, kernel, padding=padding)
         self.h_conv = nn.Conv2d(hidden, 4 * hidden, hidden_kernel, padding=hidden_kernel // 2, bias=False)
 
-    def forward(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        gates = self.x_conv(x) + self.h_conv(h)
+    def forward(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor,
+                x_gates: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step; `x_gates` is `x_conv(x)` when the caller computed it already (then x is unused)."""
+        gates = (self.x_conv(x) if x_gates is None else x_gates) + self.h_conv(h)
         i, f, g, o = gates.chunk(4, dim=1)
         c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
         return torch.sigmoid(o) * torch.tanh(c), c
@@ -153,6 +156,7 @@ class ConvLSTMCell(nn.Module):
 
 class ConvLSTMPolicy(GridPolicy):
     recurrent = True
+    occupied_first_layer = True
 
     def build(self, c: int) -> None:
         cfg = self.cfg
@@ -171,32 +175,41 @@ class ConvLSTMPolicy(GridPolicy):
             state[f"c{k}"] = torch.zeros(n, width, h, w, device=device)
         return state
 
-    def _step(self, x: torch.Tensor, state: State, keep: torch.Tensor) -> State:
-        new = {}
+    def _input_gates(self, obs) -> torch.Tensor:
+        """The first layer's input convolution for all T x N grids at once, from their occupied cells only
+        (`learner.sparse_conv`: the grid is ~95% empty; the same function as the dense convolution)."""
+        x = self.obs_norm(obs["body_grid"])
+        conv = self.cells[0].x_conv
+        if not self.occupied_first_layer:
+            return conv(x.flatten(0, 1)).unflatten(0, x.shape[:2])
+        return occupied_conv2d(x.flatten(0, 1), conv.weight, conv.bias, conv.padding[0]).unflatten(0, x.shape[:2])
+
+    def _step(self, x_gates: torch.Tensor, state: State, keep: torch.Tensor) -> State:
+        new, x = {}, None
         for k, cell in enumerate(self.cells):
-            h, c = cell(x, state[f"h{k}"] * keep, state[f"c{k}"] * keep)
+            h, c = cell(x, state[f"h{k}"] * keep, state[f"c{k}"] * keep, x_gates if k == 0 else None)
             new[f"h{k}"], new[f"c{k}"] = h, c
             x = h
         return new
 
     def core(self, obs, state, starts):
-        x = self.obs_norm(obs["body_grid"])
-        keep = (1.0 - starts.to(x.dtype))[..., None, None, None]
+        gates = self._input_gates(obs)
+        keep = (1.0 - starts.to(gates.dtype))[..., None, None, None]
         last = len(self.cells) - 1
         outs = []
-        for t in range(x.shape[0]):
-            state = self._step(x[t], state, keep[t])
+        for g, k in zip(gates.unbind(0), keep.unbind(0)):
+            state = self._step(g, state, k)
             outs.append(state[f"h{last}"])
         mean, log_std, value = self.read_out(torch.stack(outs), obs)
         return mean, log_std, value, state
 
     def states_along(self, obs, state, starts):
-        x = self.obs_norm(obs["body_grid"])
-        keep = (1.0 - starts.to(x.dtype))[..., None, None, None]
+        gates = self._input_gates(obs)
+        keep = (1.0 - starts.to(gates.dtype))[..., None, None, None]
         out = []
-        for t in range(x.shape[0]):
+        for g, k in zip(gates.unbind(0), keep.unbind(0)):
             out.append(state)
-            state = self._step(x[t], state, keep[t])
+            state = self._step(g, state, k)
         return out
 
 

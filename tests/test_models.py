@@ -35,9 +35,10 @@ def spec_for(mode: str) -> ModelSpec:
     return grid_model_spec(EnvConfig(obs_mode=mode), SIZES)
 
 
-def episode_obs(body: str, mode: str, steps: int, seed: int = 0) -> dict[str, torch.Tensor]:
+def episode_obs(body: str, mode: str, steps: int, seed: int = 0, **kw) -> dict[str, torch.Tensor]:
     """T = steps observations (1 env) of a real JSONWalker with random actions: T x 1 x ... tensors."""
-    env = gym.make("bodies:JSONWalker-v0", body=body, pad_obs=SIZES.obs, pad_action=SIZES.action, obs_mode=mode)
+    env = gym.make("bodies:JSONWalker-v0", body=body, pad_obs=SIZES.obs, pad_action=SIZES.action, obs_mode=mode,
+                   **kw)
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
     out = []
