@@ -15,7 +15,8 @@ Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
   when the width changes); three 3x3 heads.
 - `convlstm`: ConvLSTM layers of `channels` (the paper's 32-64-128-128: first kernel 4, then 3, padding 1;
   about 2.4M parameters), recurrent state (h, c) per layer, reset at episode starts; three 3x3 heads on
-  the last layer's h.
+  the last layer's h. The first layer's input convolution does not depend on the state, so it runs once
+  for all T x N grids before the recurrence, on CPU from the grids' occupied cells only (learner.sparse_conv).
 
 Grid normalisation (`obs_norm`, C channels): running statistics of the occupied cells' values per
 channel; inputs are divided by the channels' RMS (empty cells stay 0).
@@ -176,11 +177,12 @@ class ConvLSTMPolicy(GridPolicy):
         return state
 
     def _input_gates(self, obs) -> torch.Tensor:
-        """The first layer's input convolution for all T x N grids at once, from their occupied cells only
-        (`learner.sparse_conv`: the grid is ~95% empty; the same function as the dense convolution)."""
+        """The first layer's input convolution for all T x N grids at once; on CPU from their occupied cells
+        only (`learner.sparse_conv`: the grid is ~95% empty; the same function as the dense convolution; a
+        GPU runs the dense one, which needs no host sync for the cells' count)."""
         x = self.obs_norm(obs["body_grid"])
         conv = self.cells[0].x_conv
-        if not self.occupied_first_layer:
+        if not self.occupied_first_layer or x.is_cuda:
             return conv(x.flatten(0, 1)).unflatten(0, x.shape[:2])
         return occupied_conv2d(x.flatten(0, 1), conv.weight, conv.bias, conv.padding[0]).unflatten(0, x.shape[:2])
 
