@@ -87,7 +87,7 @@ def main() -> None:
         if len(runs) == 2:
             table.add_row(f"{preset}: occupied / dense", "", "",
                           *(f"{runs[True][k] / runs[False][k]:.2f}x" for k in ("sampler", "learner", "serial")), "")
-    Console().print(table)
+    Console(width=max(Console().width, 120)).print(table)  # a pipe or a log gets the whole table
 
 
 if __name__ == "__main__":
