@@ -181,10 +181,12 @@ class ConvLSTMPolicy(GridPolicy):
         only (`learner.sparse_conv`: the grid is ~95% empty; the same function as the dense convolution; a
         GPU runs the dense one, which needs no host sync for the cells' count)."""
         x = self.obs_norm(obs["body_grid"])
-        conv = self.cells[0].x_conv
-        if not self.occupied_first_layer or x.is_cuda:
-            return conv(x.flatten(0, 1)).unflatten(0, x.shape[:2])
-        return occupied_conv2d(x.flatten(0, 1), conv.weight, conv.bias, conv.padding[0]).unflatten(0, x.shape[:2])
+        grids, conv = x.flatten(0, 1), self.cells[0].x_conv
+        if self.occupied_first_layer and not x.is_cuda:
+            gates = occupied_conv2d(grids, conv.weight, conv.bias, conv.padding[0])
+        else:
+            gates = conv(grids)
+        return gates.unflatten(0, x.shape[:2])
 
     def _step(self, x_gates: torch.Tensor, state: State, keep: torch.Tensor) -> State:
         new, x = {}, None

@@ -29,6 +29,6 @@ def occupied_conv2d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | 
     cells = b * oh * ow
     target = torch.where(inside, (bi[:, None] * oh + y) * ow + col, cells)  # outside the output: a spare row
     out = x.new_zeros(cells + 1, out_ch).index_add_(0, target.flatten(), z.view(-1, out_ch))
-    out = out[:cells].view(b, oh, ow, out_ch).permute(0, 3, 1, 2).contiguous()  # NCHW, as conv2d's: the
-    return out if bias is None else out + bias[:, None, None]                   # gates' ops run 2x slower on
-                                                                                # channels-last slices
+    # NCHW, as conv2d's: a ConvLSTM's gate ops ran 2x slower on slices of a channels-last result
+    out = out[:cells].view(b, oh, ow, out_ch).permute(0, 3, 1, 2).contiguous()
+    return out if bias is None else out + bias[:, None, None]
