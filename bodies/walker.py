@@ -11,6 +11,10 @@ canonical body (`body="bipedal"`) JSONWalker *is* v3: for the same seed and acti
 end and the hull trajectory agree, in normal and hardcore terrain. Random draws at reset come in v3's order
 (terrain, clouds, then the Hull's horizontal push of `uniform(-s, s)`, `s` = the Hull's `InitialForceScale`),
 parts and joints are created in file order, and `reset` ends, like v3's, with one zero-action step.
+Unlike v3, every `reset` builds a fresh Box2D world: v3 reuses its world, whose state left over from earlier
+episodes changes later ones (the same seed and actions give another trajectory on a used env), so with
+JSONWalker an episode depends only on its seed, body and actions, as seeded evaluation needs. (The
+parity with v3 holds for v3's first episode after construction.)
 
 ## Action
 
@@ -64,6 +68,7 @@ from typing import Any, Mapping
 import numpy as np
 from Box2D.b2 import (
     circleShape,
+    world as b2World,
     contactListener,
     edgeShape,
     fixtureDef,
@@ -255,6 +260,7 @@ class JSONWalker(BipedalWalker):
             self._set_body(load_body(options["body"]))
         super(BipedalWalker, self).reset(seed=seed)
         self._destroy()
+        self.world = b2World()  # a fresh world: a reused one carries contact state into the next episode
         self._contacts = _Contacts([not p.can_touch_ground for p in self.body.parts])
         self.world.contactListener_bug_workaround = self._contacts
         self.world.contactListener = self._contacts

@@ -35,8 +35,9 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    validation actor behind its queue (`ValidationPool.side`), as the training split's body sheet is at the
    start: pictures never take the driver's, learner's or rollout actors' time.
 4. At the end: the last validations are awaited, the pool grows to the cluster's CPUs, the champion is
-   evaluated on the train bodies (multitask) and the test bodies (zero-shot), and the Table-1-style
-   report (service.report) is logged under `results/`.
+   evaluated on the train bodies (multitask) and the test bodies (zero-shot) (service.final_evaluation:
+   the episodes done so far are kept in the run as it goes), and the Table-1-style report
+   (service.report) is logged under `results/`.
 
 Fault tolerance: a rollout actor whose call fails with `RayActorError` is replaced (incarnation + 1, a
 fresh seed) and continues at the ledger's next seq with the current weights; fragments it had delivered
@@ -44,7 +45,8 @@ stay counted, the call it died in never existed. The validation pool replaces it
 re-queues their tasks. Ctrl-C (or SIGTERM, as `ray job stop` sends) stops the job cleanly: the running
 update is awaited, a final checkpoint is logged and the run ends as KILLED. `Driver(resume=RUN_ID)`
 continues a run from its last checkpoint (weights, optimizer, normaliser, step counts), re-validates
-checkpoints the killed job logged but never validated, and keeps the champion it had.
+checkpoints the killed job logged but never validated, and keeps the champion it had; a job stopped
+during its final evaluation resumes it where it stopped.
 """
 
 from __future__ import annotations
@@ -66,6 +68,7 @@ from learner.envs import resolve_bodies
 from learner.evaluate import EvalResult
 from learner.learner import build_policy
 from service.cluster import connect_ray, plan_resources
+from service.final_evaluation import FinalEvaluation
 from service.learner_actor import LearnerActor
 from service.progress import Progress
 from service.report import write_report
@@ -120,15 +123,18 @@ MAX_FAILURES = 3  # an actor that dies this many times in a row without results 
 
 
 class Driver:
-    """One training job on Ray. `on_update(driver, metrics)` hooks run after every learner update."""
+    """One training job on Ray. Hooks: `on_update(driver, metrics)` after every learner update,
+    `on_evaluation(driver, episodes_done, episodes_total)` while the final evaluation runs."""
 
     def __init__(self, cfg: Config | None = None, resume: str | None = None, progress: bool = True,
                  on_update: Callable[["Driver", dict[str, float]], None] | None = None,
-                 log: Callable[[str], None] | None = None, max_seconds: float = 0.0):
+                 log: Callable[[str], None] | None = None, max_seconds: float = 0.0,
+                 on_evaluation: Callable[["Driver", int, int], None] | None = None):
         if cfg is None and resume is None:
             raise ValueError("Driver needs a config or a run id to resume")
         self.cfg, self.resume, self.max_seconds = cfg, resume, max_seconds
-        self.show_progress, self.on_update, self._log = progress, on_update, log
+        self.show_progress, self.on_update, self.on_evaluation, self._log = progress, on_update, on_evaluation, log
+        self.training_done = False
         self.t0 = time.perf_counter()
 
     # -- logging ------------------------------------------------------------------------------------------
@@ -496,9 +502,6 @@ class Driver:
             if done.error is not None:
                 self._record_dropped(done)
                 continue
-            if done.key.startswith("final/"):
-                self.final[done.key[len("final/"):]] = done.result
-                continue
             self._record_validation(done.meta, done.result)
 
         if self.pool.restarts != self.logged_validation_restarts:
@@ -614,6 +617,7 @@ class Driver:
         self._request_checkpoint()
         self._collect_checkpoints(block=True)
         ray.kill(self.learner)  # its CPUs (and GPU) go to the evaluations; the weights stay in the object store
+        self.training_done = True
         self.pool.resize(max(self.pool.size, int(self.plan.cluster_cpus // max(self.pool.cpus, 1.0))))
         self.log(f"training done at {self.env_steps} env steps; waiting for {self.pool.pending} validation(s)")
         self._collect_validation(self.pool.wait_all())
@@ -628,13 +632,14 @@ class Driver:
         episodes, seed = self.cfg.service.final_episodes, self.cfg.eval.final_seed
         multitask = self.cfg.service.multitask_bodies
         multitask = self.train_spec if multitask == "auto" else multitask
-        self.pool.submit("final/multitask", weights, multitask, episodes, seed, version=self.champion["model_id"])
-        if self.test_spec:
-            self.pool.submit("final/zero-shot", weights, self.test_spec, episodes, seed,
-                             version=self.champion["model_id"])
+        specs = {"multitask": multitask, **({"zero-shot": self.test_spec} if self.test_spec else {})}
         self.log(f"final evaluation of the champion (step {self.champion['step']}): {len(self.pool.body_names(multitask))} train bodies"
                  f"{' + test bodies' if self.test_spec else ''} x {episodes} episodes")
-        self._collect_validation(self.pool.wait_all())
+        on_progress = None if self.on_evaluation is None else lambda done, total: self.on_evaluation(self, done, total)
+        final = FinalEvaluation(self.pool, self.tracker, self.run_id, self.champion["model_id"], episodes, seed,
+                                self.log, on_progress=on_progress)
+        self.final = final.run(specs, weights)
+        self._collect_validation(final.others)
         self._collect_sides(timeout=600.0)   # a video in flight may show an earlier champion: then one more
         self._maybe_video({**self.champion, "weights": weights}, final=True)
         self._collect_sides(timeout=600.0)
@@ -682,6 +687,10 @@ class Driver:
         self.tracker.set_tags({f"jsonwalker.ledger.{k}": str(v) for k, v in summary.items()})
 
     def _interrupted(self) -> None:
+        if self.training_done:  # the last checkpoint is written; the final evaluation kept what it had
+            self.log(f"stopped after training, at {self.env_steps} env steps; continue the evaluations with: "
+                     f"jsonwalker train --resume {self.run_id}")
+            return
         self.log("interrupted: stopping rollouts, writing a final checkpoint (Ctrl-C again to abort)")
         if self.update is not None:
             self._collect_update(timeout=120.0)

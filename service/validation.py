@@ -6,13 +6,15 @@
     for done in pool.poll():          # never blocks: ray.wait(timeout=0)
         done.key, done.meta, done.result   # a learner.evaluate.EvalResult, pairs in their fixed order
     pool.wait_all()                   # the end of the job: block until every submitted job is done
+    pool.completed("final/multitask")  # {pair index: (return, length)} of a job's finished tasks so far
 
 A job is one checkpoint judged on one set of bodies: the fixed (body, seed) pairs of
 `learner.evaluate.evaluation_pairs` (the same terrains for every checkpoint), cut into tasks of
 `chunk` episodes (default: one body's episodes). Each actor runs one task at a time with the learner's
 deterministic `evaluate` function; tasks queue in the pool and go to whichever actor is free, so a slow
 evaluation never holds up training (the driver only ever polls). The weights travel as one object-store
-reference per checkpoint; an actor loads them once per version.
+reference per checkpoint; an actor loads them once per version. A job can start with pairs already
+evaluated (`submit(..., done=...)`: the results an interrupted job kept): only the others are queued.
 
 Fault tolerance: an actor that dies shows up as `RayActorError` on its task; the pool starts a
 replacement and puts the task back at the front of the queue, so every job still completes with each
@@ -158,6 +160,7 @@ class ValidationPool:
     running: dict[Any, tuple[int, _Task]] = field(default_factory=dict)   # ref -> (actor index, task)
     jobs: dict[str, _Job] = field(default_factory=dict)
     restarts: int = 0
+    ready: list[Finished] = field(default_factory=list)   # jobs submitted with every pair done already
 
     def __post_init__(self) -> None:
         self._config = to_dict(self.cfg)
@@ -206,25 +209,42 @@ class ValidationPool:
         return self._names[k]
 
     def submit(self, key: str, weights: Any, spec: str | Sequence[str], episodes: int, seed: int,
-               meta: dict[str, Any] | None = None, version: Any = None) -> None:
-        """Queue the evaluation of one checkpoint (`weights`: an ObjectRef of its state dict) on `spec`."""
+               meta: dict[str, Any] | None = None, version: Any = None,
+               done: dict[int, tuple[float, int]] | None = None) -> None:
+        """Queue the evaluation of one checkpoint (`weights`: an ObjectRef of its state dict) on `spec`;
+        `done`: {pair index: (return, length)} evaluated already, not queued again."""
         if key in self.jobs:
             raise ValueError(f"validation job {key!r} is already queued")
         names = self.body_names(spec)
         pairs = evaluation_pairs(names, episodes, seed)  # only len() of the bodies is used
         job = _Job(key, dict(meta or {}), names, pairs, [None] * len(pairs), [0] * len(pairs), 0)
+        for j, (r, n) in (done or {}).items():
+            if not 0 <= j < len(pairs):
+                raise ValueError(f"validation job {key!r}: pair {j} of a finished part is out of range 0..{len(pairs) - 1}")
+            job.returns[j], job.lengths[j] = float(r), int(n)
         per_task = self.chunk if self.chunk > 0 else max(1, episodes)
-        index = np.arange(len(pairs))
-        for part in np.array_split(index, max(1, -(-len(pairs) // per_task))):
-            self.queue.append(_Task(job, key if version is None else version, weights, spec, part.tolist()))
-            job.left += 1
+        for body_or_chunk in np.array_split(np.arange(len(pairs)), max(1, -(-len(pairs) // per_task))):
+            todo = [j for j in body_or_chunk.tolist() if job.returns[j] is None]
+            if todo:
+                self.queue.append(_Task(job, key if version is None else version, weights, spec, todo))
+                job.left += 1
+        if job.left == 0:
+            self.ready.append(Finished(key, job.meta, EvalResult(names, pairs, job.returns, job.lengths)))
+            return
         self.jobs[key] = job
         self._dispatch()
+
+    def completed(self, key: str) -> dict[int, tuple[float, int]]:
+        """{pair index: (return, length)} of the pairs of queued job `key` evaluated so far ({} if none)."""
+        job = self.jobs.get(key)
+        if job is None:
+            return {}
+        return {j: (r, job.lengths[j]) for j, r in enumerate(job.returns) if r is not None}
 
     @property
     def pending(self) -> int:
         """Jobs submitted and not finished."""
-        return len(self.jobs)
+        return len(self.jobs) + len(self.ready)
 
     def refs(self) -> list[Any]:
         """The refs of running tasks (the driver may include them in its own ray.wait)."""
@@ -244,7 +264,7 @@ class ValidationPool:
 
     def poll(self, timeout: float = 0.0) -> list[Finished]:
         """Collect finished tasks (waiting at most `timeout` s), dispatch queued ones; finished jobs."""
-        done: list[Finished] = []
+        done, self.ready = self.ready, []
         if self.running:
             ready, _ = ray.wait(list(self.running), num_returns=len(self.running), timeout=timeout)
             for ref in ready:
@@ -286,7 +306,7 @@ class ValidationPool:
 
         end = None if timeout is None else time.monotonic() + timeout
         done: list[Finished] = []
-        while self.jobs:
+        while self.jobs or self.ready:
             if end is not None and time.monotonic() > end:
                 break
             done += self.poll(timeout=1.0)

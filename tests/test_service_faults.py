@@ -7,12 +7,14 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
 import mlflow
 import pytest
 import ray
+import torch
 
 from learner.config import load_config
 from service.driver import Driver
@@ -189,3 +191,62 @@ def test_an_interrupt_swallowed_by_a_library_still_stops_the_job():
     finally:
         driver._SIGNALLED.clear()
     driver._interrupt_if_signalled()  # nothing recorded: no interrupt
+
+
+def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(ray_session, mlflow_store, tiny_job,
+                                                                                request):
+    """The final evaluation keeps its finished episodes in the run: a stop mid-way (Ctrl-C, SIGTERM, the end of
+    a session) loses none of them, and --resume runs only the others, to the result one uninterrupted
+    evaluation gives."""
+    import json
+
+    from learner.envs import resolve_bodies
+    from learner.evaluate import evaluate, evaluation_pairs
+    from learner.learner import build_policy
+    from learner.tracking import checkpoint_from_model_uri
+    from service.final_evaluation import PARTIAL
+
+    cfg = load_config(CONFIG, tiny_job + ["service.eval_chunk=1", "service.final_episodes=4"])
+    total = (2 + 1) * 4
+    seen = []
+
+    def stop(driver, done, of):
+        seen.append((done, of))
+        if done:
+            raise KeyboardInterrupt("the session ends")
+
+    first = Driver(cfg, progress=False, on_evaluation=stop).run()
+    assert first.status == "KILLED" and not first.report
+    kept_n, of = seen[-1]
+    assert of == total and 0 < kept_n < total       # a task at a time per actor: the stop came mid-way
+    client = mlflow.MlflowClient()
+    run_id = first.run_id
+    with tempfile.TemporaryDirectory() as tmp:
+        kept = json.loads(Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=PARTIAL,
+                                                                   dst_path=tmp)).read_text())
+    assert kept["champion"] == first.champion["model_id"]
+    assert sum(len(s["done"]) for s in kept["splits"].values()) == kept_n
+
+    lines, progress = [], []
+    resumed = Driver(cfg, resume=run_id, progress=False, log=lines.append,
+                     on_evaluation=lambda d, done, of: progress.append(done))
+    result = resumed.run()
+    assert result.status == "FINISHED", "\n".join(lines)
+    assert result.champion["model_id"] == first.champion["model_id"]
+    assert any(f"{kept_n:,} episodes kept by an earlier job" in line for line in lines), "\n".join(lines)
+    assert progress[0] >= kept_n and progress[-1] == total
+    assert result.report and client.get_run(run_id).info.status == "FINISHED"
+
+    policy = build_policy(cfg)
+    policy.load_state_dict(checkpoint_from_model_uri(f"models:/{first.champion['model_id']}")["model"])
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # as the validation actors: one thread, one batch order, the same float sums
+    request.addfinalizer(lambda: torch.set_num_threads(threads))
+    for split, spec in (("multitask", cfg.env.bodies), ("zero-shot", cfg.service.test_bodies)):
+        bodies = resolve_bodies(spec)
+        pairs = evaluation_pairs(bodies, 4, cfg.eval.final_seed)
+        fresh = evaluate(policy, bodies, pairs, cfg.env.max_episode_steps, num_envs=1)  # as the pool's tasks
+        assert resumed.final[split].returns == pytest.approx(fresh.returns, abs=1e-6), split
+        assert resumed.final[split].lengths == fresh.lengths
+        for j, r, n in kept["splits"][split]["done"]:
+            assert (resumed.final[split].returns[j], resumed.final[split].lengths[j]) == (r, n)

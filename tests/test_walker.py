@@ -96,6 +96,24 @@ def test_same_seed_same_episode_other_seed_other_terrain():
     assert ta == tb and ta != tc
 
 
+def test_an_episode_depends_only_on_its_seed_not_on_the_episodes_before_it():
+    """v3 reuses its Box2D world across resets and its third episode here comes out different on a used env
+    than on a fresh one; JSONWalker's does not (seeded evaluation replays episodes on used envs)."""
+    used = gym.make("bodies:JSONWalker-v0", body="bipedal")
+    w = np.random.default_rng(0).normal(0, 0.3, (4, used.observation_space.shape[0])).astype(np.float32)
+
+    def run(env, seed):
+        o = env.reset(seed=seed)[0]
+        obs = [o]
+        for _ in range(100):   # a closed loop: the smallest difference in state grows
+            o = env.step(np.tanh(w @ o).astype(np.float32))[0]
+            obs.append(o)
+        return np.array(obs)
+
+    for seed in (1_000_000, 1_000_001, 1_000_002, 1_000_003):
+        np.testing.assert_array_equal(run(used, seed), run(gym.make("bodies:JSONWalker-v0", body="bipedal"), seed))
+
+
 def test_reward_uses_the_hull_angle_whatever_the_key_order():
     """The original loader took the angle of the first listed body; here a leg comes first."""
     entries = {k: v for k, v in CANONICAL.items() if v["DataType"] == "Fixture"}
