@@ -196,12 +196,15 @@ class ConvLSTMPolicy(GridPolicy):
             x = h
         return new
 
-    def core(self, obs, state, starts):
+    def core(self, obs, state, starts, along: list[State] | None = None):
+        """`along`: a list that receives the state before each step (`states_along`)."""
         gates = self._input_gates(obs)
         keep = (1.0 - starts.to(gates.dtype))[..., None, None, None]
         last = len(self.cells) - 1
         outs = []
         for g, k in zip(gates.unbind(0), keep.unbind(0)):
+            if along is not None:
+                along.append(state)
             state = self._step(g, state, k)
             outs.append(state[f"h{last}"])
         mean, log_std, value = self.read_out(torch.stack(outs), obs)
@@ -215,6 +218,11 @@ class ConvLSTMPolicy(GridPolicy):
             out.append(state)
             state = self._step(g, state, k)
         return out
+
+    def evaluate_along(self, obs, state, starts, actions, action_mask=None):
+        along: list[State] = []
+        mean, log_std, value, _ = self.core(obs, state, starts, along)
+        return self._evaluation(mean, log_std, value, actions, action_mask), along
 
 
 def build_grid_model(cfg: ModelConfig, spec: ModelSpec, **kw) -> Policy:

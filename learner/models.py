@@ -129,7 +129,17 @@ class Policy(nn.Module):
     def evaluate(self, obs: dict[str, torch.Tensor], state: State, starts: torch.Tensor,
                  actions: torch.Tensor, action_mask: torch.Tensor | None = None) -> Evaluation:
         """Whole sequences (T x N) from `state`: log-probs of `actions`, entropy and values, with gradients."""
-        mean, log_std, v, _ = self.core(obs, state, starts)
+        return self._evaluation(*self.core(obs, state, starts)[:3], actions, action_mask)
+
+    def evaluate_along(self, obs: dict[str, torch.Tensor], state: State, starts: torch.Tensor,
+                       actions: torch.Tensor, action_mask: torch.Tensor | None = None
+                       ) -> tuple[Evaluation, list[State]]:
+        """`evaluate` and `states_along` of the same steps; a model whose step loop yields both overrides it
+        with one pass (PPO's value pass gives the BPTT chunks' start states for free)."""
+        return self.evaluate(obs, state, starts, actions, action_mask), self.states_along(obs, state, starts)
+
+    def _evaluation(self, mean: torch.Tensor, log_std: torch.Tensor, v: torch.Tensor, actions: torch.Tensor,
+                    action_mask: torch.Tensor | None) -> Evaluation:
         logp, ent = masked_normal(mean, log_std, actions, action_mask)
         return Evaluation(logp, ent, v, self.value_norm.denormalize(v.detach()), mean)
 

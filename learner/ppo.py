@@ -12,8 +12,8 @@ The update, step by step (`ppo_update`):
 2. The value head learns normalised returns (`policy.value_norm`, updated with this batch's returns).
 3. Cut the batch into sequences: single steps for feed-forward models; for recurrent ones whole fragments
    per env (`bptt_length: 0`) or chunks of `bptt_length` steps starting from the recurrent state recomputed
-   in step 1. Shuffle the sequences into `minibatches` (sizes differing by at most one, every sequence in
-   one of them), for `epochs` epochs.
+   in step 1 (by the same pass as the values, `Policy.evaluate_along`). Shuffle the sequences into
+   `minibatches` (sizes differing by at most one, every sequence in one of them), for `epochs` epochs.
 4. Per minibatch: ratio = exp(logp - behaviour logp). PPO: policy loss -min(ratio A, clip(ratio) A);
    A2C: -ratio A (no clipping; ratio = 1 on-policy, so its gradient is the policy gradient, and data of an
    older weights version is importance-weighted). Value loss: mean squared error of the normalised value
@@ -96,8 +96,14 @@ def _with_next(batch: Batch) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     return obs, torch.cat([batch.starts, done.unsqueeze(0)])
 
 
-def _sequences(policy: Policy, batch: Batch, bptt: int) -> tuple[torch.Tensor, torch.Tensor, State]:
-    """Time and env indices (L x M) of M sequences of L steps, and their start states (M x ...)."""
+def _chunked(policy: Policy, bptt: int, t_len: int) -> bool:
+    return policy.recurrent and 0 < bptt < t_len
+
+
+def _sequences(policy: Policy, batch: Batch, bptt: int, along: list[State] | None = None
+               ) -> tuple[torch.Tensor, torch.Tensor, State]:
+    """Time and env indices (L x M) of M sequences of L steps, and their start states (M x ...); `along`: the
+    states before each step when the value pass computed them (else they are computed here)."""
     t_len, n = batch.rewards.shape
     dev = batch.rewards.device
     if not policy.recurrent:
@@ -110,8 +116,9 @@ def _sequences(policy: Policy, batch: Batch, bptt: int) -> tuple[torch.Tensor, t
         return tt, ee, batch.state
     if t_len % bptt:
         raise ValueError(f"algo.bptt_length {bptt} must divide algo.fragment_length {t_len}")
-    with torch.no_grad():
-        along = policy.states_along(batch.obs, batch.state, batch.starts)
+    if along is None:
+        with torch.no_grad():
+            along = policy.states_along(batch.obs, batch.state, batch.starts)
     t0 = torch.arange(0, t_len, bptt, device=dev)                    # chunk starts
     tt = (t0.unsqueeze(1) + torch.arange(bptt, device=dev)).T        # L x C
     tt = tt.repeat_interleave(n, dim=1)                              # L x (C*N), chunk-major
@@ -140,7 +147,11 @@ def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, c
     with torch.no_grad():
         obs_ext, starts_ext = _with_next(batch)
         dummy = torch.zeros((t_len + 1, n, batch.actions.shape[-1]), device=batch.actions.device)
-        ev = policy.evaluate(obs_ext, batch.state, starts_ext, dummy)
+        along = None
+        if _chunked(policy, cfg.bptt_length, t_len):  # the chunks' start states from the same pass
+            ev, along = policy.evaluate_along(obs_ext, batch.state, starts_ext, dummy)
+        else:
+            ev = policy.evaluate(obs_ext, batch.state, starts_ext, dummy)
         values, next_value = ev.value[:-1], ev.value[-1]
         rewards = batch.rewards * cfg.reward_scale
         if cfg.reward_clip > 0:
@@ -153,7 +164,7 @@ def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, c
         old_head = policy.value_norm(values)
 
     # 3. sequences and minibatches
-    tt, ee, seq_state = _sequences(policy, batch, cfg.bptt_length)
+    tt, ee, seq_state = _sequences(policy, batch, cfg.bptt_length, along)
     m = tt.shape[1]
 
     def take(x: torch.Tensor) -> torch.Tensor:

@@ -170,6 +170,15 @@ def test_recurrent_state_resets_at_episode_starts(family):
         along = model.states_along(obs, random_state, starts)
         m4, _, _, _ = model.core({n: v[2:] for n, v in obs.items()}, along[2], starts[2:])
         assert torch.allclose(m4, mean[2:], atol=1e-5)
+        # evaluate_along (PPO's value pass) gives evaluate's numbers and states_along's states
+        actions = torch.randn(t, 1, model.spec.action_dim)
+        ev, along2 = model.evaluate_along(obs, random_state, starts, actions, mask)
+        ev1 = model.evaluate(obs, random_state, starts, actions, mask)
+        for a, b in zip(ev, ev1):
+            assert torch.allclose(a, b, atol=1e-6)
+        assert len(along2) == len(along) == t
+        for s2, s1 in zip(along2, along):
+            assert s2.keys() == s1.keys() and all(torch.allclose(s2[n], s1[n], atol=1e-6) for n in s1)
 
 
 def test_flatmlp_sparse_first_layer_equals_the_dense_product():
