@@ -12,6 +12,9 @@ A checkpoint is one plain dict, written with `torch.save` and readable with `tor
     normalizer  {"obs": {mean, var, count}, "value": {mean, var, count}} (the same statistics, spelled out)
     optimizer   Adam's state dict
     step        env steps trained on; iteration, version: learner counters; rng: torch RNG states
+    episodes    {"returns", "lengths"} of the last (up to 100) training episodes, the window `return_mean`
+                averages: a resumed run starts from it, so its curve goes on instead of dipping to the short
+                episodes that end first after a restart (optional)
 
     ckpt = load_checkpoint("model.pt")                 # or resolve_checkpoint("models:/NAME@champion"),
                                                        # resolve_checkpoint("zoo:table1-mlp") (learner.zoo)
@@ -91,6 +94,17 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
     if missing:
         raise ValueError(f"{path}: not a complete jsonwalker checkpoint (no {', '.join(map(repr, missing))})")
     return ckpt
+
+
+def with_episodes(ckpt: dict[str, Any], returns: Any, lengths: Any) -> dict[str, Any]:
+    """`ckpt` carrying the training episodes' window (the `episodes` entry)."""
+    return {**ckpt, "episodes": {"returns": [float(r) for r in returns], "lengths": [int(n) for n in lengths]}}
+
+
+def episodes_of(ckpt: dict[str, Any] | None) -> tuple[list[float], list[int]]:
+    """The training episodes' window a checkpoint carries (returns, lengths); empty lists if none."""
+    ep = (ckpt or {}).get("episodes") or {}
+    return list(ep.get("returns", [])), list(ep.get("lengths", []))
 
 
 def policy_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "cpu") -> tuple[Policy, Config]:

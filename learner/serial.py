@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from learner.checkpoint import episodes_of, with_episodes
 from learner.config import Config
 from learner.envs import resolve_bodies
 from learner.learner import Learner, restored_learner
@@ -50,6 +51,7 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
                  log: Callable[[str], None] = print) -> TrainResult:
     if cfg.train.threads:
         torch.set_num_threads(cfg.train.threads)
+    ckpt = None
     if track and resume:
         from learner.tracking import open_for_resume
 
@@ -71,8 +73,9 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
         except BaseException:
             sampler.close()
             raise
-    recent: deque[float] = deque(maxlen=100)
-    lengths: deque[int] = deque(maxlen=100)
+    returns0, lengths0 = episodes_of(ckpt)
+    recent: deque[float] = deque(returns0, maxlen=100)
+    lengths: deque[int] = deque(lengths0, maxlen=100)
     start = time.perf_counter()
     eval_seconds = 0.0  # spent in the periodic evaluations (eval/eval_seconds): time to solve net of measuring
     model_id = None
@@ -84,7 +87,7 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
     def checkpoint() -> str | None:
         nonlocal saved_at, model_id
         if tracker and saved_at != learner.iteration:
-            model_id = tracker.log_checkpoint(learner.checkpoint(), learner.policy)
+            model_id = tracker.log_checkpoint(with_episodes(learner.checkpoint(), recent, lengths), learner.policy)
             saved_at = learner.iteration
         return model_id
 

@@ -63,6 +63,7 @@ import ray
 import torch
 
 from learner import tracking
+from learner.checkpoint import episodes_of, with_episodes
 from learner.config import Config, config_from_dict, flatten, to_dict
 from learner.envs import resolve_bodies
 from learner.evaluate import EvalResult
@@ -220,8 +221,9 @@ class Driver:
                                         sv.champion_alias)
         self.last_ckpt_version = self.version if self.resume else -1
         self.rollout_restarts = 0
-        self.recent: deque = deque(maxlen=100)
-        self.recent_lengths: deque = deque(maxlen=100)
+        returns, lengths = episodes_of(ckpt)          # a resumed run's curve goes on from its window
+        self.recent: deque = deque(returns, maxlen=100)
+        self.recent_lengths: deque = deque(lengths, maxlen=100)
         self.curve: list[tuple[int, float | None]] = []         # (env steps, training return) per update
         self.per_body: dict[str, deque] = {}
         self.sampled_steps = self.sampled_bytes = 0
@@ -464,7 +466,8 @@ class Driver:
                 return
             self.policy.load_state_dict(ckpt["model"])
             try:
-                model_id = self.tracker.log_checkpoint(ckpt, self.policy)
+                model_id = self.tracker.log_checkpoint(with_episodes(ckpt, self.recent, self.recent_lengths),
+                                                       self.policy)
             except Exception as exc:  # MLflow down past the retries: the next checkpoint tries again
                 self.pending_ckpts.pop(0)
                 self.log(f"checkpoint at {int(ckpt['step'])} env steps not logged: {type(exc).__name__}: {exc}")

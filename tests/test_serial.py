@@ -62,6 +62,8 @@ def test_serial_run_checkpoints_resume_and_cli(store, capsys):
     after = latest_checkpoint(result.run_id)
     steps_per_update = int(ckpt["optimizer"]["state"][0]["step"]) // 2
     assert after["step"] == 96 and int(after["optimizer"]["state"][0]["step"]) == 3 * steps_per_update
+    carried = ckpt["episodes"]["returns"]                  # the training-return window went on from it
+    assert carried and after["episodes"]["returns"][:len(carried)] == carried
 
     # the registered model's alias resolves for evaluate and render
     assert main(["evaluate", "--model", "models:/tiny@latest-serial", "--bodies", "bipedal", "--episodes", "2",

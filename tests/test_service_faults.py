@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import mlflow
+import numpy as np
 import pytest
 import ray
 import torch
@@ -141,10 +142,14 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     ckpt = latest_checkpoint(run_id)
     before = len(logged_models(run_id))
 
+    carried = ckpt["episodes"]["returns"]               # the return window goes on from the checkpoint's
+    assert carried and len(ckpt["episodes"]["lengths"]) == len(carried)
     cfg = load_config(CONFIG, overrides)
-    first = []
+    first, window = [], []
     result = Driver(cfg, resume=run_id, progress=False,
-                    on_update=lambda d, m: first.append(dict(m)) if not first else None).run()
+                    on_update=lambda d, m: (first.append(dict(m)), window.append(list(d.recent))) if not first
+                    else None).run()
+    assert window[0][:len(carried)] == carried and first[0]["return_mean"] == pytest.approx(np.mean(window[0]))
     assert result.run_id == run_id and result.status == "FINISHED"
     assert first[0]["iteration"] == ckpt["iteration"] + 1   # the same step count, continued
     assert ckpt["step"] < first[0]["env_steps_total"] <= ckpt["step"] + 256
