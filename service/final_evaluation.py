@@ -46,6 +46,7 @@ class FinalEvaluation:
                              done=self.kept.get(split))
         total = sum(len(names) for names in self.splits.values()) * self.episodes
         started, saved_at, saved = time.monotonic(), time.monotonic(), self._done()
+        first = saved
         try:
             while self.pool.pending:
                 self._collect(self.pool.poll(timeout=1.0))
@@ -56,8 +57,9 @@ class FinalEvaluation:
                     self._save()
                     saved, saved_at = done, time.monotonic()
                     minutes = (time.monotonic() - started) / 60
-                    self.log(f"final evaluation: {done:,} of {total:,} episodes ({done / total:.0%}), "
-                             f"{minutes:.0f} min; kept in {PARTIAL}")
+                    left = minutes * (total - done) / max(1, done - first)
+                    self.log(f"final evaluation: {done:,} of {total:,} episodes ({done / total:.0%}) in "
+                             f"{minutes:.0f} min, about {left:.0f} min left; kept in {PARTIAL}")
         except KeyboardInterrupt:
             self._save()
             self.log(f"final evaluation interrupted: {self._done():,} of {total:,} episodes kept in {PARTIAL}; "
@@ -66,15 +68,14 @@ class FinalEvaluation:
         return self.results
 
     def _collect(self, finished: list[Finished]) -> None:
-        """Final jobs' results; validations finishing meanwhile go to `others`."""
+        """Final jobs' results; validations finishing meanwhile, and a final job dropped (its task kept killing
+        actors), go to `others` for the driver to record."""
         for done in finished:
             if done.key.startswith("final/"):
-                if done.error is not None:
-                    self.log(f"{done.key} dropped: {done.error}")
+                if done.error is None:
+                    self.results[done.key[len("final/"):]] = done.result
                     continue
-                self.results[done.key[len("final/"):]] = done.result
-            else:
-                self.others.append(done)
+            self.others.append(done)
 
     def _pairs_done(self, split: str) -> dict[int, tuple[float, int]]:
         if split in self.results:
