@@ -8,8 +8,8 @@ bodies with unseen hull segment counts), beside the paper's numbers.
 
 A row folder (`results/table1/rows/ROW/`) holds what the run's `results/` held (results.csv,
 per_body.csv: the champion over 100 episodes per body, on the final terrain seeds), `curves.csv` (training
-and validation return against env steps) and `meta.json` (run, champion, env steps, minutes, seed, commit,
-command). `--export` also ships the champion in the model zoo (`learner/data/zoo/table1-ROW.pt`, see
+and validation return against env steps) and `meta.json` (run, champion, env steps, minutes the jobs ran,
+seed, commit, command). `--export` also ships the champion in the model zoo (`learner/data/zoo/table1-ROW.pt`, see
 learner.zoo). Gathering writes `table1.md`, `table1.csv` (fractions in 0..1 with 95% bootstrap intervals
 over bodies), `per_body.csv`, `figure3.png` (training and validation return against env steps, as the
 paper's Figure 3) and `by_segments.png` (solved fraction per hull segment count, test counts marked).
@@ -57,6 +57,17 @@ def segments() -> dict[str, int]:
 # -- export: one finished run -> a committed row folder (and a zoo entry) ----------------------------------
 
 
+def active_minutes(client, run, idle_s: float = 300.0) -> float:
+    """Minutes the run's jobs ran: its system-metrics samples (every 10 s while a job runs) summed over gaps
+    under `idle_s`, so the hours between a killed job and its `--resume` do not count; without system metrics
+    (a single-job run of an older version), end - start."""
+    stamps = sorted(m.timestamp for m in client.get_metric_history(run.info.run_id, "system/cpu_utilization_percentage"))
+    if len(stamps) < 2:
+        return (run.info.end_time - run.info.start_time) / 60000
+    gaps = np.diff(stamps) / 1000.0
+    return float(gaps[gaps < idle_s].sum()) / 60
+
+
 def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, out_dir: Path = OUT,
            zoo_dir: Path | None = None, notes: str = "") -> Path:
     import mlflow
@@ -85,7 +96,7 @@ def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, o
     meta = {"row": row, "run_id": run_id, "experiment": client.get_experiment(run.info.experiment_id).name,
             "champion_model_id": champion, "env_steps": int(env_steps),
             "total_steps": int(params.get("train.total_steps", 0)),
-            "minutes": round((run.info.end_time - run.info.start_time) / 60000, 1),
+            "minutes": round(active_minutes(client, run), 1),
             "seed": int(params.get("train.seed", 0)), "env_seed": int(params.get("env.seed", 0)),
             "commit": run.data.tags.get("mlflow.source.git.commit", commit), "command": command, "notes": notes}
     if champion:
