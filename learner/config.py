@@ -13,6 +13,7 @@ column), a file that is not UTF-8, an out-of-range value and an override that do
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import types
@@ -310,13 +311,17 @@ def _apply_override(data: dict[str, Any], keys: list[str], value: Any, text: str
         node, cls = child, tp
 
 
-def load_config(path: str | Path | None = None, overrides: list[str] = ()) -> Config:
-    """Read a YAML preset (None: the defaults), apply KEY=VALUE overrides, check everything.
+def load_config(path: str | Path | None = None, overrides: list[str] = (), base: dict[str, Any] | None = None,
+                base_source: str = "saved config") -> Config:
+    """Read a YAML preset (None: the defaults, or `base`, a saved config's dict such as a checkpoint's), apply
+    KEY=VALUE overrides, check everything.
 
     Every fault is a ConfigError (a ValueError) naming the file (with line and column for YAML errors) or
     the override."""
     data: dict[str, Any] = {}
     source = "defaults"
+    if base is not None and path is None:
+        data, source = copy.deepcopy(base), base_source
     if path is not None:
         source = str(path)
         try:

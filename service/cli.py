@@ -14,6 +14,7 @@
     jsonwalker render --model MODEL --body BODY --out episode.mp4 [--grid-overlay]
                                                 an episode of a trained policy (MODEL: see evaluate)
     jsonwalker train --config configs/X.yaml [--serial] [--resume RUN_ID] [--set KEY=VALUE ...]
+    jsonwalker train --resume RUN_ID [--serial] [--set KEY=VALUE ...]   # the run's own config
                                                 PPO/A2C training, logged to MLflow: on Ray (rollout actors,
                                                 central learner, validation pool), or --serial in one process
     jsonwalker evaluate --model MODEL --bodies DATASET:SPLIT [--episodes 100] [--out results.csv]
@@ -200,7 +201,15 @@ def _render_model(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from learner.config import load_config
 
-    cfg = load_config(args.config, args.set)
+    if args.config is not None:
+        cfg = load_config(args.config, args.set)
+    elif args.resume:  # the run's own config, from its newest checkpoint, with the --set overrides on top
+        from learner.tracking import resume_checkpoint
+
+        cfg = load_config(None, args.set, base=resume_checkpoint(args.resume)[0]["config"],
+                          base_source=f"run {args.resume}'s config")
+    else:
+        raise ValueError("train needs --config PRESET (or --resume RUN_ID: a run goes on with its own config)")
     if cfg.train.device != "auto" and (args.serial or not os.environ.get("RAY_ADDRESS")):
         from learner.learner import pick_device
 
@@ -403,7 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_render)
 
     p = sub.add_parser("train", help="train a policy (PPO/A2C) from a config preset, logged to MLflow")
-    p.add_argument("--config", required=True, help="YAML preset, e.g. configs/canonical-mlp.yaml")
+    p.add_argument("--config", help="YAML preset, e.g. configs/canonical-mlp.yaml (with --resume: the run's own "
+                                    "config when left out)")
     p.add_argument("--serial", action="store_true", help="sample and learn in one process (no Ray)")
     p.add_argument("--resume", metavar="RUN_ID", help="continue this MLflow run from its last checkpoint")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. algo.lr=1e-4")

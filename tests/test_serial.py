@@ -64,6 +64,12 @@ def test_serial_run_checkpoints_resume_and_cli(store, capsys):
     assert after["step"] == 96 and int(after["optimizer"]["state"][0]["step"]) == 3 * steps_per_update
     carried = ckpt["episodes"]["returns"]                  # the training-return window went on from it
     assert carried and after["episodes"]["returns"][:len(carried)] == carried
+    # `train --resume RUN_ID` alone (what a stopped job prints): the run's own config, --set on top
+    assert main(["train", "--serial", "--resume", result.run_id, "--set", "train.total_steps=128"]) == 0
+    last = latest_checkpoint(result.run_id)
+    assert last["step"] == 128 and last["config"]["model"]["lstm"] == 8 and last["config"]["env"]["num_envs"] == 2
+    assert main(["train", "--serial"]) == 2
+    assert "train needs --config PRESET (or --resume RUN_ID" in capsys.readouterr().err
 
     # the registered model's alias resolves for evaluate and render
     assert main(["evaluate", "--model", "models:/tiny@latest-serial", "--bodies", "bipedal", "--episodes", "2",

@@ -20,8 +20,17 @@
   expect: ["invalid choice: 'fly'", "jsonwalker --help"]
 
 - id: usage-missing-required
+  argv: [render]
+  expect: "the following arguments are required: --out"
+
+- id: train-needs-a-config-or-a-run
   argv: [train]
-  expect: "the following arguments are required: --config"
+  expect: "train needs --config PRESET (or --resume RUN_ID: a run goes on with its own config)"
+
+- id: train-resume-of-no-run-without-a-config
+  argv: [train, --resume, abc123]
+  mlflow: true
+  expect: "no MLflow run with id 'abc123'"
 
 # -- config files (train) ------------------------------------------------------------------------------
 - id: config-missing-file
