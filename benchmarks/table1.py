@@ -61,7 +61,8 @@ def active_minutes(client, run, idle_s: float = 300.0) -> float:
     """Minutes the run's jobs ran: its system-metrics samples (every 10 s while a job runs) summed over gaps
     under `idle_s`, so the hours between a killed job and its `--resume` do not count; without system metrics
     (a single-job run of an older version), end - start."""
-    stamps = sorted(m.timestamp for m in client.get_metric_history(run.info.run_id, "system/cpu_utilization_percentage"))
+    history = client.get_metric_history(run.info.run_id, "system/cpu_utilization_percentage")
+    stamps = sorted(m.timestamp for m in history)
     if len(stamps) < 2:
         return (run.info.end_time - run.info.start_time) / 60000
     gaps = np.diff(stamps) / 1000.0

@@ -68,7 +68,6 @@ from typing import Any, Mapping
 import numpy as np
 from Box2D.b2 import (
     circleShape,
-    world as b2World,
     contactListener,
     edgeShape,
     fixtureDef,
@@ -76,6 +75,7 @@ from Box2D.b2 import (
     rayCastCallback,
     revoluteJointDef,
     weldJointDef,
+    world as b2World,
 )
 from gymnasium import spaces
 from gymnasium.envs.box2d.bipedal_walker import (

@@ -211,13 +211,9 @@ class ConvLSTMPolicy(GridPolicy):
         return mean, log_std, value, state
 
     def states_along(self, obs, state, starts):
-        gates = self._input_gates(obs)
-        keep = (1.0 - starts.to(gates.dtype))[..., None, None, None]
-        out = []
-        for g, k in zip(gates.unbind(0), keep.unbind(0)):
-            out.append(state)
-            state = self._step(g, state, k)
-        return out
+        along: list[State] = []
+        self.core(obs, state, starts, along)
+        return along
 
     def evaluate_along(self, obs, state, starts, actions, action_mask=None):
         along: list[State] = []

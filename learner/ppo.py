@@ -100,25 +100,22 @@ def _chunked(policy: Policy, bptt: int, t_len: int) -> bool:
     return policy.recurrent and 0 < bptt < t_len
 
 
-def _sequences(policy: Policy, batch: Batch, bptt: int, along: list[State] | None = None
+def _sequences(policy: Policy, batch: Batch, bptt: int, along: list[State] | None
                ) -> tuple[torch.Tensor, torch.Tensor, State]:
-    """Time and env indices (L x M) of M sequences of L steps, and their start states (M x ...); `along`: the
-    states before each step when the value pass computed them (else they are computed here)."""
+    """Time and env indices (L x M) of M sequences of L steps, and their start states (M x ...), taken from
+    `along` (the state before each step, from the value pass) when `_chunked`."""
     t_len, n = batch.rewards.shape
     dev = batch.rewards.device
     if not policy.recurrent:
         tt = torch.arange(t_len, device=dev).repeat_interleave(n).unsqueeze(0)
         ee = torch.arange(n, device=dev).repeat(t_len).unsqueeze(0)
         return tt, ee, {}
-    if bptt <= 0 or bptt >= t_len:
+    if not _chunked(policy, bptt, t_len):
         tt = torch.arange(t_len, device=dev).unsqueeze(1).expand(t_len, n)
         ee = torch.arange(n, device=dev).unsqueeze(0).expand(t_len, n)
         return tt, ee, batch.state
     if t_len % bptt:
         raise ValueError(f"algo.bptt_length {bptt} must divide algo.fragment_length {t_len}")
-    if along is None:
-        with torch.no_grad():
-            along = policy.states_along(batch.obs, batch.state, batch.starts)
     t0 = torch.arange(0, t_len, bptt, device=dev)                    # chunk starts
     tt = (t0.unsqueeze(1) + torch.arange(bptt, device=dev)).T        # L x C
     tt = tt.repeat_interleave(n, dim=1)                              # L x (C*N), chunk-major

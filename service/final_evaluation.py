@@ -34,16 +34,15 @@ class FinalEvaluation:
         self.on_progress = on_progress
         self.splits: dict[str, list[str]] = {}
         self.results: dict[str, EvalResult] = {}
-        self.kept: dict[str, dict[int, tuple[float, int]]] = {}
         self.others: list[Finished] = []     # validations that finished meanwhile, for the driver to record
 
     def run(self, specs: dict[str, str | Sequence[str]], weights: Any) -> dict[str, EvalResult]:
         """Evaluate the champion (`weights`: an ObjectRef) on each split's bodies; {split: result}."""
         self.splits = {split: self.pool.body_names(spec) for split, spec in specs.items()}
-        self.kept = self._load()
+        kept = self._load()
         for split, spec in specs.items():
             self.pool.submit(f"final/{split}", weights, spec, self.episodes, self.seed, version=self.champion,
-                             done=self.kept.get(split))
+                             done=kept.get(split))
         total = sum(len(names) for names in self.splits.values()) * self.episodes
         started, saved_at, saved = time.monotonic(), time.monotonic(), self._done()
         first = saved

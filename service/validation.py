@@ -220,7 +220,8 @@ class ValidationPool:
         job = _Job(key, dict(meta or {}), names, pairs, [None] * len(pairs), [0] * len(pairs), 0)
         for j, (r, n) in (done or {}).items():
             if not 0 <= j < len(pairs):
-                raise ValueError(f"validation job {key!r}: pair {j} of a finished part is out of range 0..{len(pairs) - 1}")
+                raise ValueError(f"validation job {key!r}: pair {j} of a finished part is out of range "
+                                 f"0..{len(pairs) - 1}")
             job.returns[j], job.lengths[j] = float(r), int(n)
         per_task = self.chunk if self.chunk > 0 else max(1, episodes)
         for body_or_chunk in np.array_split(np.arange(len(pairs)), max(1, -(-len(pairs) // per_task))):

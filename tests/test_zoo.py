@@ -65,4 +65,3 @@ def test_zoo_models_through_the_cli(name, tmp_path, monkeypatch, capsys):
 def test_unknown_zoo_name_is_a_clear_error(capsys):
     assert main(["evaluate", "--model", "zoo:nope", "--bodies", "bipedal", "--episodes", "1"]) == 2
     assert "zoo:nope: no such zoo model" in capsys.readouterr().err
-
