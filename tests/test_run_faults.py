@@ -327,8 +327,11 @@ def test_a_lost_node_costs_its_fragments_not_the_job(mlflow_store, tiny_job, tmp
     out = json.loads(line[len("RESULT "):])
     assert out["status"] == "FINISHED" and out["env_steps"] >= 2048
     assert out["removed"], "no fragment was buffered when the node went"
-    lost = [k for k, o in out["outcomes"].items() if o == "lost"]
-    assert lost and set(lost) <= {f"{w}:{s}" for w, s in out["removed"]}   # only fragments the node held
+    lost = {k for k, o in out["outcomes"].items() if o == "lost"}
+    held = {f"{w}:{s}" for w, s in out["removed"]}
+    assert held <= lost | {k for k, o in out["outcomes"].items() if o == "stale"}   # what the buffer held is gone
+    # only the dead node's fragments: those buffered, and any its actors had finished that were still on the way
+    assert {int(k.split(":")[0]) for k in lost} <= set(out["victim_workers"])
     assert out["steps"]["pending"] == 0 and out["restarts"]["rollout"] >= 1      # the lost node's actors replaced
     run = mlflow.MlflowClient().get_run(out["run_id"])
     assert run.info.status == "FINISHED" and run.data.tags["jsonwalker.ledger.fragments_lost"] == str(len(lost))

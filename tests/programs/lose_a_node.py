@@ -37,6 +37,7 @@ def lose_node(driver, metrics):
     held = [[t.worker_id, t.seq] for t, _ in driver.buffer if t.worker_id in on_victim]
     if driver.iteration >= 2 and held:
         events["removed"] = held
+        events["victim_workers"] = sorted(on_victim)
         cluster.remove_node(victim, allow_graceful=False)
         cluster.add_node(num_cpus=1)
 
@@ -45,6 +46,7 @@ result = Driver(cfg, progress=False, on_update=lose_node).run()
 ledger = result.ledger
 print("RESULT " + json.dumps({
     "status": result.status, "env_steps": result.env_steps, "removed": events.get("removed"),
+    "victim_workers": events.get("victim_workers"),
     "outcomes": {f"{w}:{s}": o for (w, s), o in ledger.outcomes.items()}, "steps": ledger.steps,
     "restarts": result.restarts, "run_id": result.run_id}), flush=True)
 ray.shutdown()
