@@ -10,13 +10,15 @@ What runs where (one job):
     RolloutActor x W         a Sampler each: N JSONWalkers, batched inference (service.rollout)
     EvaluatorActor x V       the validation pool (service.validation)
 
-Around it: service.cluster (join or start Ray, size the actors), service.selection (validation results
-in MLflow, the champion alias), service.report (the final table), service.progress (the live display).
+Around it: service.cluster (join or start Ray, size the actors), service.fleet (the rollout actors, the
+fragment ledger and buffer), service.selection (validation results in MLflow, the champion alias),
+service.media (pictures and videos on the validation pool), service.final_evaluation, service.report (the
+final table), service.progress (the live display), service.interrupts (Ctrl-C / SIGTERM).
 
 The loop (never blocking on any one actor: one `ray.wait` over everything outstanding):
 
-1. Each rollout worker always has `service.prefetch` `sample(version, [weights_ref])` calls queued. A
-   finished call yields a small meta (its `FragmentTag` and finished episodes), which the driver checks
+1. Each rollout worker always has `service.prefetch` `sample(version, [weights_ref])` calls queued
+   (service.fleet). A finished call yields a small meta (its `FragmentTag` and finished episodes), checked
    into the `FragmentLedger` (per worker, in seq order, exactly once), and a packed fragment ref that
    goes on, unfetched, into the buffer. The worker is sent its next call at once with the newest weights,
    unless the buffer already holds a full update's worth (gating: then it waits until the next update
@@ -31,17 +33,13 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    same weights ref. Finished validations are logged against their checkpoint's LoggedModel
    (`valid/*` metrics, model_id=...) and on the run (at the checkpoint's step); the best checkpoint by
    validation mean return gets the registered model alias `service.champion_alias` (service.selection).
-   A new champion gets a video (`videos/`, at most every `tracking.video_every_minutes`), made by a
-   validation actor behind its queue (`ValidationPool.side`), as the training split's body sheet is at the
-   start: pictures never take the driver's, learner's or rollout actors' time.
+   A new champion gets a video (`videos/`, at most every `tracking.video_every_minutes`; service.media).
 4. At the end: the last validations are awaited, the pool grows to the cluster's CPUs, the champion is
    evaluated on the train bodies (multitask) and the test bodies (zero-shot) (service.final_evaluation:
    the episodes done so far are kept in the run as it goes), and the Table-1-style report
    (service.report) is logged under `results/`.
 
-Fault tolerance: a rollout actor whose call fails with `RayActorError` is replaced (incarnation + 1, a
-fresh seed) and continues at the ledger's next seq with the current weights; fragments it had delivered
-stay counted, the call it died in never existed. The validation pool replaces its own actors and
+Fault tolerance: a dead rollout actor is replaced where it stopped (service.fleet). The validation pool replaces its own actors and
 re-queues their tasks. Ctrl-C (or SIGTERM, as `ray job stop` sends) stops the job cleanly: the running
 update is awaited, a final checkpoint is logged and the run ends as KILLED. `Driver(resume=RUN_ID)`
 continues a run from its last checkpoint (weights, optimizer, normaliser, step counts), re-validates
@@ -51,7 +49,6 @@ during its final evaluation resumes it where it stopped.
 
 from __future__ import annotations
 
-import signal
 import tempfile
 import time
 from collections import deque
@@ -70,10 +67,13 @@ from learner.evaluate import EvalResult
 from learner.learner import build_policy
 from service.cluster import connect_ray, plan_resources
 from service.final_evaluation import FinalEvaluation
+from service.fleet import MAX_FAILURES, RolloutFleet
+from service.interrupts import raise_if_signalled, stop_on_signals
 from service.learner_actor import LearnerActor
+from service.media import JobMedia
 from service.progress import Progress
 from service.report import write_report
-from service.rollout import FragmentLedger, RolloutActor
+from service.rollout import FragmentLedger
 from service.selection import ModelSelection, prepare_experiment
 from service.validation import Finished, ValidationPool
 
@@ -108,19 +108,6 @@ class JobResult:
     ledger: FragmentLedger
     restarts: dict[str, int]
     media: list[dict[str, Any]] = field(default_factory=list)   # videos and pictures logged: path, seconds
-
-
-@dataclass
-class _Worker:
-    id: int
-    incarnation: int
-    handle: Any
-    pending: deque = field(default_factory=deque)   # (meta_ref, fragment_ref), in submission order
-    delivered: int = 0                              # fragments accepted from this incarnation
-    failures: int = 0                               # deaths in a row without a fragment delivered
-
-
-MAX_FAILURES = 3  # an actor that dies this many times in a row without results is a bug, not bad luck
 
 
 class Driver:
@@ -205,37 +192,29 @@ class Driver:
         self.version, self.env_steps, self.iteration = (
             (int(ckpt["version"]), int(ckpt["step"]), int(ckpt["iteration"])) if ckpt else (0, 0, 0))
         self.start_iteration = self.iteration
-        self.ledger = FragmentLedger()
-        self.workers = {i: self._start_worker(i, 0) for i in range(p.rollout_workers)}
+        self.fleet = RolloutFleet(self.config_dict, p, sv.prefetch, self.start_iteration, self.log)
         self.pool = ValidationPool(cfg, size=p.validation_workers, cpus=p.validation_cpus, chunk=sv.eval_chunk)
         self.weights_ref = self.learner.weights.remote()
         info = ray.get(self.learner.info.remote())
         if (info["version"], info["env_steps"]) != (self.version, self.env_steps):
             raise RuntimeError(f"the learner restored version {info['version']} at {info['env_steps']} env steps, "
                                f"the checkpoint says {self.version} at {self.env_steps}")
-        self.buffer: deque = deque()
         self.update: tuple | None = None
         self.pending_ckpts: list[tuple[Any, int, Any]] = []
         self.checkpoints: list[dict[str, Any]] = []
         self.selection = ModelSelection(self.tracker, cfg.tracking.register_as or cfg.tracking.experiment,
                                         sv.champion_alias)
         self.last_ckpt_version = self.version if self.resume else -1
-        self.rollout_restarts = 0
         returns, lengths = episodes_of(ckpt)          # a resumed run's curve goes on from its window
         self.recent: deque = deque(returns, maxlen=100)
         self.recent_lengths: deque = deque(lengths, maxlen=100)
         self.curve: list[tuple[int, float | None]] = []         # (env steps, training return) per update
         self.per_body: dict[str, deque] = {}
-        self.sampled_steps = self.sampled_bytes = 0
         self.window = {"t": time.perf_counter(), "trained": self.env_steps, "sampled": 0, "busy_s": 0.0}
         self.final: dict[str, EvalResult] = {}
-        self.sides: list[tuple[Any, str, dict[str, Any]]] = []     # (ref, kind, info) of media tasks in flight
-        self.media: list[dict[str, Any]] = []
-        self.video_at = -float("inf")                              # when the last video was asked for
-        self.video_step: int | None = None
+        self.media = JobMedia(self.pool, self.tracker, cfg.tracking, self.valid_spec, cfg.eval.seed, self.log)
         if isinstance(self.train_spec, str) and ":" in self.train_spec:
-            dataset, split = self.train_spec.rsplit(":", 1)
-            self.sides.append((self.pool.side("sheet", dataset, split), "sheet", {"path": f"bodies/{split}-sheet.png"}))
+            self.media.sheet(*self.train_spec.rsplit(":", 1))
         self.tracker.set_tags({"jsonwalker.mode": "service", "jsonwalker.rollout_workers": str(p.rollout_workers),
                                "jsonwalker.learner_device": info["device"]})
         if self.resume:  # champion so far; checkpoints the killed job never validated are validated now
@@ -279,7 +258,7 @@ class Driver:
         except Exception:
             pass
         for tag, _ in lost:
-            self.ledger.outcome(tag, "lost")
+            self.fleet.ledger.outcome(tag, "lost")
         died_at, version = self.env_steps, self.version + 1
         self.update, self.pending_ckpts = None, []
         self.learner = self._start_learner(self.restore_point, version)
@@ -292,68 +271,18 @@ class Driver:
                  f"{start} at {self.env_steps} env steps ({len(lost)} fragment(s) of the update in flight lost)")
         self.tracker.log_metrics({"learner_restarts": self.learner_restarts}, step=self.env_steps)
 
-    def _start_worker(self, wid: int, incarnation: int) -> _Worker:
-        start_seq = self.ledger.start(wid, incarnation)
-        p = self.plan
-        handle = RolloutActor.options(num_cpus=p.rollout_cpus).remote(
-            self.config_dict, wid, incarnation, start_seq, max(1, int(p.rollout_cpus)), self.start_iteration)
-        return _Worker(wid, incarnation, handle)
-
     # -- the loop -----------------------------------------------------------------------------------------
 
-    def _submit(self, w: _Worker) -> None:
-        w.pending.append(tuple(w.handle.sample.remote(self.version, [self.weights_ref])))
-
     def _feed_workers(self) -> None:
-        if len(self.buffer) >= self.fpu:
-            return  # gated: a full update is waiting already
-        for w in self.workers.values():
-            while len(w.pending) < self.cfg.service.prefetch:
-                self._submit(w)
-
-    def _replace_worker(self, w: _Worker, exc: Exception) -> None:
-        try:
-            ray.kill(w.handle)
-        except Exception:
-            pass
-        failures = 1 if w.delivered else w.failures + 1
-        if failures >= MAX_FAILURES:
-            raise RuntimeError(f"rollout worker {w.id} died {failures} times in a row without delivering a "
-                               f"fragment: {exc}") from exc
-        why = type(exc).__name__
-        self.workers[w.id] = nw = self._start_worker(w.id, w.incarnation + 1)
-        nw.failures = failures
-        self.rollout_restarts += 1
-        self.log(f"rollout worker {w.id} died ({why}); replaced (incarnation {nw.incarnation}, "
-                 f"continues at fragment {self.ledger.next_seq[w.id]})")
+        self.fleet.feed(self.version, self.weights_ref, gate=self.fpu)
 
     def _collect_fragments(self) -> None:
-        heads = {w.pending[0][0]: w for w in self.workers.values() if w.pending}
-        if not heads:
-            return
-        ready, _ = ray.wait(list(heads), num_returns=len(heads), timeout=0)
-        for ref in ready:
-            w = heads[ref]
-            while w.pending:
-                meta_ref, frag_ref = w.pending[0]
-                if not ray.wait([meta_ref], timeout=0)[0]:
-                    break
-                w.pending.popleft()
-                try:
-                    meta = ray.get(meta_ref)
-                except ray.exceptions.RayActorError as exc:
-                    self._replace_worker(w, exc)
-                    break
-                w.delivered += 1
-                self._accept(meta, frag_ref)
+        for meta in self.fleet.collect():
+            self._accept(meta)
 
-    def _accept(self, meta: dict[str, Any], frag_ref: Any) -> None:
+    def _accept(self, meta: dict[str, Any]) -> None:
+        """A fragment in the buffer: its steps into the throughput window, its finished episodes into the returns."""
         tag = meta["tag"]
-        if not self.ledger.accept(tag):
-            return
-        self.buffer.append((tag, frag_ref))
-        self.sampled_steps += tag.env_steps
-        self.sampled_bytes += tag.nbytes
         self.window["sampled"] += tag.env_steps
         self.window["busy_s"] += tag.sample_seconds
         ep = meta["episodes"]
@@ -363,13 +292,13 @@ class Driver:
             self.per_body.setdefault(self.body_names[b], deque(maxlen=100)).append(float(r))
 
     def _maybe_update(self) -> None:
-        if self.update is not None or len(self.buffer) < self.fpu:
+        if self.update is not None or len(self.fleet.buffer) < self.fpu:
             return
-        batch = [self.buffer.popleft() for _ in range(self.fpu)]
+        batch = self.fleet.take(self.fpu)
         fresh = []
         for tag, ref in batch:
             if self.version - tag.version > self.cfg.service.max_policy_lag:
-                self.ledger.outcome(tag, "stale")
+                self.fleet.ledger.outcome(tag, "stale")
             else:
                 fresh.append((tag, ref))
         if fresh:
@@ -392,7 +321,7 @@ class Driver:
             self._drop_lost(fresh, exc)
             return True
         for tag, _ in fresh:
-            self.ledger.outcome(tag, "trained")
+            self.fleet.ledger.outcome(tag, "trained")
         self.weights_ref = weights_ref
         self.version, self.env_steps, self.iteration = int(metrics["version"]), int(metrics["env_steps_total"]), \
             int(metrics["iteration"])
@@ -415,8 +344,8 @@ class Driver:
             except (ray.exceptions.ObjectLostError, ray.exceptions.GetTimeoutError):
                 lost.append(tag)
         for tag in lost:
-            self.ledger.outcome(tag, "lost")
-        self.buffer.extendleft(reversed(survivors))
+            self.fleet.ledger.outcome(tag, "lost")
+        self.fleet.put_back(survivors)
         self.log(f"{len(lost)} fragment(s) lost with their node ({type(exc).__name__}); the update's other "
                  f"{len(survivors)} go back to the buffer, training goes on")
 
@@ -425,11 +354,11 @@ class Driver:
         now = time.perf_counter()
         w = self.window
         dt = max(now - w["t"], 1e-9)
-        n = max(1, len(self.workers))
+        n = max(1, len(self.fleet.workers))
         m = dict(metrics)
         m.update(env_steps_per_s=(self.env_steps - w["trained"]) / dt, sampled_steps_per_s=w["sampled"] / dt,
-                 rollout_busy_share=w["busy_s"] / (n * dt), rollout_restarts=self.rollout_restarts,
-                 validation_restarts=self.pool.restarts, fragments_stale=self.ledger.count("stale"))
+                 rollout_busy_share=w["busy_s"] / (n * dt), rollout_restarts=self.fleet.restarts,
+                 validation_restarts=self.pool.restarts, fragments_stale=self.fleet.ledger.count("stale"))
         if self.recent:
             m["return_mean"] = float(np.mean(self.recent))
             m["episode_length_mean"] = float(np.mean(self.recent_lengths))
@@ -441,9 +370,9 @@ class Driver:
                              sampled_per_s=m["sampled_steps_per_s"], learner_sps=m.get("learner_samples_per_s"),
                              return_mean=m.get("return_mean"), lag_mean=m.get("policy_lag_mean"),
                              lag_max=m.get("policy_lag_max"), iteration=self.iteration,
-                             fragments=self.ledger.count("trained"), stale=self.ledger.count("stale"),
-                             workers=len(self.workers), validators=len(self.pool.actors),
-                             restarts=self.rollout_restarts + self.pool.restarts)
+                             fragments=self.fleet.ledger.count("trained"), stale=self.fleet.ledger.count("stale"),
+                             workers=len(self.fleet.workers), validators=len(self.pool.actors),
+                             restarts=self.fleet.restarts + self.pool.restarts)
         return m
 
     # -- checkpoints and validation -------------------------------------------------------------------------
@@ -529,52 +458,11 @@ class Driver:
     def champion(self) -> dict[str, Any] | None:
         return self.selection.champion
 
-    def _maybe_video(self, checkpoint: dict[str, Any], final: bool = False) -> None:
-        """A video of the champion on the first validation bodies: when it changes, at most every
-        `tracking.video_every_minutes`, and at the end (`final`) if the last one shows an older champion."""
-        t = self.cfg.tracking
-        weights = checkpoint.get("weights")
-        if t.video_every_minutes <= 0 or weights is None or any(kind == "video" for _, kind, _ in self.sides):
-            return
-        if final and self.video_step == checkpoint["step"]:
-            return
-        if not final and time.monotonic() - self.video_at < 60 * t.video_every_minutes:
-            return
-        self.video_at, self.video_step = time.monotonic(), checkpoint["step"]
-        ref = self.pool.side("video", checkpoint["model_id"], weights, self.valid_spec, t.video_bodies,
-                             self.cfg.eval.seed, t.video_steps)
-        self.sides.append((ref, "video", {"path": f"videos/champion-step-{checkpoint['step']:09d}.mp4",
-                                          "step": checkpoint["step"]}))
-
-    def _collect_sides(self, timeout: float = 0.0) -> None:
-        if not self.sides:
-            return
-        ready, _ = ray.wait([r for r, _, _ in self.sides], num_returns=len(self.sides), timeout=timeout)
-        for ref in ready:
-            i = next(i for i, (r, _, _) in enumerate(self.sides) if r == ref)
-            _, kind, info = self.sides.pop(i)
-            try:
-                out = ray.get(ref)
-            except ray.exceptions.RayError as exc:  # a dead validation actor: the pool replaces it, no picture
-                self.log(f"{info['path']} not made: {type(exc).__name__}")
-                continue
-            folder, name = info["path"].rsplit("/", 1)
-            with tempfile.TemporaryDirectory() as tmp:
-                with open(f"{tmp}/{name}", "wb") as f:
-                    f.write(out["mp4" if kind == "video" else "png"])
-                self.tracker.log_artifact(f"{tmp}/{name}", folder)
-            self.media.append({"path": info["path"], "seconds": out["seconds"], "kind": kind,
-                               "frames": out.get("frames", 0)})
-            if kind == "video":
-                shown = ", ".join(f"{r['body']}{' (grid)' if r['overlay'] else ''} {r['return']:.0f}"
-                                  for r in out["returns"])
-                self.log(f"video of the champion (step {info['step']}): {info['path']} ({shown}; {out['seconds']:.0f} s)")
-
     def _record_validation(self, checkpoint: dict[str, Any], result: EvalResult) -> None:
         previous = self.champion
         best = self.selection.record(checkpoint, result)
         if best:
-            self._maybe_video(checkpoint)
+            self.media.champion_video(checkpoint)
         if best and previous is not None:
             previous.pop("weights", None)  # only the champion's weights stay, for the final evaluation
         elif not best:
@@ -587,7 +475,7 @@ class Driver:
     # -- the job ------------------------------------------------------------------------------------------
 
     def _step(self, timeout: float = 0.2) -> None:
-        refs = [w.pending[0][0] for w in self.workers.values() if w.pending]
+        refs = self.fleet.refs()
         refs += [self.update[0]] if self.update else []
         refs += [r for r, _, _ in self.pending_ckpts] + self.pool.refs()
         if refs:
@@ -596,27 +484,16 @@ class Driver:
         self._collect_update()
         self._collect_checkpoints()
         self._collect_validation()
-        self._collect_sides()
+        self.media.collect()
         if self.env_steps < self.cfg.train.total_steps:
             self._maybe_update()
             self._feed_workers()
-
-    def _stop_workers(self) -> None:
-        for w in self.workers.values():
-            try:
-                ray.kill(w.handle)
-            except Exception:
-                pass
-            w.pending.clear()
-        self.workers = {}
-        while self.buffer:
-            self.ledger.outcome(self.buffer.popleft()[0], "unused")
 
     def _finish(self) -> dict[str, str]:
         """Training is done: last checkpoint, all validations, champion's final evaluation, the report."""
         while self.update is not None:
             self._collect_update(timeout=1.0)
-        self._stop_workers()
+        self.fleet.stop()
         self._request_checkpoint()
         self._collect_checkpoints(block=True)
         ray.kill(self.learner)  # its CPUs (and GPU) go to the evaluations; the weights stay in the object store
@@ -643,9 +520,9 @@ class Driver:
                                 self.log, on_progress=on_progress)
         self.final = final.run(specs, weights)
         self._collect_validation(final.others)
-        self._collect_sides(timeout=600.0)   # a video in flight may show an earlier champion: then one more
-        self._maybe_video({**self.champion, "weights": weights}, final=True)
-        self._collect_sides(timeout=600.0)
+        self.media.collect(timeout=600.0)   # a video in flight may show an earlier champion: then one more
+        self.media.champion_video({**self.champion, "weights": weights}, final=True)
+        self.media.collect(timeout=600.0)
         return self._report()
 
     def _report(self) -> dict[str, str]:
@@ -680,8 +557,8 @@ class Driver:
         single-dot charts), with the compact transport's bytes per transition."""
         import json
 
-        summary = {k: int(v) for k, v in self.ledger.summary().items()}
-        summary["bytes_per_transition"] = round(self.sampled_bytes / max(1, self.sampled_steps), 1)
+        summary = {k: int(v) for k, v in self.fleet.ledger.summary().items()}
+        summary["bytes_per_transition"] = round(self.fleet.sampled_bytes / max(1, self.fleet.sampled_steps), 1)
         with tempfile.TemporaryDirectory() as tmp:
             path = f"{tmp}/ledger.json"
             with open(path, "w") as f:
@@ -697,7 +574,7 @@ class Driver:
         self.log("interrupted: stopping rollouts, writing a final checkpoint (Ctrl-C again to abort)")
         if self.update is not None:
             self._collect_update(timeout=120.0)
-        self._stop_workers()
+        self.fleet.stop()
         self._request_checkpoint()
         self._collect_checkpoints(block=True)
         self.log(f"stopped at {self.env_steps} env steps; continue with: jsonwalker train --resume {self.run_id}")
@@ -705,36 +582,31 @@ class Driver:
     def run(self) -> JobResult:
         start = self.t0 = time.perf_counter()
         started = connect_ray()
-        previous = None
         self.progress = Progress(1, enabled=False)
         status, report = "FAILED", {}
         try:
-            self._setup()
-            if _main_thread():
-                previous = {sig: signal.signal(sig, _raise_interrupt) for sig in (signal.SIGINT, signal.SIGTERM)}
-            with self.progress:
-                try:
-                    self._feed_workers()
-                    while self.env_steps < self.cfg.train.total_steps:
-                        _interrupt_if_signalled()
-                        if self.max_seconds and time.perf_counter() - self.t0 > self.max_seconds:
-                            self.log(f"stopping training: wall-clock limit of {self.max_seconds:.0f} s reached")
-                            break
-                        self._step()
-                    report = self._finish()
-                    self.ledger.check()
-                    status = "FINISHED"
-                except KeyboardInterrupt:
-                    self._interrupted()
-                    status = "KILLED"
-            self._log_ledger()
+            with stop_on_signals():
+                self._setup()
+                with self.progress:
+                    try:
+                        self._feed_workers()
+                        while self.env_steps < self.cfg.train.total_steps:
+                            raise_if_signalled()
+                            if self.max_seconds and time.perf_counter() - self.t0 > self.max_seconds:
+                                self.log(f"stopping training: wall-clock limit of {self.max_seconds:.0f} s reached")
+                                break
+                            self._step()
+                        report = self._finish()
+                        self.fleet.ledger.check()
+                        status = "FINISHED"
+                    except KeyboardInterrupt:
+                        self._interrupted()
+                        status = "KILLED"
+                self._log_ledger()
         except KeyboardInterrupt:
             status = "KILLED"  # during setup (or a second Ctrl-C): no final checkpoint
             raise
         finally:
-            for sig, handler in (previous or {}).items():
-                signal.signal(sig, handler)
-            _SIGNALLED.clear()
             for what, close in (("ending the MLflow run", lambda: self.tracker.end(status) if hasattr(self, "tracker")
                                  else None), ("stopping the actors", self._shutdown),
                                 ("stopping Ray", ray.shutdown if started else lambda: None)):
@@ -745,16 +617,12 @@ class Driver:
         return JobResult(self.run_id, status, self.env_steps, self.iteration, time.perf_counter() - start,
                          [{k: v for k, v in c.items() if k != "weights"} for c in self.checkpoints],
                          None if self.champion is None else {k: v for k, v in self.champion.items() if k != "weights"},
-                         report, self.ledger,
-                         {"rollout": self.rollout_restarts, "validation": self.pool.restarts},
-                         list(getattr(self, "media", [])))
+                         report, self.fleet.ledger, {"rollout": self.fleet.restarts, "validation": self.pool.restarts},
+                         list(self.media.logged))
 
     def _shutdown(self) -> None:
-        for w in getattr(self, "workers", {}).values():
-            try:
-                ray.kill(w.handle)
-            except Exception:
-                pass
+        if hasattr(self, "fleet"):
+            self.fleet.kill()
         if hasattr(self, "pool"):
             self.pool.shutdown()
         if hasattr(self, "learner"):
@@ -768,28 +636,6 @@ def _lost_object(exc: Exception) -> bool:
     """Whether a failed update failed because one of its fragments' objects was lost (a node died)."""
     lost = ray.exceptions.ObjectLostError
     return isinstance(exc, lost) or isinstance(getattr(exc, "cause", None), lost)
-
-
-def _main_thread() -> bool:
-    import threading
-
-    return threading.current_thread() is threading.main_thread()
-
-
-_SIGNALLED: list[int] = []
-
-
-def _raise_interrupt(signum, frame) -> None:
-    """Ctrl-C / SIGTERM: raise KeyboardInterrupt, and remember the signal. A KeyboardInterrupt raised while the
-    main thread runs one of Ray's Cython callbacks is printed as "Exception ignored" and lost (ray#7734), so
-    the training loop also checks the record (`_interrupt_if_signalled`) and the stop still comes."""
-    _SIGNALLED.append(signum)
-    raise KeyboardInterrupt(f"signal {signum}")
-
-
-def _interrupt_if_signalled() -> None:
-    if _SIGNALLED:
-        raise KeyboardInterrupt(f"signal {_SIGNALLED[-1]}")
 
 
 def train(cfg: Config | None = None, resume: str | None = None, progress: bool = True, **kw: Any) -> JobResult:

@@ -199,7 +199,7 @@ def test_an_mlflow_error_at_the_end_neither_hides_the_crash_nor_leaves_actors(ra
 
     def crash(driver, metrics):
         if driver.iteration == 2:
-            handles.extend([driver.learner, *driver.pool.actors, *(w.handle for w in driver.workers.values())])
+            handles.extend([driver.learner, *driver.pool.actors, *(w.handle for w in driver.fleet.workers.values())])
             raise RuntimeError("boom")
 
     def store_gone(*args, **kwargs):

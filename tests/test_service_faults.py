@@ -43,13 +43,13 @@ def faulty_job(ray_session, tmp_path_factory):
 
     def chaos(driver, metrics):
         if driver.iteration == 2 and "rollout" not in events:
-            w = driver.workers[0]
-            events["rollout"] = {"version": driver.version, "next_seq": driver.ledger.next_seq[0],
+            w = driver.fleet.workers[0]
+            events["rollout"] = {"version": driver.version, "next_seq": driver.fleet.ledger.next_seq[0],
                                  "incarnation": w.incarnation}
             ray.kill(w.handle)
-        elif "rollout" in events and "replaced" not in events and driver.workers[0].incarnation > 0:
+        elif "rollout" in events and "replaced" not in events and driver.fleet.workers[0].incarnation > 0:
             # on a loaded machine the replacement may start slowly: wait (behind its first queued sample)
-            events["replaced"] = ray.get(driver.workers[0].handle.info.remote())
+            events["replaced"] = ray.get(driver.fleet.workers[0].handle.info.remote())
         if driver.pool.running and "validation" not in events:
             i, task = next(iter(driver.pool.running.values()))
             events["validation"] = {"actor": i, "job": task.job.key,
@@ -184,18 +184,16 @@ def test_ctrl_c_stops_cleanly_with_a_final_checkpoint(ray_session, mlflow_store,
 def test_an_interrupt_swallowed_by_a_library_still_stops_the_job():
     """Ray prints a KeyboardInterrupt raised inside one of its Cython callbacks as "Exception ignored" and goes
     on (ray#7734); the driver's handler also records the signal, and its loop stops at the next step."""
-    from service import driver
+    from service import interrupts
 
-    try:
-        driver._raise_interrupt(signal.SIGINT, None)
-    except KeyboardInterrupt:
-        pass  # what such a callback does with it
-    try:
+    with interrupts.stop_on_signals():
+        try:
+            interrupts.on_signal(signal.SIGINT, None)
+        except KeyboardInterrupt:
+            pass  # what such a callback does with it
         with pytest.raises(KeyboardInterrupt, match=str(int(signal.SIGINT))):
-            driver._interrupt_if_signalled()
-    finally:
-        driver._SIGNALLED.clear()
-    driver._interrupt_if_signalled()  # nothing recorded: no interrupt
+            interrupts.raise_if_signalled()
+    interrupts.raise_if_signalled()  # the block's end clears the record: no interrupt
 
 
 def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(ray_session, mlflow_store, tiny_job,

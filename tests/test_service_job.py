@@ -122,7 +122,9 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
         frames = [f for f in reader]
     media = [m for m in result.media if m["kind"] == "video"]
     assert len(frames) == media[-1]["frames"] >= 3 and frames[0].ndim == 3     # 2 bodies + 1 with the grid
-    assert media and sum(m["seconds"] for m in media) < 0.5 * result.seconds   # bounded: on the validation actor
+    # bounded: one when the first champion came, one at the end for a later champion, none per validation
+    # (its time is the validation actor's, a cost benchmarks measure, not this test)
+    assert 1 <= len(media) <= 2 and len(videos) == len(media)
     for key in ("final/multitask/solved_fraction", "final/zero-shot/solved_fraction"):
         assert key in run.data.metrics
 

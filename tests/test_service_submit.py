@@ -95,7 +95,8 @@ def test_ray_job_submit_runs_the_smoke_job(ray_head, tmp_path):
     runtime_env = {"env_vars": {"MLFLOW_TRACKING_URI": uri}}
     out = subprocess.run([str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(ROOT),
                           "--runtime-env-json", json.dumps(runtime_env), "--",
-                          "jsonwalker", "train", "--config", "configs/smoke.yaml"],
+                          "jsonwalker", "train", "--config", "configs/smoke.yaml",
+                          "--set", "service.valid_episodes=1", "service.final_episodes=1"],   # the path, not the numbers
                          env=env, cwd=tmp_path, capture_output=True, text=True, timeout=480)
     log = out.stdout + out.stderr
     assert out.returncode == 0, log[-6000:]

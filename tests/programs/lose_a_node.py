@@ -33,8 +33,8 @@ def lose_node(driver, metrics):
     where = {a.actor_id: a.node_id for a in list_actors(filters=[("state", "=", "ALIVE")])}
     learner_node = where.get(driver.learner._actor_id.hex())
     victim = next((n for n in nodes if n.node_id != learner_node), None)
-    on_victim = {w.id for w in driver.workers.values() if where.get(w.handle._actor_id.hex()) == victim.node_id}
-    held = [[t.worker_id, t.seq] for t, _ in driver.buffer if t.worker_id in on_victim]
+    on_victim = {w.id for w in driver.fleet.workers.values() if where.get(w.handle._actor_id.hex()) == victim.node_id}
+    held = [[t.worker_id, t.seq] for t, _ in driver.fleet.buffer if t.worker_id in on_victim]
     if driver.iteration >= 2 and held:
         events["removed"] = held
         events["victim_workers"] = sorted(on_victim)
