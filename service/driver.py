@@ -40,8 +40,9 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    (service.report) is logged under `results/`.
 
 Fault tolerance: a dead rollout actor is replaced where it stopped (service.fleet); the validation pool
-replaces its own actors and re-queues their tasks; a dead learner restarts from the last checkpoint. Ctrl-C (or SIGTERM, as `ray job stop` sends) stops the job cleanly: the running
-update is awaited, a final checkpoint is logged and the run ends as KILLED. `Driver(resume=RUN_ID)`
+replaces its own actors and re-queues their tasks; a dead learner restarts from the last checkpoint.
+Ctrl-C (or SIGTERM, as `ray job stop` sends) stops the job cleanly: the running update is awaited, a
+final checkpoint is logged and the run ends as KILLED. `Driver(resume=RUN_ID)`
 continues a run from its last checkpoint (weights, optimizer, normaliser, step counts), re-validates
 checkpoints the killed job logged but never validated, and keeps the champion it had; a job stopped
 during its final evaluation resumes it where it stopped.
