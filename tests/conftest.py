@@ -3,6 +3,10 @@ once per test session: `ray.init(num_cpus=2)`, listening on 127.0.0.1 only as a 
 Ray's local_mode no longer exists)."""
 
 import os
+import shutil
+import sqlite3
+from pathlib import Path
+from typing import Callable
 
 import pytest
 
@@ -28,10 +32,32 @@ def ray_session():
     ray.shutdown()
 
 
+@pytest.fixture(scope="session")
+def new_store(tmp_path_factory) -> Callable[[Path], str]:
+    """`new_store(directory)`: an empty MLflow SQLite store at directory/mlflow.db; returns its URI. A new store's
+    schema migrations take seconds, so they run once, into a template each store is a copy of (its Default
+    experiment's artifact location moved to directory, as MLflow would have made it there)."""
+    import mlflow
+
+    template = tmp_path_factory.mktemp("store-template") / "mlflow.db"
+    mlflow.MlflowClient(tracking_uri=f"sqlite:///{template}").search_experiments()
+
+    def make(directory: Path) -> str:
+        path = Path(directory) / "mlflow.db"
+        shutil.copyfile(template, path)
+        with sqlite3.connect(path) as db:
+            db.execute("UPDATE experiments SET artifact_location = ? WHERE experiment_id = 0",
+                       (str(Path(directory).resolve() / "mlruns" / "0"),))
+        db.close()
+        return f"sqlite:///{path}"
+
+    return make
+
+
 @pytest.fixture
-def mlflow_store(tmp_path, monkeypatch):
+def mlflow_store(tmp_path, monkeypatch, new_store):
     """A fresh MLflow SQLite store in tmp_path (MLFLOW_TRACKING_URI), working directory tmp_path."""
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path)
     monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
     monkeypatch.chdir(tmp_path)
     import mlflow
@@ -43,7 +69,8 @@ def mlflow_store(tmp_path, monkeypatch):
 @pytest.fixture
 def tiny_job() -> list[str]:
     """configs/smoke.yaml made smaller still, for tests: 2 train, 2 validation, 1 test body; 6 updates of
-    2 workers x 4 envs x 32 steps; checkpoints every 2 updates; 2 episodes per evaluated body."""
+    2 workers x 4 envs x 32 steps; checkpoints every 2 updates; 2 episodes per evaluated body; videos of
+    30 steps per body."""
     from bodies.datasets import dataset_path
 
     d = dataset_path("paper-bipedal")
@@ -52,4 +79,4 @@ def tiny_job() -> list[str]:
             f"service.test_bodies=[{d / 'test/bipedal-s05-k0.json'}]",
             "env.num_envs=4", "algo.fragment_length=32", "env.max_episode_steps=100",
             "train.total_steps=1536", "train.checkpoint_every=2",
-            "service.valid_episodes=2", "service.final_episodes=2"]
+            "service.valid_episodes=2", "service.final_episodes=2", "tracking.video_steps=30"]

@@ -26,7 +26,7 @@ CONFIG = ROOT / "configs" / "smoke.yaml"
 
 
 @pytest.fixture(scope="module")
-def faulty_job(ray_session, tmp_path_factory):
+def faulty_job(ray_session, tmp_path_factory, new_store):
     """One tiny job during which a rollout actor and a validation actor are killed."""
     from bodies.datasets import dataset_path
 
@@ -37,7 +37,7 @@ def faulty_job(ray_session, tmp_path_factory):
                  f"service.test_bodies=[{d / 'test/bipedal-s05-k0.json'}]",
                  "env.num_envs=4", "algo.fragment_length=32", "env.max_episode_steps=100",
                  "train.total_steps=2048", "train.checkpoint_every=2", "service.eval_chunk=1",
-                 "service.valid_episodes=3", "service.final_episodes=1"]
+                 "service.valid_episodes=3", "service.final_episodes=1", "tracking.video_steps=30"]
     cfg = load_config(CONFIG, overrides)
     events = {}
 
@@ -57,7 +57,7 @@ def faulty_job(ray_session, tmp_path_factory):
             ray.kill(driver.pool.actors[i])
 
     with pytest.MonkeyPatch.context() as mp:
-        uri = f"sqlite:///{tmp / 'mlflow.db'}"
+        uri = new_store(tmp)
         mp.setenv("MLFLOW_TRACKING_URI", uri)
         mp.chdir(tmp)
         mlflow.set_tracking_uri(uri)

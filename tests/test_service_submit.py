@@ -89,14 +89,16 @@ def ray_head(tmp_path):
         shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_ray_job_submit_runs_the_smoke_job(ray_head, tmp_path):
+def test_ray_job_submit_runs_the_smoke_job(ray_head, tmp_path, new_store):
     address, env = ray_head
-    uri = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    uri = new_store(tmp_path)
     runtime_env = {"env_vars": {"MLFLOW_TRACKING_URI": uri}}
     out = subprocess.run([str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(ROOT),
                           "--runtime-env-json", json.dumps(runtime_env), "--",
                           "jsonwalker", "train", "--config", "configs/smoke.yaml",
-                          "--set", "service.valid_episodes=1", "service.final_episodes=1"],   # the path, not the numbers
+                          "--set", "service.valid_episodes=1", "service.final_episodes=1",   # the path, not the numbers
+                          "env.max_episode_steps=100", "train.total_steps=4096", "train.checkpoint_every=2",
+                          "tracking.video_steps=30"],
                          env=env, cwd=tmp_path, capture_output=True, text=True, timeout=480)
     log = out.stdout + out.stderr
     assert out.returncode == 0, log[-6000:]
