@@ -2,19 +2,19 @@
 
 The cases are data, `tests/data/cli_failures.yaml` (its header says what a case holds). Each runs as a user
 would run it: `python -m service.cli ...` in a subprocess, in an empty temporary folder, with the MLflow
-store a fresh sqlite file: for the cases that query it, a copy of a small database made once per session,
-in the background while the first cases run (so no case pays for creating the tables).
+store a fresh sqlite file: for the cases that query it, a copy of the session's migrated template
+(conftest's `new_store`, so no case pays for creating the tables) holding one registered model, `walker`
+(no versions, no aliases).
 """
 
 from __future__ import annotations
 
 import base64
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import pytest
 import yaml
@@ -22,41 +22,6 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 CASES: list[dict[str, Any]] = yaml.safe_load((Path(__file__).parent / "data" / "cli_failures.yaml").read_text())
 FIELDS = {"id", "argv", "files", "expect", "status", "no_cuda", "mlflow"}
-
-MAKE_STORE = """
-import sys
-import mlflow
-mlflow.MlflowClient(tracking_uri="sqlite:///" + sys.argv[1]).create_registered_model("walker")
-"""
-
-
-class StoreTemplate:
-    """An MLflow sqlite store holding one registered model, `walker` (no versions, no aliases), made by a
-    child process started at once; `path()` waits for it."""
-
-    def __init__(self, path: Path):
-        self._path = path
-        env = {**os.environ, "MLFLOW_DISABLE_TELEMETRY": "true"}
-        self._proc = subprocess.Popen([sys.executable, "-c", MAKE_STORE, str(path)], stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True, env=env)
-
-    def path(self) -> Path:
-        _, err = self._proc.communicate(timeout=300)
-        assert self._proc.returncode == 0, err
-        return self._path
-
-    def close(self) -> None:
-        if self._proc.poll() is None:
-            self._proc.kill()
-        self._proc.communicate()
-
-
-@pytest.fixture(scope="session")
-def store_template(tmp_path_factory):
-    template = StoreTemplate(tmp_path_factory.mktemp("mlflow-template") / "mlflow.db")
-    yield template
-    template.close()
-
 
 def jsonwalker(argv: list[str], cwd: Path, store: Path, **env: str) -> subprocess.CompletedProcess:
     """Run the CLI as a user would, in `cwd`, with `store` as the MLflow tracking database."""
@@ -68,8 +33,8 @@ def jsonwalker(argv: list[str], cwd: Path, store: Path, **env: str) -> subproces
                           env=full, timeout=300)
 
 
-def prepare(case: dict[str, Any], tmp_path: Path, store_template: StoreTemplate) -> tuple[Path, Path]:
-    """The case's folder with its files, and its own MLflow store (a copy of the template if it needs one)."""
+def prepare(case: dict[str, Any], tmp_path: Path, new_store: Callable[[Path], str]) -> tuple[Path, Path]:
+    """The case's folder with its files, and its own MLflow store (made, with `walker`, if it needs one)."""
     work = tmp_path / "work"
     work.mkdir()
     for name, content in (case.get("files") or {}).items():
@@ -84,7 +49,9 @@ def prepare(case: dict[str, Any], tmp_path: Path, store_template: StoreTemplate)
             path.write_bytes(str(content).encode("utf-8"))
     store = tmp_path / "mlflow.db"
     if case.get("mlflow"):
-        shutil.copyfile(store_template.path(), store)
+        import mlflow
+
+        mlflow.MlflowClient(tracking_uri=new_store(tmp_path)).create_registered_model("walker")
     return work, store
 
 
@@ -98,8 +65,8 @@ def test_corpus_is_well_formed():
 
 
 @pytest.mark.parametrize("case", CASES, ids=[c["id"] for c in CASES])
-def test_failure_is_one_clear_line(case, tmp_path, store_template):
-    work, store = prepare(case, tmp_path, store_template)
+def test_failure_is_one_clear_line(case, tmp_path, new_store):
+    work, store = prepare(case, tmp_path, new_store)
     res = jsonwalker(case["argv"], work, store, **({"CUDA_VISIBLE_DEVICES": ""} if case.get("no_cuda") else {}))
     lines = res.stderr.splitlines()
     assert res.returncode == case.get("status", 2), f"exit {res.returncode}; stderr:\n{res.stderr}"
@@ -116,9 +83,9 @@ CASE_BY_ID = {c["id"]: c for c in CASES}
 
 
 @pytest.mark.parametrize("how", ["flag", "env"])
-def test_debug_shows_the_traceback(how, tmp_path, store_template):
+def test_debug_shows_the_traceback(how, tmp_path, new_store):
     case = CASE_BY_ID["config-duplicate-key"]
-    work, store = prepare(case, tmp_path, store_template)
+    work, store = prepare(case, tmp_path, new_store)
     if how == "flag":
         res = jsonwalker(["--debug", *case["argv"]], work, store)
     else:
