@@ -18,6 +18,14 @@ back into the machine's address, except in Ray's single-machine mode (`RAY_ENABL
 its default on macOS and Windows); drivers joining such a Ray by its address need that variable too
 (tests/conftest.py sets it).
 
+Signals: embedded Ray's servers (GCS, raylet and through it every worker) run in a session of their own
+(`servers_in_own_session`), so a signal to the job's process group (`timeout`, `kill -TERM -PGID`, a
+supervisor stopping its child's group) reaches only the driver, which writes its final checkpoint and then
+stops Ray itself. Without it they got the SIGTERM too and the job died with no final checkpoint. Ray's
+fate-sharing stays: they are killed when the driver dies (Linux PR_SET_PDEATHSIG). A stop that signals
+every process of a control group (systemd's default KillMode, Slurm at a time limit) still reaches them
+all: give such jobs `--max-minutes` inside the limit, or systemd `KillMode=mixed`.
+
 Priorities: Ray runs its workers 15 nice levels below the driver (`RAY_worker_niceness`); embedded Ray
 sets it to 0, so the learner and rollout actors run at the job's priority and the validation actors,
 `service.validation_nice` levels below, only take the CPU training leaves. (On 2 cores, validation at
@@ -27,9 +35,11 @@ the same priority as training cut the learner to 40% of its speed.) On a cluster
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from dataclasses import dataclass
+from typing import Iterator
 
 import ray
 
@@ -53,6 +63,31 @@ def loopback_ray_init(**kwargs):
     return ray.init(_node_ip_address="127.0.0.1", **kwargs)
 
 
+@contextlib.contextmanager
+def servers_in_own_session() -> Iterator[None]:
+    """Inside the block, every process Ray starts itself (`ray._private.services.ConsolePopen`, what Ray
+    uses for GCS, raylet, log monitor and agents) begins a new session (`setsid`), out of the driver's
+    process group; the raylet's workers inherit it. POSIX only; a no-op elsewhere (on Windows Ray already
+    gives them a process group of their own)."""
+    from ray._private import services
+
+    original = services.ConsolePopen
+    if os.name != "posix":
+        yield
+        return
+
+    class InOwnSession(original):
+        def __init__(self, *args, **kwargs):
+            kwargs["start_new_session"] = True
+            super().__init__(*args, **kwargs)
+
+    services.ConsolePopen = InOwnSession
+    try:
+        yield
+    finally:
+        services.ConsolePopen = original
+
+
 def connect_ray() -> bool:
     """Join the cluster of RAY_ADDRESS (set inside `ray job submit`), or start an embedded Ray sized to
     the machine; nothing if Ray is already up in this process. True if this call started Ray."""
@@ -64,7 +99,8 @@ def connect_ray() -> bool:
         ray.init(log_to_driver=True)
     else:  # workers at the job's own priority (Ray's default is +15), so validation can yield to training
         os.environ.setdefault("RAY_worker_niceness", "0")
-        loopback_ray_init(num_cpus=os.cpu_count(), include_dashboard=False)   # listens on 127.0.0.1 only
+        with servers_in_own_session():  # a signal to the job's process group reaches the driver only
+            loopback_ray_init(num_cpus=os.cpu_count(), include_dashboard=False)   # listens on 127.0.0.1 only
     return True
 
 

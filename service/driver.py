@@ -222,6 +222,7 @@ class Driver:
             from learner.tracking import checkpoint_from_model_uri
 
             self.checkpoints, todo = self.selection.restore(self.run_id)
+            self.progress.update(env_steps=self.env_steps, champion=self.selection.line())
             for checkpoint in todo:
                 self._validate(checkpoint, ray.put(checkpoint_from_model_uri(f"models:/{checkpoint['model_id']}")["model"]))
         scaled = f" (reservations scaled x{p.scaled:.2f} to fit)" if p.scaled < 1 else ""

@@ -181,6 +181,35 @@ def test_ctrl_c_stops_cleanly_with_a_final_checkpoint(ray_session, mlflow_store,
     assert files[-1] == f"checkpoints/step-{stopped:09d}.pt"
 
 
+def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ray(mlflow_store, tiny_job, tmp_path):
+    """`timeout`, `kill -TERM -PGID` and supervisors signal the job's whole process group. The embedded Ray's
+    processes live in sessions of their own, so only the driver gets it: a final checkpoint, the run KILLED,
+    and then the driver stops its Ray (none of its processes left)."""
+    import psutil
+
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
+    env.update(PYTHONUNBUFFERED="1", MLFLOW_TRACKING_URI=mlflow_store)
+    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "train", "--config", str(CONFIG), "--set",
+                             *tiny_job, "train.total_steps=100000"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    lines = _read_until(proc, "checkpoint at")
+    ray_procs = [p for p in psutil.Process(proc.pid).children(recursive=True)]
+    assert {"gcs_server", "raylet"} <= {p.name() for p in ray_procs}, [p.name() for p in ray_procs]
+    assert all(os.getpgid(p.pid) != proc.pid for p in ray_procs)
+    os.killpg(proc.pid, signal.SIGTERM)
+    out, _ = proc.communicate(timeout=120)
+    out = "".join(lines) + out
+    assert proc.returncode == 130, out
+    assert "stopped at" in out and "--resume" in out, out
+    run_id = _run_id(lines)
+    assert mlflow.MlflowClient().get_run(run_id).info.status == "KILLED"
+    stopped = int(out.split("stopped at ")[1].split()[0])
+    files = [f.path for f in mlflow.MlflowClient().list_artifacts(run_id, "checkpoints")]
+    assert files[-1] == f"checkpoints/step-{stopped:09d}.pt"
+    gone, alive = psutil.wait_procs(ray_procs, timeout=30)
+    assert not alive, [p.name() for p in alive]
+
+
 def test_an_interrupt_swallowed_by_a_library_still_stops_the_job():
     """Ray prints a KeyboardInterrupt raised inside one of its Cython callbacks as "Exception ignored" and goes
     on (ray#7734); the driver's handler also records the signal, and its loop stops at the next step."""
@@ -230,12 +259,14 @@ def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(r
     assert kept["champion"] == first.champion["model_id"]
     assert sum(len(s["done"]) for s in kept["splits"].values()) == kept_n
 
-    lines, progress = [], []
+    lines, progress, shown = [], [], []
     resumed = Driver(cfg, resume=run_id, progress=False, log=lines.append,
-                     on_evaluation=lambda d, done, of: progress.append(done))
+                     on_evaluation=lambda d, done, of: (progress.append(done), shown.append(dict(d.progress.stats))))
     result = resumed.run()
     assert result.status == "FINISHED", "\n".join(lines)
     assert result.champion["model_id"] == first.champion["model_id"]
+    c = first.champion   # the progress display shows the restored champion, not "-" until a new validation
+    assert shown[0].get("champion") == f"step {c['step']} ({c['score']:.1f})" and shown[0]["env_steps"] == first.env_steps
     assert any(f"{kept_n:,} episodes kept by an earlier job" in line for line in lines), "\n".join(lines)
     assert progress[0] >= kept_n and progress[-1] == total
     assert result.report and client.get_run(run_id).info.status == "FINISHED"
