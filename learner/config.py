@@ -97,6 +97,7 @@ class EvalConfig:
 class TrainConfig:
     total_steps: int = 1_000_000       # env steps
     checkpoint_every: int = 50         # iterations
+    resume_point_minutes: float = 10.0  # the learner's state stored this often between checkpoints (0: never)
     log_every: int = 1
     device: str = "auto"               # auto (cuda when present) | cpu | cuda
     threads: int = 0                   # torch threads (0: leave torch's default)
@@ -367,6 +368,8 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(cfg.train.device in ("auto", "cpu", "cuda"), f"unknown train.device '{cfg.train.device}'")
     need(cfg.train.total_steps > 0, f"train.total_steps must be > 0, not {cfg.train.total_steps}")
     need(math.isfinite(cfg.algo.lr) and cfg.algo.lr > 0, f"algo.lr must be a finite number > 0, not {cfg.algo.lr}")
+    need(math.isfinite(cfg.train.resume_point_minutes) and cfg.train.resume_point_minutes >= 0,
+         f"train.resume_point_minutes must be >= 0 (0: no resume points), not {cfg.train.resume_point_minutes}")
     need(cfg.env.max_episode_steps > 0, f"env.max_episode_steps must be > 0, not {cfg.env.max_episode_steps}")
     need(cfg.train.checkpoint_every >= 0,
          f"train.checkpoint_every must be >= 0 (0: only at the end), not {cfg.train.checkpoint_every}")

@@ -5,6 +5,7 @@ The loop the distributed service is measured against, and the easiest one to deb
     sample a fragment with the current weights -> learner.update(fragment) -> log metrics
     (with train.sampler_workers W > 1 the envs step in W processes at once: learner.sampler_pool)
     every train.checkpoint_every iterations: checkpoint to MLflow; every eval.every: deterministic eval
+    every train.resume_point_minutes between checkpoints: a resume point (the state only, learner.tracking)
 
 Metrics per iteration (MLflow step = env steps; learner.tracking.RUN_METRICS and eval/*): return_mean
 (episodes finished in the last 100), episode_length_mean, episodes, env_steps_per_s (whole loop),
@@ -82,13 +83,18 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
     if tracker:
         log(f"MLflow run {tracker.run_id}")
 
-    saved_at = -1
+    saved_at, stored_at = -1, time.monotonic()
 
-    def checkpoint() -> str | None:
-        nonlocal saved_at, model_id
+    def checkpoint(resume_point: bool = False) -> str | None:
+        nonlocal saved_at, stored_at, model_id
         if tracker and saved_at != learner.iteration:
-            model_id = tracker.log_checkpoint(with_episodes(learner.checkpoint(), recent, lengths), learner.policy)
-            saved_at = learner.iteration
+            logged = tracker.log_checkpoint(with_episodes(learner.checkpoint(), recent, lengths), learner.policy,
+                                            resume_point=resume_point)
+            stored_at = time.monotonic()
+            if resume_point:
+                log(f"resume point at {learner.env_steps} env steps")
+            else:
+                model_id, saved_at = logged, learner.iteration
         return model_id
 
     previous = _on_sigterm_interrupt()
@@ -128,6 +134,8 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
                     f"ent {metrics['entropy']:.2f} ev {metrics['explained_variance']:.2f}")
             if cfg.train.checkpoint_every and it % cfg.train.checkpoint_every == 0:
                 checkpoint()
+            elif cfg.train.resume_point_minutes and time.monotonic() - stored_at >= 60 * cfg.train.resume_point_minutes:
+                checkpoint(resume_point=True)
         checkpoint()
         if tracker and cfg.tracking.register_as and model_id:
             from learner.tracking import register_model

@@ -3,6 +3,7 @@
     tracker = Tracker.start(cfg, resume_run_id=None)   # a new run (params = the resolved config), or resume
     tracker.log_metrics({"return_mean": ...}, step=env_steps)
     model_id = tracker.log_checkpoint(ckpt, policy)     # artifact checkpoints/step-NNNNNNNNN.pt + a LoggedModel
+    tracker.log_checkpoint(ckpt, resume_point=True)     # checkpoints/resume-step-NNNNNNNNN.pt only
     ckpt = latest_checkpoint(run_id)                    # what --resume RUN_ID continues from
     register_model("models:/<model id>", "canonical-mlp", alias="champion")
 
@@ -19,12 +20,16 @@ Each checkpoint is logged twice, on purpose: as a run artifact (`checkpoints/ste
 framework-neutral dict of learner.checkpoint, which resume reads) and as an MLflow 3 `LoggedModel`
 (`mlflow.pytorch.log_model`, pickle format, `step=` env steps) carrying the same file under
 `extra_files/`, so `models:/NAME@ALIAS` URIs resolve to a checkpoint. Only the learner process writes.
+A resume point (`checkpoints/resume-step-<env steps>.pt`, `train.resume_point_minutes`) is the same file
+without a LoggedModel: no model, never validated, there so that a hard kill between checkpoints loses
+minutes, not the interval; each stored state (checkpoint or resume point) deletes the older resume points.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
+import re
 import shutil
 import socket
 import sys
@@ -39,6 +44,17 @@ from learner.config import Config, flatten, to_dict
 
 CHECKPOINT_DIR = "checkpoints"
 CHECKPOINT_FILE = "checkpoint.pt"
+RESUME_POINT = "resume-"          # prefix of a resume point's file name in CHECKPOINT_DIR
+
+
+CHECKPOINT_NAME = re.compile(r"(?:.*/)?(?:resume-)?step-(\d+)\.pt")
+
+
+def checkpoint_step(name: str) -> int | None:
+    """The env steps in a checkpoint file's name (`.../step-000012288.pt`, `.../resume-step-000012288.pt`);
+    None for any other name."""
+    m = CHECKPOINT_NAME.fullmatch(name)
+    return int(m.group(1)) if m else None
 
 
 def setup() -> str:
@@ -222,6 +238,7 @@ class Tracker:
         self._retry_at = 0.0
         self._backoff = 1.0
         self._outage: str | None = None
+        self._can_delete = True
         self._stop = threading.Event()
         self._beat = threading.Thread(target=self._heartbeat, name="mlflow-heartbeat", daemon=True)
         self._beat.start()
@@ -306,14 +323,16 @@ class Tracker:
         self._outage, self._backoff, self._retry_at = None, 1.0, 0.0
         return True
 
-    def log_checkpoint(self, ckpt: dict[str, Any], policy: Any = None) -> str | None:
+    def log_checkpoint(self, ckpt: dict[str, Any], policy: Any = None, resume_point: bool = False) -> str | None:
         """Log `ckpt` as a run artifact, verified (the stored file's SHA-256 against the local one), and (with
-        `policy`) as a LoggedModel; returns the model id. Retried with backoff."""
+        `policy`) as a LoggedModel; returns the model id. Retried with backoff. `resume_point`: the file only,
+        named `resume-step-...`. Once stored, the run's older resume points are deleted."""
         import mlflow
 
         step = int(ckpt["step"])
+        name = f"{RESUME_POINT if resume_point else ''}step-{step:09d}.pt"
         with tempfile.TemporaryDirectory() as tmp:
-            path = save_checkpoint(ckpt, Path(tmp) / f"step-{step:09d}.pt")
+            path = save_checkpoint(ckpt, Path(tmp) / name)
             digest = sha256(path)
 
             def upload() -> None:
@@ -324,8 +343,9 @@ class Tracker:
                     if sha256(stored) != digest:
                         raise OSError(f"the stored {CHECKPOINT_DIR}/{path.name} differs from the file written")
 
-            retry(upload, f"uploading checkpoint step-{step:09d}", log=self.log)
-            if policy is None:
+            retry(upload, f"uploading checkpoint {name}", log=self.log)
+            self._drop_resume_points(keep=f"{CHECKPOINT_DIR}/{name}")
+            if policy is None or resume_point:
                 return None
             file = Path(shutil.copyfile(path, Path(tmp) / CHECKPOINT_FILE))
             info = retry(lambda: mlflow.pytorch.log_model(
@@ -335,6 +355,28 @@ class Tracker:
                           "sha256": digest},
                 params={"env_steps": step}), f"logging model step-{step:09d}", log=self.log)
         return info.model_id
+
+    def _drop_resume_points(self, keep: str) -> None:
+        """Delete the run's resume points other than `keep` (a newer state is stored). A store that cannot
+        delete artifacts keeps them (said once): resume still takes the newest."""
+        if not self._can_delete:
+            return
+        import mlflow
+        from mlflow.store.artifact.artifact_repository_registry import get_artifact_repository
+
+        try:
+            client = mlflow.MlflowClient()
+            old = [f.path for f in client.list_artifacts(self.run_id, CHECKPOINT_DIR)
+                   if f.path.rsplit("/", 1)[-1].startswith(RESUME_POINT) and f.path != keep]
+            if old:
+                repo = get_artifact_repository(client.get_run(self.run_id).info.artifact_uri)
+                for path in old:
+                    repo.delete_artifacts(path)
+        except NotImplementedError:
+            self._can_delete = False
+            self.log("MLflow: this artifact store cannot delete files; older resume points are kept")
+        except Exception as exc:  # next time, then; never a reason to stop training
+            self.log(f"MLflow: older resume points not deleted: {_short(exc)}")
 
     def set_tags(self, tags: dict[str, str]) -> None:
         import mlflow
@@ -449,7 +491,7 @@ def resume_checkpoint(run_id: str) -> tuple[dict[str, Any], str, list[str]]:
     client = mlflow.MlflowClient()
     try:
         client.get_run(run_id)
-        files = [f.path for f in client.list_artifacts(run_id, CHECKPOINT_DIR) if f.path.endswith(".pt")]
+        files = [f.path for f in client.list_artifacts(run_id, CHECKPOINT_DIR) if checkpoint_step(f.path) is not None]
     except MlflowException as exc:
         if getattr(exc, "error_code", "") == "RESOURCE_DOES_NOT_EXIST":
             raise NotFoundError(f"no MLflow run with id {run_id!r} in {store}") from None
@@ -457,7 +499,8 @@ def resume_checkpoint(run_id: str) -> tuple[dict[str, Any], str, list[str]]:
     if not files:
         raise ValueError(f"run {run_id} has no checkpoints (artifacts under '{CHECKPOINT_DIR}/')")
     skipped = []
-    for name in sorted(files, reverse=True):  # step-NNNNNNNNN.pt: zero-padded, so newest first
+    # newest first; at equal steps a checkpoint before a resume point
+    for name in sorted(files, key=lambda f: (checkpoint_step(f), RESUME_POINT not in f), reverse=True):
         with tempfile.TemporaryDirectory() as tmp:
             try:
                 local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=name, dst_path=tmp)

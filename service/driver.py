@@ -34,6 +34,9 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    (`valid/*` metrics, model_id=...) and on the run (at the checkpoint's step); the best checkpoint by
    validation mean return gets the registered model alias `service.champion_alias` (service.selection).
    A new champion gets a video (`videos/`, at most every `tracking.video_every_minutes`; service.media).
+   Between checkpoints, every `train.resume_point_minutes` of training, the learner's state is stored as
+   a resume point (no model, not validated; learner.tracking): what `--resume` and a replacement learner
+   start from when it is newer than the last checkpoint, so a hard kill loses minutes, not an interval.
 4. At the end: the last validations are awaited, the pool grows to the cluster's CPUs, the champion is
    evaluated on the train bodies (multitask) and the test bodies (zero-shot) (service.final_evaluation:
    the episodes done so far are kept in the run as it goes), and the Table-1-style report
@@ -201,7 +204,8 @@ class Driver:
             raise RuntimeError(f"the learner restored version {info['version']} at {info['env_steps']} env steps, "
                                f"the checkpoint says {self.version} at {self.env_steps}")
         self.update: tuple | None = None
-        self.pending_ckpts: list[tuple[Any, int, Any]] = []
+        self.pending_ckpts: list[tuple[Any, int, Any, bool]] = []    # (ref, version, weights, resume point?)
+        self.last_state_version, self.last_state_at = self.version, time.monotonic()
         self.checkpoints: list[dict[str, Any]] = []
         self.selection = ModelSelection(self.tracker, cfg.tracking.register_as or cfg.tracking.experiment,
                                         sv.champion_alias)
@@ -222,6 +226,8 @@ class Driver:
             from learner.tracking import checkpoint_from_model_uri
 
             self.checkpoints, todo = self.selection.restore(self.run_id)
+            if not any(c["step"] == self.env_steps for c in self.checkpoints):   # resumed from a resume point
+                self.last_ckpt_version = -1
             self.progress.update(env_steps=self.env_steps, champion=self.selection.line())
             for checkpoint in todo:
                 self._validate(checkpoint, ray.put(checkpoint_from_model_uri(f"models:/{checkpoint['model_id']}")["model"]))
@@ -266,7 +272,7 @@ class Driver:
         self.learner = self._start_learner(self.restore_point, version)
         info = ray.get(self.learner.info.remote())
         self.version, self.env_steps, self.iteration = info["version"], info["env_steps"], info["iteration"]
-        self.last_ckpt_version = self.version
+        self.last_ckpt_version = self.last_state_version = self.version
         self.weights_ref = self.learner.weights.remote()
         start = "its last checkpoint" if self.restore_point is not None else "the job's initial state"
         self.log(f"the learner actor died ({type(exc).__name__}) at {died_at} env steps; a new one continues from "
@@ -330,9 +336,11 @@ class Driver:
         metrics = self._log_iteration(metrics)
         if self.on_update is not None:
             self.on_update(self, metrics)
-        every = self.cfg.train.checkpoint_every
+        every, minutes = self.cfg.train.checkpoint_every, self.cfg.train.resume_point_minutes
         if every and self.iteration % every == 0:
             self._request_checkpoint()
+        elif minutes and time.monotonic() - self.last_state_at >= 60 * minutes:
+            self._request_checkpoint(resume_point=True)
         return True
 
     def _drop_lost(self, fresh: list[tuple[Any, Any]], exc: Exception) -> None:
@@ -379,15 +387,18 @@ class Driver:
 
     # -- checkpoints and validation -------------------------------------------------------------------------
 
-    def _request_checkpoint(self) -> None:
-        if self.version == self.last_ckpt_version:
+    def _request_checkpoint(self, resume_point: bool = False) -> None:
+        """A checkpoint (a model, validated) of the current weights; or a resume point (the state only)."""
+        if self.version == (self.last_state_version if resume_point else self.last_ckpt_version):
             return
-        self.last_ckpt_version = self.version
-        self.pending_ckpts.append((self.learner.checkpoint.remote(), self.version, self.weights_ref))
+        if not resume_point:
+            self.last_ckpt_version = self.version
+        self.last_state_version, self.last_state_at = self.version, time.monotonic()
+        self.pending_ckpts.append((self.learner.checkpoint.remote(), self.version, self.weights_ref, resume_point))
 
     def _collect_checkpoints(self, block: bool = False) -> None:
         while self.pending_ckpts:
-            ref, version, weights_ref = self.pending_ckpts[0]
+            ref, version, weights_ref, resume_point = self.pending_ckpts[0]
             if not block and not ray.wait([ref], timeout=0)[0]:
                 return
             try:
@@ -395,17 +406,24 @@ class Driver:
             except ray.exceptions.RayActorError as exc:  # the update in flight, if any, died with the learner too
                 self._restart_learner(exc, self.update[2] if self.update is not None else [])
                 return
-            self.policy.load_state_dict(ckpt["model"])
+            what = "resume point" if resume_point else "checkpoint"
+            if not resume_point:
+                self.policy.load_state_dict(ckpt["model"])
             try:
                 model_id = self.tracker.log_checkpoint(with_episodes(ckpt, self.recent, self.recent_lengths),
-                                                       self.policy)
+                                                       self.policy, resume_point=resume_point)
             except Exception as exc:  # MLflow down past the retries: the next checkpoint tries again
                 self.pending_ckpts.pop(0)
-                self.log(f"checkpoint at {int(ckpt['step'])} env steps not logged: {type(exc).__name__}: {exc}")
-                self.last_ckpt_version = -1
+                self.log(f"{what} at {int(ckpt['step'])} env steps not logged: {type(exc).__name__}: {exc}")
+                self.last_state_version = -1
+                if not resume_point:
+                    self.last_ckpt_version = -1
                 return
             self.pending_ckpts.pop(0)  # only now: an interrupt during the upload leaves it queued for the final one
             self.restore_point = ckpt
+            if resume_point:
+                self.log(f"resume point at {int(ckpt['step'])} env steps (iteration {ckpt['iteration']})")
+                continue
             self._log_training_table(int(ckpt["step"]))
             record = {"model_id": model_id, "step": int(ckpt["step"]), "version": version}
             self.checkpoints.append(record)
@@ -479,7 +497,7 @@ class Driver:
     def _step(self, timeout: float = 0.2) -> None:
         refs = self.fleet.refs()
         refs += [self.update[0]] if self.update else []
-        refs += [r for r, _, _ in self.pending_ckpts] + self.pool.refs()
+        refs += [r for r, *_ in self.pending_ckpts] + self.pool.refs()
         if refs:
             ray.wait(refs, num_returns=1, timeout=timeout)
         self._collect_fragments()

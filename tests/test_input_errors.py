@@ -97,6 +97,8 @@ def test_good_overrides_still_apply():
     ("algo.lr=.inf", r"algo\.lr must be a finite number > 0, not inf"),
     ("env.max_episode_steps=0", r"env\.max_episode_steps must be > 0"),
     ("train.checkpoint_every=-1", r"train\.checkpoint_every must be >= 0"),
+    ("train.resume_point_minutes=-1", r"train\.resume_point_minutes must be >= 0"),
+    ("train.resume_point_minutes=.nan", r"train\.resume_point_minutes must be >= 0 .*not nan"),
     ("tracking.video_every_minutes=-1", r"tracking\.video_every_minutes must be >= 0"),
     ("tracking.video_steps=0", r"tracking\.video_bodies and tracking\.video_steps must be >= 1"),
 ])

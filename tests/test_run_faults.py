@@ -116,6 +116,49 @@ def test_resume_takes_the_newest_intact_checkpoint_and_says_which(mlflow_store, 
     assert len(skipped) == 1 and skipped[0].startswith(f"checkpoints/{newest.name}")
 
 
+def test_a_job_that_dies_between_checkpoints_resumes_from_its_newest_resume_point(mlflow_store, tiny_job,
+                                                                                  monkeypatch):
+    """Between checkpoints the learner's state is stored every train.resume_point_minutes as
+    checkpoints/resume-step-N.pt (no LoggedModel, never validated); a job that dies without a clean stop
+    resumes from the newest one, and each newer stored state deletes the older resume points."""
+    from learner.learner import Learner
+    from learner.tracking import resume_checkpoint
+
+    per = load_config(CONFIG, tiny_job).env.num_envs * load_config(CONFIG, tiny_job).algo.fragment_length
+    overrides = tiny_job + [f"train.total_steps={8 * per}", "train.checkpoint_every=3",
+                            "train.resume_point_minutes=0.0001"]      # a resume point after every other update
+    update, lines = Learner.update, []
+
+    def dies_after_5(self, fragment):
+        if self.iteration == 5:
+            raise MemoryError("killed")            # the 6th update: no final checkpoint, the job just ends
+        return update(self, fragment)
+
+    def names(*iterations, resume=()):
+        return sorted([f"checkpoints/step-{i * per:09d}.pt" for i in iterations]
+                      + [f"checkpoints/resume-step-{i * per:09d}.pt" for i in resume])
+
+    monkeypatch.setattr(Learner, "update", dies_after_5)
+    cfg = load_config(CONFIG, overrides)
+    with pytest.raises(MemoryError):
+        train_serial(cfg, log=lines.append)
+    monkeypatch.setattr(Learner, "update", update)
+    assert sum("resume point at" in line for line in lines) == 4                 # after updates 1, 2, 4, 5
+    (run,) = _runs()
+    client = mlflow.MlflowClient()
+    files = sorted(f.path for f in client.list_artifacts(run.info.run_id, "checkpoints"))
+    assert files == names(3, resume=[5]), files       # 1 and 2 went with the checkpoint, 4 with 5
+    assert [m.params["env_steps"] for m in logged_models(run.info.run_id)] == [str(3 * per)]   # no model of it
+    ckpt, source, _ = resume_checkpoint(run.info.run_id)
+    assert source == names(resume=[5])[0] and (ckpt["step"], ckpt["iteration"]) == (5 * per, 5)
+
+    resumed = train_serial(cfg, resume=run.info.run_id, log=lines.append)
+    assert f"resuming from {source}" in lines, lines
+    assert resumed.env_steps == 8 * per and client.get_run(run.info.run_id).info.status == "FINISHED"
+    files = sorted(f.path for f in client.list_artifacts(run.info.run_id, "checkpoints"))
+    assert files == names(3, 6, 8), files              # the resume points went with the newer states
+
+
 def test_a_relative_sqlite_store_is_refused_inside_ray_job_submit(monkeypatch, tmp_path):
     from learner import tracking
 

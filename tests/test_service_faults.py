@@ -128,18 +128,23 @@ def _run_id(lines):
 
 
 def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, tiny_job, tmp_path):
-    overrides = tiny_job + ["train.total_steps=2048", "train.checkpoint_every=2"]
+    """SIGKILL (no clean-up at all) after a checkpoint and a newer resume point: --resume continues from the
+    resume point (no model of its own, not validated), and the finished run keeps no resume point."""
+    overrides = tiny_job + ["train.total_steps=2048", "train.checkpoint_every=3", "train.resume_point_minutes=0.0001"]
     proc = _start_job(["--set", *overrides], tmp_path, ray_session)
     lines = _read_until(proc, "checkpoint at")
-    proc.send_signal(signal.SIGKILL)                          # no clean-up at all
+    lines += _read_until(proc, "resume point at")
+    proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     proc.stdout.close()
     run_id = _run_id(lines)
     client = mlflow.MlflowClient()
     assert client.get_run(run_id).info.status == "RUNNING"  # killed: never ended
-    from learner.tracking import latest_checkpoint
+    from learner.tracking import resume_checkpoint
 
-    ckpt = latest_checkpoint(run_id)
+    ckpt, source, _ = resume_checkpoint(run_id)
+    assert source == f"checkpoints/resume-step-{ckpt['step']:09d}.pt"
+    assert ckpt["step"] > max(int(m.params["env_steps"]) for m in logged_models(run_id))
     before = len(logged_models(run_id))
 
     carried = ckpt["episodes"]["returns"]               # the return window goes on from the checkpoint's
@@ -164,6 +169,8 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     assert all("valid/return_mean" in model_metrics(m) for m in models)   # incl. the killed job's checkpoints
     assert result.champion["model_id"] in {m.model_id for m in models}
     assert {f.path for f in client.list_artifacts(run_id, "results")} >= {"results/results.md", "results/results.csv"}
+    stored = {f.path for f in client.list_artifacts(run_id, "checkpoints")}
+    assert stored == {f"checkpoints/step-{int(m.params['env_steps']):09d}.pt" for m in models}, stored
 
 
 def test_ctrl_c_stops_cleanly_with_a_final_checkpoint(ray_session, mlflow_store, tiny_job, tmp_path):
