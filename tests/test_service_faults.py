@@ -1,6 +1,7 @@
 """Fault tolerance on the session's local Ray: actors killed mid-job (ray.kill) are replaced and re-synced
 and the job completes with every fragment counted once; a killed job resumes from its last checkpoint;
-Ctrl-C stops a job cleanly with a final checkpoint."""
+SIGTERM to the job's whole process group stops it cleanly with a final checkpoint (Ctrl-C's SIGINT takes the
+same handler)."""
 
 import csv
 import os
@@ -173,21 +174,6 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     assert stored == {f"checkpoints/step-{int(m.params['env_steps']):09d}.pt" for m in models}, stored
 
 
-def test_ctrl_c_stops_cleanly_with_a_final_checkpoint(ray_session, mlflow_store, tiny_job, tmp_path):
-    proc = _start_job(["--set", *tiny_job, "train.total_steps=100000"], tmp_path, ray_session)
-    lines = _read_until(proc, "checkpoint at")
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=120)
-    assert proc.returncode == 130, out
-    assert "stopped at" in out and "--resume" in out
-    run_id = _run_id(lines)
-    client = mlflow.MlflowClient()
-    assert client.get_run(run_id).info.status == "KILLED"
-    stopped = int(out.split("stopped at ")[1].split()[0])
-    files = [f.path for f in client.list_artifacts(run_id, "checkpoints")]
-    assert files[-1] == f"checkpoints/step-{stopped:09d}.pt"
-
-
 def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ray(mlflow_store, tiny_job, tmp_path):
     """`timeout`, `kill -TERM -PGID` and supervisors signal the job's whole process group. The embedded Ray's
     processes live in sessions of their own, so only the driver gets it: a final checkpoint, the run KILLED,
@@ -230,6 +216,12 @@ def test_an_interrupt_swallowed_by_a_library_still_stops_the_job():
         with pytest.raises(KeyboardInterrupt, match=str(int(signal.SIGINT))):
             interrupts.raise_if_signalled()
     interrupts.raise_if_signalled()  # the block's end clears the record: no interrupt
+    before = signal.getsignal(signal.SIGTERM)
+    for sig in (signal.SIGINT, signal.SIGTERM):   # Ctrl-C and SIGTERM both come to the handler
+        with interrupts.stop_on_signals(), pytest.raises(KeyboardInterrupt, match=str(int(sig))):
+            os.kill(os.getpid(), sig)
+            time.sleep(1)
+    assert signal.getsignal(signal.SIGTERM) == before and not interrupts.SIGNALLED
 
 
 def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(ray_session, mlflow_store, tiny_job,
