@@ -45,16 +45,19 @@ from learner.config import Config, flatten, to_dict
 CHECKPOINT_DIR = "checkpoints"
 CHECKPOINT_FILE = "checkpoint.pt"
 RESUME_POINT = "resume-"          # prefix of a resume point's file name in CHECKPOINT_DIR
-
-
-CHECKPOINT_NAME = re.compile(r"(?:.*/)?(?:resume-)?step-(\d+)\.pt")
+CHECKPOINT_NAME = re.compile(rf"(?:.*/)?({re.escape(RESUME_POINT)})?step-(\d+)\.pt")
 
 
 def checkpoint_step(name: str) -> int | None:
     """The env steps in a checkpoint file's name (`.../step-000012288.pt`, `.../resume-step-000012288.pt`);
     None for any other name."""
     m = CHECKPOINT_NAME.fullmatch(name)
-    return int(m.group(1)) if m else None
+    return int(m.group(2)) if m else None
+
+
+def is_resume_point(name: str) -> bool:
+    m = CHECKPOINT_NAME.fullmatch(name)
+    return bool(m and m.group(1))
 
 
 def setup() -> str:
@@ -367,7 +370,7 @@ class Tracker:
         try:
             client = mlflow.MlflowClient()
             old = [f.path for f in client.list_artifacts(self.run_id, CHECKPOINT_DIR)
-                   if f.path.rsplit("/", 1)[-1].startswith(RESUME_POINT) and f.path != keep]
+                   if is_resume_point(f.path) and f.path != keep]
             if old:
                 repo = get_artifact_repository(client.get_run(self.run_id).info.artifact_uri)
                 for path in old:
@@ -500,7 +503,7 @@ def resume_checkpoint(run_id: str) -> tuple[dict[str, Any], str, list[str]]:
         raise ValueError(f"run {run_id} has no checkpoints (artifacts under '{CHECKPOINT_DIR}/')")
     skipped = []
     # newest first; at equal steps a checkpoint before a resume point
-    for name in sorted(files, key=lambda f: (checkpoint_step(f), RESUME_POINT not in f), reverse=True):
+    for name in sorted(files, key=lambda f: (checkpoint_step(f), not is_resume_point(f)), reverse=True):
         with tempfile.TemporaryDirectory() as tmp:
             try:
                 local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=name, dst_path=tmp)

@@ -255,8 +255,8 @@ class Driver:
             self.config_dict, self.body_names, ckpt, self.cfg.train.threads or max(1, int(p.learner_cpus)), version)
 
     def _restart_learner(self, exc: Exception, lost: list[tuple[Any, Any]]) -> None:
-        """The learner actor died: a new one from the last logged checkpoint (or the job's start), with a
-        weights version above every earlier one, so fragments in flight count their lag against it."""
+        """The learner actor died: a new one from the last stored checkpoint or resume point (or the job's
+        start), with a weights version above every earlier one, so fragments in flight count their lag against it."""
         self.learner_restarts += 1
         if self.learner_restarts > MAX_FAILURES:
             raise RuntimeError(f"the learner actor died {self.learner_restarts} times ({exc}); resume the run from "
@@ -274,7 +274,7 @@ class Driver:
         self.version, self.env_steps, self.iteration = info["version"], info["env_steps"], info["iteration"]
         self.last_ckpt_version = self.last_state_version = self.version
         self.weights_ref = self.learner.weights.remote()
-        start = "its last checkpoint" if self.restore_point is not None else "the job's initial state"
+        start = "its last checkpoint or resume point" if self.restore_point is not None else "the job's initial state"
         self.log(f"the learner actor died ({type(exc).__name__}) at {died_at} env steps; a new one continues from "
                  f"{start} at {self.env_steps} env steps ({len(lost)} fragment(s) of the update in flight lost)")
         self.tracker.log_metrics({"learner_restarts": self.learner_restarts}, step=self.env_steps)

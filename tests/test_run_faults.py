@@ -124,7 +124,8 @@ def test_a_job_that_dies_between_checkpoints_resumes_from_its_newest_resume_poin
     from learner.learner import Learner
     from learner.tracking import resume_checkpoint
 
-    per = load_config(CONFIG, tiny_job).env.num_envs * load_config(CONFIG, tiny_job).algo.fragment_length
+    base = load_config(CONFIG, tiny_job)
+    per = base.env.num_envs * base.algo.fragment_length
     overrides = tiny_job + [f"train.total_steps={8 * per}", "train.checkpoint_every=3",
                             "train.resume_point_minutes=0.0001"]      # a resume point after every other update
     update, lines = Learner.update, []

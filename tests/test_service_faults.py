@@ -186,7 +186,7 @@ def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ra
                              *tiny_job, "train.total_steps=100000"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines = _read_until(proc, "checkpoint at")
-    ray_procs = [p for p in psutil.Process(proc.pid).children(recursive=True)]
+    ray_procs = psutil.Process(proc.pid).children(recursive=True)
     assert {"gcs_server", "raylet"} <= {p.name() for p in ray_procs}, [p.name() for p in ray_procs]
     assert all(os.getpgid(p.pid) != proc.pid for p in ray_procs)
     os.killpg(proc.pid, signal.SIGTERM)
@@ -195,9 +195,10 @@ def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ra
     assert proc.returncode == 130, out
     assert "stopped at" in out and "--resume" in out, out
     run_id = _run_id(lines)
-    assert mlflow.MlflowClient().get_run(run_id).info.status == "KILLED"
+    client = mlflow.MlflowClient()
+    assert client.get_run(run_id).info.status == "KILLED"
     stopped = int(out.split("stopped at ")[1].split()[0])
-    files = [f.path for f in mlflow.MlflowClient().list_artifacts(run_id, "checkpoints")]
+    files = [f.path for f in client.list_artifacts(run_id, "checkpoints")]
     assert files[-1] == f"checkpoints/step-{stopped:09d}.pt"
     gone, alive = psutil.wait_procs(ray_procs, timeout=30)
     assert not alive, [p.name() for p in alive]
