@@ -51,7 +51,9 @@ class ModelConfig:
     first_kernel: int = 4              # grid models: first convolution's kernel (24 -> 23 with padding 1)
     kernel: int = 3                    # grid models: the other kernels
     init_log_std: float = 0.0
-    state_dependent_std: bool = False  # mlp/flatmlp: predict log std (grid models always have a std grid)
+    state_dependent_std: bool = False  # mlp/flatmlp: predict log std (else one learned log std per action entry)
+    std_grid: bool = True              # grid models: the log std is an output grid (the paper's; state-dependent);
+                                       # false: one learned log std per motor cell (state-independent, as the MLP)
     log_std_min: float = -5.0
     log_std_max: float = 2.0
 

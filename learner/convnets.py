@@ -5,7 +5,9 @@ map `obs["motor_cells"]` (T x N x M x 3: depth, row, col of each action entry's 
 cleared in `obs["motor_mask"]`). The network maps the grid to three output grids of Q = 2 channels (one per
 depth group) and H' x W' cells (23 x 23 with the paper's first kernel 4, padding 1): the action mean, the
 log std and the value. `gather_motors` reads motor i's mean and log std from the cell of its position in
-its depth channel; the value is the mean of the value grid over the body's motors' cells, those set in
+its depth channel. With `std_grid: false` the log std is no output of the network but a learned Q x H' x W'
+parameter (state-independent, as the MLP's default `state_dependent_std: false`: one learned log std per
+motor cell); the value is the mean of the value grid over the body's motors' cells, those set in
 `obs["motor_mask"]` (the gathers are learner.grids'). So one network
 drives bodies with any number of motors: M only sizes the index map.
 
@@ -51,19 +53,33 @@ class GridNorm(RunningNorm):
 
 
 class _Heads(nn.Module):
-    def __init__(self, inputs: int, depths: int, kernel: int, init_log_std: float):
+    """Mean, log std and value grids from the last features; `std_shape` (Q, H', W'): the log std is a learned
+    parameter of that shape instead of a convolution of the features."""
+
+    def __init__(self, inputs: int, depths: int, kernel: int, init_log_std: float,
+                 std_shape: tuple[int, int, int] | None = None):
         super().__init__()
         pad = kernel // 2
+        self.std_from_features = std_shape is None
         self.mean = nn.Conv2d(inputs, depths, kernel, padding=pad)
-        self.log_std = nn.Conv2d(inputs, depths, kernel, padding=pad)
+        if self.std_from_features:
+            self.log_std = nn.Conv2d(inputs, depths, kernel, padding=pad)
+        else:
+            self.log_std_cells = nn.Parameter(torch.full(std_shape, init_log_std))
         self.value = nn.Conv2d(inputs, depths, kernel, padding=pad)
-        for conv, gain in ((self.mean, 0.01), (self.log_std, 0.01), (self.value, 1.0)):
-            nn.init.orthogonal_(conv.weight.flatten(1), gain)
+        convs = [self.mean] + ([self.log_std] if self.std_from_features else []) + [self.value]
+        for conv in convs:
+            nn.init.orthogonal_(conv.weight.flatten(1), 1.0 if conv is self.value else 0.01)
             nn.init.zeros_(conv.bias)
-        nn.init.constant_(self.log_std.bias, init_log_std)
+        if self.std_from_features:
+            nn.init.constant_(self.log_std.bias, init_log_std)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        return self.mean(x), self.log_std(x), self.value(x)
+        if self.std_from_features:
+            log_std = self.log_std(x)
+        else:
+            log_std = self.log_std_cells.expand(x.shape[0], *self.log_std_cells.shape)
+        return self.mean(x), log_std, self.value(x)
 
 
 class GridPolicy(Policy):
@@ -77,8 +93,9 @@ class GridPolicy(Policy):
         self.obs_norm = GridNorm(c, enabled=self.obs_norm.enabled)
         self.depths = spec.motor_shape[0]
         self.build(c)
-        self.heads = _Heads(cfg.channels[-1], self.depths, cfg.kernel, cfg.init_log_std)
         out = (h + 2 - cfg.first_kernel + 1, w + 2 - cfg.first_kernel + 1)
+        self.heads = _Heads(cfg.channels[-1], self.depths, cfg.kernel, cfg.init_log_std,
+                            None if cfg.std_grid else (self.depths, *out))
         if spec.motor_shape[1:] != out:
             raise ValueError(f"model '{cfg.name}' with first_kernel {cfg.first_kernel} gives {out[0]} x {out[1]} "
                              f"motor cells but the grid's motor map is {spec.motor_shape[1]} x {spec.motor_shape[2]}")
@@ -96,7 +113,7 @@ class GridPolicy(Policy):
         shape = (t, n, self.depths, *mean_g.shape[-2:])
         cells = obs["motor_cells"]
         mean = gather_motors(mean_g.view(shape), cells)
-        log_std = gather_motors(std_g.view(shape), cells).clamp(self.cfg.log_std_min, self.cfg.log_std_max)
+        log_std = gather_motors(std_g.reshape(shape), cells).clamp(self.cfg.log_std_min, self.cfg.log_std_max)
         value = motor_value(value_g.view(shape), cells, obs["motor_mask"])
         return mean, log_std, value
 

@@ -28,7 +28,8 @@ Families (the fields of `ModelConfig` each reads):
   log std (or predicted, `state_dependent_std`).
 - `flatmlp`: the same on [flat state, flattened occupancy channels of the body grid].
 - `cnn`, `resnet`, `convlstm`: convolutions over the body grid with value / mean / std grids read through the
-  motor-space index maps (learner.convnets).
+  motor-space index maps (learner.convnets); `std_grid: false` swaps the std grid for a learned log std per
+  motor cell (state-independent, as the MLP's).
 """
 
 from __future__ import annotations

@@ -140,6 +140,41 @@ def test_model_reads_actions_and_value_at_the_motor_cells(family):
     assert torch.allclose(value[0, 0], v)
 
 
+@pytest.mark.parametrize("family", ["cnn", "convlstm"])
+def test_grid_models_std_is_an_output_grid_or_a_learned_cell_parameter(family):
+    """std_grid (the default, the paper's): each motor's log std is read from an output grid, so it changes with
+    the observation. std_grid false: it is the learned log_std_cells entry of its motor cell, the same for every
+    observation, starting at init_log_std, and the loss's gradient reaches exactly the cells of the motors."""
+    import dataclasses
+
+    torch.manual_seed(3)
+    obs = episode_obs("humanoid", "grid", 5)
+    mask = mask_for("humanoid", 5)
+    starts = torch.ones(5, 1, dtype=torch.bool)
+    cfg = dataclasses.replace(SMALL[family], init_log_std=-0.7)
+    by_features = build_model(cfg, spec_for("grid"))
+    _, log_std, _, _ = by_features.core(obs, by_features.initial_state(1), starts)
+    assert not torch.allclose(log_std[0], log_std[-1])
+
+    cells_model = build_model(dataclasses.replace(cfg, std_grid=False), spec_for("grid"))
+    assert not hasattr(cells_model.heads, "log_std")
+    table = cells_model.heads.log_std_cells
+    assert table.shape == (2, 23, 23) and torch.all(table == -0.7)
+    with torch.no_grad():
+        table.copy_(0.3 * torch.randn_like(table))  # inside the clamp: every motor cell gets a gradient
+    mean, log_std, _, _ = cells_model.core(obs, cells_model.initial_state(1), starts)
+    cells = obs["motor_cells"][0, 0]
+    n = int(mask[0, 0].sum())
+    expect = torch.stack([table[tuple(cells[i].tolist())] for i in range(n)])
+    for t in range(5):
+        assert torch.equal(log_std[t, 0, :n], expect)
+    actions = torch.randn(5, 1, cells_model.spec.action_dim)
+    out = cells_model.evaluate(obs, cells_model.initial_state(1), starts, actions, mask)
+    (out.logp.sum() + out.entropy.sum()).backward()
+    touched = {tuple(c) for c in table.grad.nonzero().tolist()}
+    assert touched == {tuple(cells[i].tolist()) for i in range(n)}
+
+
 @pytest.mark.parametrize("family", ["mlp", "flatmlp", "convlstm"])
 def test_recurrent_state_resets_at_episode_starts(family):
     """After a start flag the outputs equal those of a fresh state; a sequence equals its step-by-step run."""
