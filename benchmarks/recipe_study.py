@@ -1,0 +1,158 @@
+"""A recipe change measured on a shorter run: runs' learning curves side by side, with what differs between them.
+
+    python benchmarks/recipe_study.py --out results/table1/studies/convlstm-std --until 1500000 \\
+        "std grid (preset)=RUN_A@sqlite:////work/runs/mlflow.db" \\
+        "learned std per cell=RUN_B@sqlite:////work/runs/study/mlflow.db"
+
+Each run is LABEL=RUN_ID, optionally @TRACKING_URI (default: MLFLOW_TRACKING_URI), so runs kept in different
+stores (a Table 1 row's and a study's) compare directly. The first run is the baseline. Writes into --out:
+- `curves.csv`: label, run, metric, env_steps, value, up to --until env steps, for the metrics compared
+  (training return over the last 100 episodes, policy entropy, validation return and solved fraction);
+- `curves.png`: one panel per metric, every run;
+- `README.md`: each run (id, store, the config entries that differ from the baseline's, read from the
+  runs' `config.yaml` as `--resume` reads it: an entry the file lacks, written before it existed, has its
+  default) and a table of the metrics at every --every env steps (the last value logged at or before it;
+  "-" past a run's end), with the command that wrote it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import shlex
+import sys
+import tempfile
+from pathlib import Path
+from typing import NamedTuple
+
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+METRICS = {"return_mean": "training return", "entropy": "entropy",
+           "valid/return_mean": "validation return", "valid/solved_fraction": "validation solved"}
+
+
+class Run(NamedTuple):
+    label: str
+    run_id: str
+    store: str
+
+
+def parse_run(text: str) -> Run:
+    """LABEL=RUN_ID[@TRACKING_URI] -> Run; a ValueError naming the argument when it is not that."""
+    label, sep, rest = text.partition("=")
+    run_id, _, store = rest.partition("@")
+    if not sep or not label or not run_id:
+        raise ValueError(f"{text!r}: expected LABEL=RUN_ID or LABEL=RUN_ID@TRACKING_URI")
+    store = store or os.environ.get("MLFLOW_TRACKING_URI", "")
+    if not store:
+        raise ValueError(f"{text!r}: no store: add @TRACKING_URI or set MLFLOW_TRACKING_URI")
+    return Run(label, run_id, store)
+
+
+def read_run(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tuple[int, float]]], int]:
+    """(flattened config.yaml, {metric: [(env_steps, value)]} up to `until`, the run's last step) of one run."""
+    import mlflow
+
+    from learner.config import config_from_dict, flatten
+
+    client = mlflow.MlflowClient(tracking_uri=run.store)
+    try:
+        client.get_run(run.run_id)
+    except mlflow.exceptions.MlflowException as e:
+        raise ValueError(f"{run.label}: no run {run.run_id} in {run.store}") from e
+    with tempfile.TemporaryDirectory() as tmp:
+        local = mlflow.artifacts.download_artifacts(run_id=run.run_id, artifact_path="config.yaml", dst_path=tmp,
+                                                    tracking_uri=run.store)
+        config = flatten(config_from_dict(yaml.safe_load(Path(local).read_text()), f"{run.label}: config.yaml"))
+    curves, end = {}, 0
+    for key in METRICS:
+        history = sorted((m.step, m.value) for m in client.get_metric_history(run.run_id, key))
+        curves[key] = [(s, v) for s, v in history if s <= until]
+        end = max([end] + [s for s, _ in history[-1:]])
+    return config, curves, end
+
+
+def differences(base: dict[str, object], other: dict[str, object]) -> list[str]:
+    """`key: base -> other` for each config entry that differs (the run's names under tracking. left out)."""
+    keys = sorted(set(base) | set(other))
+    return [f"{k}: {base.get(k)} -> {other.get(k)}" for k in keys
+            if not k.startswith("tracking.") and base.get(k) != other.get(k)]
+
+
+def value_at(curve: list[tuple[int, float]], step: int, end: int) -> float | None:
+    """The last value logged at or before `step`; None before the first and past the run's `end`."""
+    before = [v for s, v in curve if s <= step]
+    return before[-1] if before and step <= end else None
+
+
+def write_study(runs: list[Run], out: Path, until: int, every: int, command: str) -> Path:
+    read = [read_run(r, until) for r in runs]
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "curves.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["label", "run", "metric", "env_steps", "value"])
+        for run, (_, curves, _) in zip(runs, read):
+            for key, curve in curves.items():
+                w.writerows([run.label, run.run_id, key, s, v] for s, v in curve)
+    plot(runs, [c for _, c, _ in read], out / "curves.png")
+    lines = [f"# Recipe study: {' vs '.join(r.label for r in runs)}", "", f"Written by `{command}`.", ""]
+    for k, (run, (config, _, _)) in enumerate(zip(runs, read)):
+        what = "baseline" if k == 0 else "; ".join(differences(read[0][0], config)) or "the same config"
+        lines.append(f"- **{run.label}**: run `{run.run_id}` in `{run.store}`: {what}")
+    steps = list(range(every, until + 1, every))
+    lines += ["", "| env steps | " + " | ".join(f"{r.label}: {METRICS[m]}" for m in METRICS for r in runs) + " |",
+              "|---" * (1 + len(METRICS) * len(runs)) + "|"]
+    for s in steps:
+        cells = []
+        for m in METRICS:
+            for _, curves, end in read:
+                v = value_at(curves[m], s, end)
+                cells.append("-" if v is None else f"{v:.3g}" if m.endswith("fraction") else f"{v:.1f}")
+        lines.append(f"| {s:,} | " + " | ".join(cells) + " |")
+    (out / "README.md").write_text("\n".join(lines) + "\n")
+    return out
+
+
+def plot(runs: list[Run], curves: list[dict[str, list[tuple[int, float]]]], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.4 * len(METRICS), 3.2))
+    for ax, (key, title) in zip(axes, METRICS.items()):
+        for k, (run, c) in enumerate(zip(runs, curves)):
+            ax.plot([s / 1e6 for s, _ in c[key]], [v for _, v in c[key]], "o-" if key.startswith("valid")
+                    else "-", ms=3, lw=1, color=f"C{k}", label=run.label)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("env steps (millions)", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("runs", nargs="+", metavar="LABEL=RUN_ID[@TRACKING_URI]", help="the first is the baseline")
+    parser.add_argument("--out", required=True, type=Path, help="folder for curves.csv, curves.png, README.md")
+    parser.add_argument("--until", type=int, default=1_500_000, help="env steps compared (default 1,500,000)")
+    parser.add_argument("--every", type=int, default=250_000, help="table rows every this many env steps")
+    args = parser.parse_args(argv)
+    try:
+        runs = [parse_run(r) for r in args.runs]
+        command = "python benchmarks/recipe_study.py " + shlex.join(argv if argv is not None else sys.argv[1:])
+        out = write_study(runs, args.out, args.until, args.every, command)
+    except ValueError as e:
+        parser.error(str(e))
+    print(f"wrote {out}/README.md, curves.csv, curves.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,71 @@
+"""benchmarks/recipe_study.py on real MLflow stores: two runs in two stores, their curves, their config difference."""
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import mlflow
+import pytest
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("recipe_study", ROOT / "benchmarks" / "recipe_study.py")
+study = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(study)
+
+
+def make_run(store: str, std_grid: bool, returns: dict[int, float]) -> str:
+    client = mlflow.MlflowClient(tracking_uri=store)
+    run = client.create_run(client.create_experiment("study")).info.run_id
+    config = {"env": {"obs_mode": "grid"}, "model": {"name": "convlstm", "channels": [8, 8, 8]},
+              "tracking": {"run_name": f"std-grid-{std_grid}"}}
+    if not std_grid:   # the baseline's config.yaml has no std_grid entry (written before it existed: the default)
+        config["model"]["std_grid"] = False
+    client.log_text(run, yaml.safe_dump(config), "config.yaml")
+    for step, value in returns.items():
+        client.log_metric(run, "return_mean", value, step=step)
+        client.log_metric(run, "entropy", 3.0 - step / 1e6, step=step)
+    client.log_metric(run, "valid/return_mean", -80.0 if std_grid else -20.0, step=491_520)
+    client.set_terminated(run)
+    return run
+
+
+def test_two_runs_from_two_stores_side_by_side(tmp_path, new_store, monkeypatch):
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    store_a, store_b = new_store(tmp_path / "a"), new_store(tmp_path / "b")
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", store_a)
+    monkeypatch.chdir(tmp_path)
+    base = make_run(store_a, True, {8192: -110.0, 245_760: -90.0, 499_712: -77.0, 1_000_000: -69.0})
+    other = make_run(store_b, False, {8192: -108.0, 245_760: -70.0, 499_712: -40.0, 1_000_000: -5.0})
+    out = tmp_path / "study"
+    assert study.main([f"grid={base}", f"cells={other}@{store_b}", "--out", str(out), "--until", "500000"]) == 0
+
+    readme = (out / "README.md").read_text()
+    assert f"run `{other}` in `{store_b}`: model.std_grid: True -> False" in readme
+    assert "tracking.run_name" not in readme and "channels" not in readme
+    rows = {line.split(" | ")[0]: line for line in readme.splitlines() if line.startswith("| 2") or
+            line.startswith("| 5")}
+    # at 250,000: the last values at or before it (245,760); at 500,000: 499,712's, and the validations
+    assert rows["| 250,000"] == "| 250,000 | -90.0 | -70.0 | 2.8 | 2.8 | - | - | - | - |"
+    assert rows["| 500,000"].startswith("| 500,000 | -77.0 | -40.0 | 2.5 | 2.5 | -80.0 | -20.0 |")
+    assert study.main([f"grid={base}", f"cells={other}@{store_b}", "--out", str(out), "--until", "2000000"]) == 0
+    past_the_end = [line for line in (out / "README.md").read_text().splitlines() if line.startswith("| 1,250,000")]
+    assert past_the_end == ["| 1,250,000 | - | - | - | - | - | - | - | - |"]    # the runs end at 1,000,000
+
+    study.main([f"grid={base}", f"cells={other}@{store_b}", "--out", str(out), "--until", "500000"])
+    with open(out / "curves.csv") as f:
+        curves = list(csv.DictReader(f))
+    returns = [(r["label"], int(r["env_steps"])) for r in curves if r["metric"] == "return_mean"]
+    assert returns == [("grid", 8192), ("grid", 245_760), ("grid", 499_712),
+                       ("cells", 8192), ("cells", 245_760), ("cells", 499_712)]   # --until cuts 1,000,000
+    assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_run_not_in_its_store_or_a_malformed_argument_is_named(tmp_path, mlflow_store, capsys):
+    with pytest.raises(SystemExit):
+        study.main(["grid=0123abcd", "--out", str(tmp_path / "x")])
+    assert f"grid: no run 0123abcd in {mlflow_store}" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        study.main(["just-a-run-id", "--out", str(tmp_path / "x")])
+    assert "'just-a-run-id': expected LABEL=RUN_ID" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
