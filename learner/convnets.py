@@ -5,11 +5,10 @@ map `obs["motor_cells"]` (T x N x M x 3: depth, row, col of each action entry's 
 cleared in `obs["motor_mask"]`). The network maps the grid to three output grids of Q = 2 channels (one per
 depth group) and H' x W' cells (23 x 23 with the paper's first kernel 4, padding 1): the action mean, the
 log std and the value. `gather_motors` reads motor i's mean and log std from the cell of its position in
-its depth channel. With `std_grid: false` the log std is no output of the network but a learned Q x H' x W'
-parameter (state-independent, as the MLP's default `state_dependent_std: false`: one learned log std per
-motor cell); the value is the mean of the value grid over the body's motors' cells, those set in
-`obs["motor_mask"]` (the gathers are learner.grids'). So one network
-drives bodies with any number of motors: M only sizes the index map.
+its depth channel; the value is the mean of the value grid over the body's motors' cells, those set in
+`obs["motor_mask"]` (the gathers are learner.grids'). So one network drives bodies with any number of
+motors: M only sizes the index map. With `std_grid: false` the log std is no output of the network but a
+learned Q x H' x W' parameter, one log std per motor cell (state-independent, as the MLP's default).
 
 Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
 - `cnn`: conv(first_kernel, padding 1) then 3x3 convs, `channels` wide, ReLU; three 3x3 heads.
@@ -67,9 +66,9 @@ class _Heads(nn.Module):
         else:
             self.log_std_cells = nn.Parameter(torch.full(std_shape, init_log_std))
         self.value = nn.Conv2d(inputs, depths, kernel, padding=pad)
-        convs = [self.mean] + ([self.log_std] if self.std_from_features else []) + [self.value]
-        for conv in convs:
-            nn.init.orthogonal_(conv.weight.flatten(1), 1.0 if conv is self.value else 0.01)
+        stds = [(self.log_std, 0.01)] if self.std_from_features else []
+        for conv, gain in [(self.mean, 0.01), *stds, (self.value, 1.0)]:
+            nn.init.orthogonal_(conv.weight.flatten(1), gain)
             nn.init.zeros_(conv.bias)
         if self.std_from_features:
             nn.init.constant_(self.log_std.bias, init_log_std)

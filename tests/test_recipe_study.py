@@ -48,17 +48,16 @@ def test_two_runs_from_two_stores_side_by_side(tmp_path, new_store, monkeypatch)
     # at 250,000: the last values at or before it (245,760); at 500,000: 499,712's, and the validations
     assert rows["| 250,000"] == "| 250,000 | -90.0 | -70.0 | 2.8 | 2.8 | - | - | - | - |"
     assert rows["| 500,000"].startswith("| 500,000 | -77.0 | -40.0 | 2.5 | 2.5 | -80.0 | -20.0 |")
-    assert study.main([f"grid={base}", f"cells={other}@{store_b}", "--out", str(out), "--until", "2000000"]) == 0
-    past_the_end = [line for line in (out / "README.md").read_text().splitlines() if line.startswith("| 1,250,000")]
-    assert past_the_end == ["| 1,250,000 | - | - | - | - | - | - | - | - |"]    # the runs end at 1,000,000
-
-    study.main([f"grid={base}", f"cells={other}@{store_b}", "--out", str(out), "--until", "500000"])
     with open(out / "curves.csv") as f:
         curves = list(csv.DictReader(f))
     returns = [(r["label"], int(r["env_steps"])) for r in curves if r["metric"] == "return_mean"]
     assert returns == [("grid", 8192), ("grid", 245_760), ("grid", 499_712),
                        ("cells", 8192), ("cells", 245_760), ("cells", 499_712)]   # --until cuts 1,000,000
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    assert study.main([f"grid={base}", f"cells={other}@{store_b}", "--out", str(out), "--until", "2000000"]) == 0
+    past_the_end = [line for line in (out / "README.md").read_text().splitlines() if line.startswith("| 1,250,000")]
+    assert past_the_end == ["| 1,250,000 | - | - | - | - | - | - | - | - |"]    # the runs end at 1,000,000
 
 
 def test_a_run_not_in_its_store_or_a_malformed_argument_is_named(tmp_path, mlflow_store, capsys):
