@@ -5,7 +5,10 @@
         "learned std per cell=RUN_B@sqlite:////work/runs/study/mlflow.db"
 
 Each run is LABEL=RUN_ID, optionally @TRACKING_URI (default: MLFLOW_TRACKING_URI), so runs kept in different
-stores (a Table 1 row's and a study's) compare directly. The first run is the baseline. Writes into --out:
+stores (a Table 1 row's and a study's) compare directly, or LABEL=ROW_FOLDER, a row exported by
+benchmarks/table1.py (`results/table1/rows/mlp`: its committed curves.csv, no entropy, and its preset's
+config as in this tree), so a row whose store is gone still serves as a reference. The first run is the
+baseline. Writes into --out:
 - `curves.csv`: label, run, metric, env_steps, value, up to --until env steps, for the metrics compared
   (training return over the last 100 episodes, policy entropy, validation return and solved fraction);
 - `curves.png`: one panel per metric, every run;
@@ -19,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import shlex
 import sys
@@ -35,26 +39,56 @@ METRICS = {"return_mean": "training return", "entropy": "entropy",
            "valid/return_mean": "validation return", "valid/solved_fraction": "validation solved"}
 
 
+ROW_CURVES = {"train": "return_mean", "valid": "valid/return_mean", "valid_solved": "valid/solved_fraction"}
+
+
 class Run(NamedTuple):
     label: str
     run_id: str
-    store: str
+    store: str          # a tracking URI, or "" for a committed row folder (run_id is then its path)
 
 
 def parse_run(text: str) -> Run:
-    """LABEL=RUN_ID[@TRACKING_URI] -> Run; a ValueError naming the argument when it is not that."""
+    """LABEL=RUN_ID[@TRACKING_URI] or LABEL=ROW_FOLDER -> Run; a ValueError naming the argument otherwise."""
     label, sep, rest = text.partition("=")
+    if sep and label and (Path(rest) / "curves.csv").is_file() and (Path(rest) / "meta.json").is_file():
+        return Run(label, rest, "")
     run_id, _, store = rest.partition("@")
     if not sep or not label or not run_id:
-        raise ValueError(f"{text!r}: expected LABEL=RUN_ID or LABEL=RUN_ID@TRACKING_URI")
+        raise ValueError(f"{text!r}: expected LABEL=RUN_ID, LABEL=RUN_ID@TRACKING_URI or LABEL=ROW_FOLDER")
     store = store or os.environ.get("MLFLOW_TRACKING_URI", "")
     if not store:
         raise ValueError(f"{text!r}: no store: add @TRACKING_URI or set MLFLOW_TRACKING_URI")
     return Run(label, run_id, store)
 
 
+def read_row(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tuple[int, float]]], int]:
+    """read_run of a committed row folder: its curves.csv, and its preset's config (meta.json's command)."""
+    from learner.config import flatten, load_config
+
+    folder = Path(run.run_id)
+    meta = json.loads((folder / "meta.json").read_text())
+    words = shlex.split(meta.get("command", ""))
+    if "--config" not in words or words.index("--config") + 1 >= len(words):
+        raise ValueError(f"{run.label}: {folder / 'meta.json'}: its command names no --config preset")
+    preset = ROOT / words[words.index("--config") + 1]
+    if not preset.is_file():
+        raise ValueError(f"{run.label}: {folder / 'meta.json'}: its preset {preset} is not in this tree")
+    curves: dict[str, list[tuple[int, float]]] = {key: [] for key in METRICS}
+    end = 0
+    with open(folder / "curves.csv", newline="") as f:
+        for r in csv.DictReader(f):
+            step = int(r["env_steps"])
+            end = max(end, step)
+            if r["curve"] in ROW_CURVES and step <= until:
+                curves[ROW_CURVES[r["curve"]]].append((step, float(r["value"])))
+    return flatten(load_config(preset)), {k: sorted(c) for k, c in curves.items()}, end
+
+
 def read_run(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tuple[int, float]]], int]:
     """(flattened config.yaml, {metric: [(env_steps, value)]} up to `until`, the run's last step) of one run."""
+    if not run.store:
+        return read_row(run, until)
     import mlflow
 
     from learner.config import config_from_dict, flatten
@@ -102,7 +136,9 @@ def write_study(runs: list[Run], out: Path, until: int, every: int, command: str
     lines = [f"# Recipe study: {' vs '.join(r.label for r in runs)}", "", f"Written by `{command}`.", ""]
     for k, (run, (config, _, _)) in enumerate(zip(runs, read)):
         what = "baseline" if k == 0 else "; ".join(differences(read[0][0], config)) or "the same config"
-        lines.append(f"- **{run.label}**: run `{run.run_id}` in `{run.store}`: {what}")
+        where = (f"the committed row `{run.run_id}` (its curves.csv; config: its preset as in this tree)"
+                 if not run.store else f"run `{run.run_id}` in `{run.store}`")
+        lines.append(f"- **{run.label}**: {where}: {what}")
     steps = list(range(every, until + 1, every))
     lines += ["", "| env steps | " + " | ".join(f"{r.label}: {METRICS[m]}" for m in METRICS for r in runs) + " |",
               "|---" * (1 + len(METRICS) * len(runs)) + "|"]

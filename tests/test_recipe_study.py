@@ -68,3 +68,34 @@ def test_a_run_not_in_its_store_or_a_malformed_argument_is_named(tmp_path, mlflo
         study.main(["just-a-run-id", "--out", str(tmp_path / "x")])
     assert "'just-a-run-id': expected LABEL=RUN_ID" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_a_committed_row_folder_is_a_reference_run(tmp_path, new_store, capsys):
+    """A Table 1 row exported by benchmarks/table1.py (its store gone) compares with a run in a store."""
+    row = ROOT / "results" / "table1" / "rows" / "mlp"
+    store = new_store(tmp_path)
+    other = make_run(store, False, {8192: -108.0, 245_760: -70.0, 499_712: -40.0})
+    out = tmp_path / "study"
+    assert study.main([f"mlp row={row}", f"cells={other}@{store}", "--out", str(out), "--until", "500000",
+                       "--every", "250000"]) == 0
+
+    with open(row / "curves.csv") as f:
+        train = [(int(r["env_steps"]), float(r["value"])) for r in csv.DictReader(f) if r["curve"] == "train"]
+    at_250k = [v for s, v in train if s <= 250_000][-1]
+    readme = (out / "README.md").read_text()
+    assert f"**mlp row**: the committed row `{row}`" in readme
+    assert "model.name: mlp -> convlstm" in readme and "env.obs_mode: flat -> grid" in readme
+    line = next(x for x in readme.splitlines() if x.startswith("| 250,000"))
+    assert line.startswith(f"| 250,000 | {at_250k:.1f} | -70.0 | - | 2.8 |")   # a row keeps no entropy
+    with open(out / "curves.csv") as f:
+        labels = {(r["label"], r["metric"]) for r in csv.DictReader(f)}
+    assert ("mlp row", "valid/return_mean") in labels and ("mlp row", "entropy") not in labels
+
+    bad = tmp_path / "bad-row"
+    bad.mkdir()
+    (bad / "curves.csv").write_text((row / "curves.csv").read_text())
+    (bad / "meta.json").write_text('{"command": "jsonwalker train"}')
+    with pytest.raises(SystemExit):
+        study.main([f"bad={bad}", "--out", str(tmp_path / "y")])
+    assert f"bad: {bad / 'meta.json'}: its command names no --config preset" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
