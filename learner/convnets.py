@@ -39,16 +39,24 @@ class GridNorm(RunningNorm):
     """Per-channel scale of a grid by the RMS of its occupied cells (no shift: empty cells stay zero)."""
 
     def update_grid(self, grid: torch.Tensor) -> None:
-        c = grid.shape[-3]
-        x = grid.movedim(-3, -1).reshape(-1, c)
-        occupied = x.abs().sum(-1) > 0
-        self.update(x, occupied)
+        """Merge the statistics of the occupied cells (any channel non-zero), gathered before the float64
+        cast: a body covers a few percent of the grid."""
+        self.update(grid.movedim(-3, -1)[(grid != 0).any(-3)])
 
     def forward(self, grid: torch.Tensor) -> torch.Tensor:
         if not self.enabled:
             return grid
-        rms = torch.sqrt(self.var + self.mean.pow(2) + self.eps).to(grid.dtype)
-        return (grid / rms[:, None, None]).clamp(-self.clip, self.clip)
+        return (grid / self._rms(grid.dtype)[:, None, None]).clamp(-self.clip, self.clip)
+
+    def cells(self, values: torch.Tensor) -> torch.Tensor:
+        """`forward` of cells' values given channels last (... x C): the same numbers, for the few occupied
+        cells of a grid instead of the whole grid (`occupied_conv2d`'s `cells`)."""
+        if not self.enabled:
+            return values
+        return (values / self._rms(values.dtype)).clamp(-self.clip, self.clip)
+
+    def _rms(self, dtype: torch.dtype) -> torch.Tensor:
+        return torch.sqrt(self.var + self.mean.pow(2) + self.eps).to(dtype)
 
 
 class _Heads(nn.Module):
@@ -195,13 +203,13 @@ class ConvLSTMPolicy(GridPolicy):
     def _input_gates(self, obs) -> torch.Tensor:
         """The first layer's input convolution for all T x N grids at once; on CPU from their occupied cells
         only (`learner.sparse_conv`: the grid is ~95% empty; the same function as the dense convolution; a
-        GPU runs the dense one, which needs no host sync for the cells' count)."""
-        x = self.obs_norm(obs["body_grid"])
+        GPU runs the dense one, which needs no host sync for the cells' count), normalised there too."""
+        x = obs["body_grid"]
         grids, conv = x.flatten(0, 1), self.cells[0].x_conv
         if self.occupied_first_layer and not x.is_cuda:
-            gates = occupied_conv2d(grids, conv.weight, conv.bias, conv.padding[0])
+            gates = occupied_conv2d(grids, conv.weight, conv.bias, conv.padding[0], cells=self.obs_norm.cells)
         else:
-            gates = conv(grids)
+            gates = conv(self.obs_norm(grids))
         return gates.unflatten(0, x.shape[:2])
 
     def _step(self, x_gates: torch.Tensor, state: State, keep: torch.Tensor) -> State:

@@ -11,17 +11,24 @@ weight and bias; the input is data) come from autograd through the matmul and th
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 
 
-def occupied_conv2d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None,
-                    padding: int) -> torch.Tensor:
-    """conv2d(x, weight, bias, stride 1, `padding`) of x (B x C x H x W) from its non-zero cells."""
+def occupied_conv2d(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor | None, padding: int,
+                    cells: Callable[[torch.Tensor], torch.Tensor] | None = None) -> torch.Tensor:
+    """conv2d(x, weight, bias, stride 1, `padding`) of x (B x C x H x W) from its non-zero cells.
+
+    `cells`: an elementwise map that keeps zero at zero (a normaliser without shift), applied to the
+    occupied cells' values (K x C, channels last) before the convolution: conv2d of the mapped grid, with
+    the map run on the few occupied cells instead of the whole grid (bit for bit the same values)."""
     b, c, h, w = x.shape
     out_ch, _, kh, kw = weight.shape
     oh, ow = h + 2 * padding - kh + 1, w + 2 * padding - kw + 1
     bi, ri, ci = (x != 0).any(1).nonzero(as_tuple=True)
-    z = x[bi, :, ri, ci] @ weight.permute(1, 2, 3, 0).reshape(c, kh * kw * out_ch)
+    values = x[bi, :, ri, ci]
+    z = (values if cells is None else cells(values)) @ weight.permute(1, 2, 3, 0).reshape(c, kh * kw * out_ch)
     taps = torch.arange(kh * kw, device=x.device)
     y = ri[:, None] + padding - taps // kw                  # the output row each (cell, tap) lands on
     col = ci[:, None] + padding - taps % kw

@@ -75,3 +75,34 @@ def test_convlstm_from_occupied_cells_equals_the_dense_model():
         for got, want in zip(out[True], out[False]):
             torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
         assert out[True][0].abs().max() > 0
+
+
+def test_the_normaliser_on_the_occupied_cells_is_the_dense_normaliser_bit_for_bit():
+    """The grid normaliser's statistics are the occupied cells' (empty cells left out), and the ConvLSTM
+    normalises only the occupied cells' values (GridNorm.cells inside occupied_conv2d): the first layer's
+    gates equal, bit for bit, those from the whole normalised grid, clipped values included."""
+    from learner.config import EnvConfig
+    from learner.models import build_model
+    from learner.envs import env_kwargs
+    from learner.observations import grid_model_spec
+
+    from test_models import SIZES
+
+    spec = grid_model_spec(EnvConfig(obs_mode="grid", grid_cells=12), SIZES)
+    torch.manual_seed(0)
+    model = build_model(SMALL["convlstm"], spec)
+    obs = episode_obs("bipedal", "grid", 12, **{k: v for k, v in env_kwargs(EnvConfig(obs_mode="grid", grid_cells=12),
+                                                                          SIZES).items() if k == "grid"})
+    first = obs["body_grid"][:4].numpy().astype("float64") * 0.05
+    model.update_normalizers({"body_grid": obs["body_grid"][:4] * 0.05})     # small RMS: later frames clip
+    norm = model.obs_norm
+    occupied = first.transpose(0, 1, 3, 4, 2)[(first != 0).any(2)]           # cells x C, empty cells left out
+    assert 0 < len(occupied) < 0.2 * first[:, :, 0].size
+    assert norm.count.item() == pytest.approx(len(occupied) + 1e-4)
+    torch.testing.assert_close(norm.mean, torch.from_numpy(occupied.mean(0)), rtol=1e-4, atol=1e-9)
+    assert (norm(obs["body_grid"]).abs() == norm.clip).any()
+    conv = model.cells[0].x_conv
+    old = occupied_conv2d(norm(obs["body_grid"]).flatten(0, 1), conv.weight, conv.bias, conv.padding[0])
+    assert torch.equal(model._input_gates(obs), old.unflatten(0, obs["body_grid"].shape[:2]))
+    values = torch.randn(50, norm.mean.shape[0]) * 100
+    assert torch.equal(norm.cells(values), norm(values[:, :, None, None])[:, :, 0, 0])
