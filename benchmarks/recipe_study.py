@@ -35,11 +35,13 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks.table1 import CURVES as TABLE1_CURVES  # noqa: E402  (the names a row's curves.csv uses)
+
 METRICS = {"return_mean": "training return", "entropy": "entropy",
            "valid/return_mean": "validation return", "valid/solved_fraction": "validation solved"}
 
 
-ROW_CURVES = {"train": "return_mean", "valid": "valid/return_mean", "valid_solved": "valid/solved_fraction"}
+ROW_CURVES = {name: key for key, name in TABLE1_CURVES.items()}   # a row's curves.csv names -> metric keys
 
 
 class Run(NamedTuple):

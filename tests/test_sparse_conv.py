@@ -88,11 +88,10 @@ def test_the_normaliser_on_the_occupied_cells_is_the_dense_normaliser_bit_for_bi
 
     from test_models import SIZES
 
-    spec = grid_model_spec(EnvConfig(obs_mode="grid", grid_cells=12), SIZES)
+    env_cfg = EnvConfig(obs_mode="grid", grid_cells=12)
     torch.manual_seed(0)
-    model = build_model(SMALL["convlstm"], spec)
-    obs = episode_obs("bipedal", "grid", 12, **{k: v for k, v in env_kwargs(EnvConfig(obs_mode="grid", grid_cells=12),
-                                                                          SIZES).items() if k == "grid"})
+    model = build_model(SMALL["convlstm"], grid_model_spec(env_cfg, SIZES))
+    obs = episode_obs("bipedal", "grid", 12, grid=env_kwargs(env_cfg, SIZES)["grid"])
     first = obs["body_grid"][:4].numpy().astype("float64") * 0.05
     model.update_normalizers({"body_grid": obs["body_grid"][:4] * 0.05})     # small RMS: later frames clip
     norm = model.obs_norm
