@@ -69,7 +69,10 @@ def read_row(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
     from learner.config import flatten, load_config
 
     folder = Path(run.run_id)
-    meta = json.loads((folder / "meta.json").read_text())
+    try:
+        meta = json.loads((folder / "meta.json").read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{run.label}: {folder / 'meta.json'}: not JSON ({e})") from e
     words = shlex.split(meta.get("command", ""))
     if "--config" not in words or words.index("--config") + 1 >= len(words):
         raise ValueError(f"{run.label}: {folder / 'meta.json'}: its command names no --config preset")
@@ -79,11 +82,15 @@ def read_row(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
     curves: dict[str, list[tuple[int, float]]] = {key: [] for key in METRICS}
     end = 0
     with open(folder / "curves.csv", newline="") as f:
-        for r in csv.DictReader(f):
-            step = int(r["env_steps"])
+        for line, r in enumerate(csv.DictReader(f), start=2):
+            try:
+                step, value = int(r["env_steps"]), float(r["value"])
+            except (KeyError, TypeError, ValueError) as e:
+                raise ValueError(f"{run.label}: {folder / 'curves.csv'} line {line}: expected curve, env_steps, "
+                                 f"value ({e!r})") from e
             end = max(end, step)
-            if r["curve"] in ROW_CURVES and step <= until:
-                curves[ROW_CURVES[r["curve"]]].append((step, float(r["value"])))
+            if r.get("curve") in ROW_CURVES and step <= until:
+                curves[ROW_CURVES[r["curve"]]].append((step, value))
     return flatten(load_config(preset)), {k: sorted(c) for k, c in curves.items()}, end
 
 

@@ -99,3 +99,13 @@ def test_a_committed_row_folder_is_a_reference_run(tmp_path, new_store, capsys):
         study.main([f"bad={bad}", "--out", str(tmp_path / "y")])
     assert f"bad: {bad / 'meta.json'}: its command names no --config preset" in capsys.readouterr().err
     assert not (tmp_path / "y").exists()
+    (bad / "meta.json").write_text((row / "meta.json").read_text())
+    (bad / "curves.csv").write_text("curve,env_steps,value\ntrain,8192,-108.0\ntrain,16384,oops\n")
+    with pytest.raises(SystemExit):
+        study.main([f"bad={bad}", "--out", str(tmp_path / "y")])
+    assert f"bad: {bad / 'curves.csv'} line 3: expected curve, env_steps, value" in capsys.readouterr().err
+    (bad / "meta.json").write_text("{not json")
+    with pytest.raises(SystemExit):
+        study.main([f"bad={bad}", "--out", str(tmp_path / "y")])
+    assert f"bad: {bad / 'meta.json'}: not JSON" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
