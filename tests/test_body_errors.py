@@ -226,7 +226,8 @@ def test_linkage_with_world_anchor_welds():
     # already shoved the body by a few pixels, as in v3)
     assert np.allclose(tuple(joint.anchorA), tuple(joint.anchorB), atol=1e-3)
     assert np.allclose(tuple(joint.anchorA), (anchor[0] / SCALE, anchor[1] / SCALE), atol=0.2)
-    _run(env)
+    _run(env)  # resets first: the world's joints are rebuilt, the old `joint` points at freed memory
+    (joint,) = [j for j in env.world.joints if isinstance(j, b2WeldJoint)]
     head_b2 = env.parts[[p.name for p in body.parts].index("Head")]
     assert np.allclose(tuple(joint.anchorA), tuple(joint.anchorB), atol=0.02)  # still welded
     assert math.isclose(head_b2.angle - env.hull.angle, 0.3, abs_tol=0.05)
