@@ -3,6 +3,7 @@
     python benchmarks/learner_speed.py [--presets canonical-mlp paper-convlstm-cpu] [--threads 2] [--rounds 2]
     python benchmarks/learner_speed.py --presets table1/convlstm --variants dense occupied    # first layer
     python benchmarks/learner_speed.py --presets table1/convlstm --variants two-pass occupied  # PPO's value pass
+    python benchmarks/learner_speed.py --presets table1/convlstm --variants unfused occupied   # gate convolutions
 
 For each preset (configs/NAME.yaml, its own num_envs and fragment_length): the time of `Sampler.sample()`
 (batched inference + env steps), of `Learner.update()` (the whole PPO/A2C update on that fragment), and the
@@ -12,7 +13,8 @@ to the first:
 - `occupied` (what training runs): the first layer from the occupied cells (learner.sparse_conv), and with
   `algo.bptt_length` the value pass also yields the BPTT chunks' start states (`evaluate_along`, one pass);
 - `dense`: the first layer as a dense convolution of the whole grid;
-- `two-pass`: the chunks' start states from a second recurrent pass (`Policy.evaluate_along`'s default).
+- `two-pass`: the chunks' start states from a second recurrent pass (`Policy.evaluate_along`'s default);
+- `unfused`: each layer after the first convolves x and h separately (two calls) instead of [x, h] in one.
 """
 
 from __future__ import annotations
@@ -37,20 +39,22 @@ from learner.sampler import Sampler
 ROOT = Path(__file__).resolve().parents[1]
 
 
-VARIANTS = ("occupied", "dense", "two-pass")
+VARIANTS = ("occupied", "dense", "two-pass", "unfused")
 
 
 @contextlib.contextmanager
 def variant(name: str) -> Iterator[None]:
     """ConvLSTMPolicy as the variant computes (class attributes, restored after)."""
-    saved = ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.__dict__["evaluate_along"]
+    saved = (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.__dict__["evaluate_along"],
+             ConvLSTMPolicy.fused_gates)
     ConvLSTMPolicy.occupied_first_layer = name != "dense"
+    ConvLSTMPolicy.fused_gates = name != "unfused"
     if name == "two-pass":
         ConvLSTMPolicy.evaluate_along = Policy.evaluate_along
     try:
         yield
     finally:
-        ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.evaluate_along = saved
+        ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.evaluate_along, ConvLSTMPolicy.fused_gates = saved
 
 
 def measure(preset: str, rounds: int, overrides: list[str], variants: tuple[str, ...] = ("occupied",)

@@ -17,7 +17,9 @@ Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
 - `convlstm`: ConvLSTM layers of `channels` (the paper's 32-64-128-128: first kernel 4, then 3, padding 1;
   about 2.4M parameters), recurrent state (h, c) per layer, reset at episode starts; three 3x3 heads on
   the last layer's h. The first layer's input convolution does not depend on the state, so it runs once
-  for all T x N grids before the recurrence, on CPU from the grids' occupied cells only (learner.sparse_conv).
+  for all T x N grids before the recurrence, on CPU from the grids' occupied cells only (learner.sparse_conv);
+  each later layer convolves [x, h] in one call (`fused_gates`; 1.24x the learner's samples/s on 2 cores,
+  `benchmarks/learner_speed.py --variants unfused occupied`).
 
 Grid normalisation (`obs_norm`, C channels): running statistics of the occupied cells' values per
 channel; inputs are divided by the channels' RMS (empty cells stay 0).
@@ -162,7 +164,7 @@ class ResNetPolicy(CNNPolicy):
 
 
 class ConvLSTMCell(nn.Module):
-    """h, c = ConvLSTM(x, (h, c)): the four gates from one convolution over [x, h]."""
+    """h, c = ConvLSTM(x, (h, c)): the four gates (i, f, g, o) from the convolutions of x and of h."""
 
     def __init__(self, inputs: int, hidden: int, kernel: int, padding: int, hidden_kernel: int = 3):
         super().__init__()
@@ -170,10 +172,29 @@ class ConvLSTMCell(nn.Module):
         self.x_conv = nn.Conv2d(inputs, 4 * hidden, kernel, padding=padding)
         self.h_conv = nn.Conv2d(hidden, 4 * hidden, hidden_kernel, padding=hidden_kernel // 2, bias=False)
 
-    def forward(self, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor,
-                x_gates: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        """One step; `x_gates` is `x_conv(x)` when the caller computed it already (then x is unused)."""
-        gates = (self.x_conv(x) if x_gates is None else x_gates) + self.h_conv(h)
+    @property
+    def fusable(self) -> bool:
+        """Whether x_conv and h_conv can run as one convolution of [x, h] (same kernel and padding)."""
+        return (self.x_conv.kernel_size, self.x_conv.padding) == (self.h_conv.kernel_size, self.h_conv.padding)
+
+    def fused_weight(self) -> torch.Tensor:
+        """The weight of the one convolution over [x, h]: x_conv's and h_conv's side by side (the parameters
+        stay two, so checkpoints keep their keys)."""
+        return torch.cat([self.x_conv.weight, self.h_conv.weight], dim=1)
+
+    def forward(self, x: torch.Tensor | None, h: torch.Tensor, c: torch.Tensor,
+                x_gates: torch.Tensor | None = None, fused: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step. `x_gates`: `x_conv(x)` computed by the caller (then x is unused); `fused`: the
+        `fused_weight()`, one convolution of [x, h] instead of two (the same sum in another order: small
+        convolutions are bound by per-call overhead, so one of twice the inputs costs about one)."""
+        if x_gates is not None:
+            gates = x_gates + self.h_conv(h)
+        elif fused is not None:
+            gates = nn.functional.conv2d(torch.cat([x, h], dim=1), fused, self.x_conv.bias,
+                                         padding=self.x_conv.padding)
+        else:
+            gates = self.x_conv(x) + self.h_conv(h)
         i, f, g, o = gates.chunk(4, dim=1)
         c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
         return torch.sigmoid(o) * torch.tanh(c), c
@@ -182,6 +203,7 @@ class ConvLSTMCell(nn.Module):
 class ConvLSTMPolicy(GridPolicy):
     recurrent = True
     occupied_first_layer = True
+    fused_gates = True
 
     def build(self, c: int) -> None:
         cfg = self.cfg
@@ -212,10 +234,15 @@ class ConvLSTMPolicy(GridPolicy):
             gates = conv(self.obs_norm(grids))
         return gates.unflatten(0, x.shape[:2])
 
-    def _step(self, x_gates: torch.Tensor, state: State, keep: torch.Tensor) -> State:
+    def _step(self, x_gates: torch.Tensor, state: State, keep: torch.Tensor | None,
+              fused: list[torch.Tensor | None]) -> State:
+        """One step of all layers; `keep` None: no episode starts at this step (the state carries over)."""
         new, x = {}, None
         for k, cell in enumerate(self.cells):
-            h, c = cell(x, state[f"h{k}"] * keep, state[f"c{k}"] * keep, x_gates if k == 0 else None)
+            h, c = state[f"h{k}"], state[f"c{k}"]
+            if keep is not None:
+                h, c = h * keep, c * keep
+            h, c = cell(x, h, c, x_gates if k == 0 else None, fused[k])
             new[f"h{k}"], new[f"c{k}"] = h, c
             x = h
         return new
@@ -224,12 +251,15 @@ class ConvLSTMPolicy(GridPolicy):
         """`along`: a list that receives the state before each step (`states_along`)."""
         gates = self._input_gates(obs)
         keep = (1.0 - starts.to(gates.dtype))[..., None, None, None]
+        any_start = starts.any(1).tolist()  # one host sync; most steps start no episode
+        fused = [cell.fused_weight() if k > 0 and self.fused_gates and cell.fusable else None
+                 for k, cell in enumerate(self.cells)]
         last = len(self.cells) - 1
         outs = []
-        for g, k in zip(gates.unbind(0), keep.unbind(0)):
+        for g, k, s in zip(gates.unbind(0), keep.unbind(0), any_start):
             if along is not None:
                 along.append(state)
-            state = self._step(g, state, k)
+            state = self._step(g, state, k if s else None, fused)
             outs.append(state[f"h{last}"])
         mean, log_std, value = self.read_out(torch.stack(outs), obs)
         return mean, log_std, value, state

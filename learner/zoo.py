@@ -10,7 +10,9 @@ reached (the Table 1 numbers: multitask and zero-shot solved fractions over 100 
 budget, and the command and commit that made it. Each record also holds `check`: a few deterministic
 episodes ((bodies spec, body, terrain seed) -> return, evaluated with `check_envs` envs and one torch thread when the
 entry was exported), which `verify` replays bit for bit, so a fresh install proves it runs the same policy.
-`export` writes an entry (benchmarks/table1.py calls it for each Table 1 row).
+`export` writes an entry (benchmarks/table1.py calls it for each Table 1 row); `rerecord` replays an entry's
+check episodes with the code as it is now and stores their returns, for a change that computes the same
+function with float sums in another order (the episodes then part ways after some hundred steps).
 """
 
 from __future__ import annotations
@@ -133,3 +135,13 @@ def verify(name: str, zoo_dir: Path = ZOO_DIR) -> list[tuple[dict[str, Any], flo
     now = check_episodes(checkpoint(name, zoo_dir), [(c["bodies"], c["body"], c["seed"]) for c in item.check],
                          item.check_envs)
     return list(zip(item.check, now))
+
+
+def rerecord(name: str, zoo_dir: Path = ZOO_DIR) -> list[tuple[float, float]]:
+    """Store the check episodes' returns as the code computes them now: [(recorded before, now)]."""
+    index = _index(zoo_dir)
+    pairs = verify(name, zoo_dir)
+    for check, (_, now) in zip(index[name]["check"], pairs):
+        check["return"] = now
+    (zoo_dir / INDEX).write_text(json.dumps(dict(sorted(index.items())), indent=2) + "\n")
+    return [(recorded["return"], now) for recorded, now in pairs]

@@ -7,6 +7,7 @@ import torch
 
 import bodies
 from learner.config import ModelConfig
+from learner.convnets import ConvLSTMPolicy
 from learner.grids import gather_motors
 from learner.envs import EnvSizes
 from learner.models import ModelSpec, build_model
@@ -108,6 +109,36 @@ def test_paper_sizes():
         obs = episode_obs("dog", "grid", 1)
         mean, log_std, value, _ = conv.core(obs, state, torch.ones(1, 1, dtype=torch.bool))
     assert mean.shape == log_std.shape == (1, 1, SIZES.action) and value.shape == (1, 1)
+
+
+def test_convlstm_fused_gate_convolution_is_the_two_convolutions():
+    """Layers after the first convolve [x, h] in one call (`fused_gates`): the outputs and every gradient
+    are those of x_conv(x) + h_conv(h), up to the float sums' order. The state is reset only at steps with
+    an episode start, and there only for the env that starts."""
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(name="convlstm", channels=[8, 8, 8]), spec_for("grid"))
+    assert [c.fusable for c in model.cells] == [False, True, True]        # the first layer's kernel is 4
+    obs = {k: v.expand(v.shape[0], 3, *v.shape[2:]) for k, v in episode_obs("bipedal", "grid", 12).items()}
+    starts = torch.zeros(12, 3, dtype=torch.bool)
+    starts[0], starts[6, 1] = True, True                                   # one env starts again mid-way
+    state = {k: torch.randn_like(v) for k, v in model.initial_state(3).items()}
+    out = {}
+    for fused in (False, True):
+        model.fused_gates = fused
+        mean, log_std, value, last = model.core(obs, state, starts)
+        loss = (mean.square().sum() + log_std.square().sum() + value.square().sum()
+                + sum(v.square().sum() for v in last.values()))
+        out[fused] = (mean, value, *last.values(), *torch.autograd.grad(loss, list(model.parameters())))
+    assert ConvLSTMPolicy.fused_gates                                      # the default path is the fused one
+    for got, want in zip(out[True], out[False]):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-5)
+    assert out[True][0].abs().max() > 0 and not torch.equal(out[True][0], out[False][0])
+    fresh = torch.zeros(6, 3, dtype=torch.bool)
+    fresh[0] = True
+    with torch.no_grad():
+        again = model.core({k: v[6:] for k, v in obs.items()}, state, fresh)[0]
+    assert torch.equal(again[:, 1], out[True][0][6:, 1].detach())             # env 1 started afresh at step 6
+    assert not torch.allclose(again[:, 0], out[True][0][6:, 0].detach())      # env 0 carried its state on
 
 
 def test_motor_map_gather():

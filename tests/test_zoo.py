@@ -33,6 +33,22 @@ def test_zoo_model_replays_its_recorded_episodes(name):
         assert now == recorded["return"], (name, recorded)
 
 
+def test_rerecord_stores_the_returns_of_the_code_as_it_is(tmp_path):
+    """A changed arithmetic re-records the check (all its episodes: they run side by side, so batched
+    together); the rest of the record is left as it was."""
+    import shutil
+
+    record = json.loads((zoo.ZOO_DIR / zoo.INDEX).read_text())["table1-convlstm"]
+    returns = [c["return"] for c in record["check"]]
+    record["check"][0]["return"] += 1.0
+    (tmp_path / zoo.INDEX).write_text(json.dumps({"table1-convlstm": record}))
+    shutil.copy(zoo.ZOO_DIR / record["file"], tmp_path)
+    assert zoo.rerecord("table1-convlstm", tmp_path) == [(returns[0] + 1.0, returns[0]), *zip(returns[1:], returns[1:])]
+    again = json.loads((tmp_path / zoo.INDEX).read_text())["table1-convlstm"]
+    record["check"][0]["return"] = returns[0]
+    assert again == record
+
+
 @pytest.mark.parametrize("name", ENTRIES[:1])
 def test_zoo_models_through_the_cli(name, tmp_path, monkeypatch, capsys):
     """No MLflow store in reach (a tracking URI that cannot exist), body files given by path."""
