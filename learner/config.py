@@ -132,6 +132,9 @@ class ServiceConfig:
     validation_cpus: float = 1.0
     validation_nice: int = 10          # validation actors' niceness above the job's: on a small machine they
                                        # take the CPU training leaves (at 0 they slowed training 2.5x on 2 cores)
+    max_validation_backlog: int = 2    # checkpoints awaiting validation before training holds until one is done
+                                       # (a grid learner on 2 cores left the niced validation ~4% of a core:
+                                       # checkpoints went unvalidated for an hour); 0: never hold
     valid_bodies: Union[str, list[str]] = "auto"  # auto: DATASET:valid if env.bodies is DATASET:train, else env.bodies
     valid_episodes: int = 100          # per body, the same (body, seed) pairs for every checkpoint
     test_bodies: Union[str, list[str]] = "auto"   # auto: DATASET:test if env.bodies is DATASET:train, else none ("")
@@ -386,6 +389,8 @@ def validate(cfg: Config, source: str = "config") -> None:
          "max_policy_lag, eval_chunk >= 0)")
     need(min(sv.rollout_cpus, sv.learner_cpus, sv.validation_cpus) >= 0, "service.*_cpus must be >= 0")
     need(0 <= sv.validation_nice <= 19, f"service.validation_nice must be in 0..19, got {sv.validation_nice}")
+    need(sv.max_validation_backlog >= 0, f"service.max_validation_backlog must be >= 0 (0: never hold), "
+                                          f"got {sv.max_validation_backlog}")
     t = cfg.tracking
     need(math.isfinite(t.video_every_minutes) and t.video_every_minutes >= 0,
          f"tracking.video_every_minutes must be >= 0 (0: no videos), not {t.video_every_minutes}")

@@ -185,6 +185,7 @@ RUN_METRICS = (
     "env_steps_per_s", "sampled_steps_per_s", "learner_samples_per_s", "rollout_busy_share",   # throughput
     "policy_lag_mean", "policy_lag_max",
     "rollout_restarts", "validation_restarts", "learner_restarts", "validation_dropped", "fragments_stale",
+    "validation_hold_s",                                                        # training held for validation
 )
 SYSTEM_METRICS_INTERVAL_S = 10.0
 

@@ -34,6 +34,9 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    (`valid/*` metrics, model_id=...) and on the run (at the checkpoint's step); the best checkpoint by
    validation mean return gets the registered model alias `service.champion_alias` (service.selection).
    A new champion gets a video (`videos/`, at most every `tracking.video_every_minutes`; service.media).
+   While `service.max_validation_backlog` checkpoints await validation, training holds (no updates, no
+   new samples) until one is done: the validation actors run niced, so beside a learner that fills the
+   machine they would fall behind without bound (the held seconds: metric `validation_hold_s`).
    Between checkpoints, every `train.resume_point_minutes` of training, the learner's state is stored as
    a resume point (no model, not validated; learner.tracking): what `--resume` and a replacement learner
    start from when it is newer than the last checkpoint, so a hard kill loses minutes, not an interval.
@@ -193,6 +196,8 @@ class Driver:
         self.learner = self._start_learner(ckpt)
         self.restore_point = ckpt                        # what a replacement learner starts from
         self.learner_restarts = self.validation_dropped = self.logged_validation_restarts = 0
+        self.hold_since: float | None = None
+        self.hold_s = 0.0
         self.version, self.env_steps, self.iteration = (
             (int(ckpt["version"]), int(ckpt["step"]), int(ckpt["iteration"])) if ckpt else (0, 0, 0))
         self.start_iteration = self.iteration
@@ -505,9 +510,25 @@ class Driver:
         self._collect_checkpoints()
         self._collect_validation()
         self.media.collect()
-        if self.env_steps < self.cfg.train.total_steps:
+        if self.env_steps < self.cfg.train.total_steps and not self._held():
             self._maybe_update()
             self._feed_workers()
+
+    def _held(self) -> bool:
+        """Whether training waits for validation: `service.max_validation_backlog` checkpoints pending."""
+        limit = self.cfg.service.max_validation_backlog
+        held = limit > 0 and self.pool.pending >= limit
+        now = time.monotonic()
+        if held and self.hold_since is None:
+            self.hold_since = now
+            self.log(f"training holds at {self.env_steps} env steps: {self.pool.pending} checkpoints await "
+                     f"validation (service.max_validation_backlog {limit})")
+        elif not held and self.hold_since is not None:
+            self.hold_s += now - self.hold_since
+            self.log(f"training resumes after {now - self.hold_since:.0f} s held for validation")
+            self.tracker.log_metrics({"validation_hold_s": self.hold_s}, step=self.env_steps)
+            self.hold_since = None
+        return held
 
     def _finish(self) -> dict[str, str]:
         """Training is done: last checkpoint, all validations, champion's final evaluation, the report."""

@@ -182,6 +182,30 @@ def test_a_grid_model_job_runs_end_to_end(ray_session, mlflow_store, tiny_job):
     assert result.champion and "final/zero-shot/solved_fraction" in run.data.metrics
 
 
+class _Watched(Driver):
+    """The real driver, noting how many validations were pending whenever it started an update."""
+
+    def _maybe_update(self) -> None:
+        before = self.update
+        super()._maybe_update()
+        if self.update is not None and self.update is not before:
+            self.pending_at_updates.append(self.pool.pending)
+
+
+def test_training_holds_while_the_validation_backlog_is_full(ray_session, mlflow_store, tiny_job):
+    """service.max_validation_backlog 1, a checkpoint every update: no update starts while a validation is
+    pending, so every checkpoint's validation is in before the next update; the held time is logged."""
+    cfg = load_config(CONFIG, tiny_job + ["train.checkpoint_every=1", "train.total_steps=1024",
+                                          "service.max_validation_backlog=1", "tracking.experiment=smoke-hold"])
+    driver = _Watched(cfg, progress=False)
+    driver.pending_at_updates = []
+    result = driver.run()
+    assert result.status == "FINISHED" and len(result.checkpoints) >= 4
+    assert len(driver.pending_at_updates) >= 4 and set(driver.pending_at_updates) == {0}
+    held = mlflow.MlflowClient().get_metric_history(result.run_id, "validation_hold_s")
+    assert held and held[-1].value > 0 and driver.hold_s == pytest.approx(held[-1].value)
+
+
 def test_resources_fit_the_cluster_and_body_splits_follow_the_dataset():
     cfg = load_config(CONFIG)
     plan = plan_resources(cfg, {"CPU": 2.0})
@@ -194,7 +218,8 @@ def test_resources_fit_the_cluster_and_body_splits_follow_the_dataset():
     assert split_specs(load_config(None, ["env.bodies=dog"])) == ("dog", "dog", "")
 
 
-@pytest.mark.parametrize("text", ["service.prefetch=0", "service.learner_gpu=always"])
+@pytest.mark.parametrize("text", ["service.prefetch=0", "service.learner_gpu=always",
+                                  "service.max_validation_backlog=-1"])
 def test_bad_service_options_are_config_errors(text):
     with pytest.raises(ValueError, match="service"):
         load_config(CONFIG, [text])
