@@ -34,9 +34,10 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    (`valid/*` metrics, model_id=...) and on the run (at the checkpoint's step); the best checkpoint by
    validation mean return gets the registered model alias `service.champion_alias` (service.selection).
    A new champion gets a video (`videos/`, at most every `tracking.video_every_minutes`; service.media).
-   While `service.max_validation_backlog` checkpoints await validation, training holds (no updates, no
-   new samples) until one is done: the validation actors run niced, so beside a learner that fills the
-   machine they would fall behind without bound (the held seconds: metric `validation_hold_s`).
+   While `service.max_validation_backlog` checkpoints await validation, training holds until one is done
+   (no update starts; the workers fill the buffer's one update and wait): the validation actors run
+   niced, so beside a learner that fills the machine they would fall behind without bound (the held
+   seconds: metric `validation_hold_s`).
    Between checkpoints, every `train.resume_point_minutes` of training, the learner's state is stored as
    a resume point (no model, not validated; learner.tracking): what `--resume` and a replacement learner
    start from when it is newer than the last checkpoint, so a hard kill loses minutes, not an interval.
@@ -510,9 +511,10 @@ class Driver:
         self._collect_checkpoints()
         self._collect_validation()
         self.media.collect()
-        if self.env_steps < self.cfg.train.total_steps and not self._held():
-            self._maybe_update()
-            self._feed_workers()
+        if self.env_steps < self.cfg.train.total_steps:
+            if not self._held():
+                self._maybe_update()
+            self._feed_workers()  # held: the workers sample one update's worth (the buffer's gate) and wait
 
     def _held(self) -> bool:
         """Whether training waits for validation: `service.max_validation_backlog` checkpoints pending."""
