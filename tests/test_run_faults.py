@@ -332,8 +332,10 @@ def test_a_locked_mlflow_store_delays_metrics_but_loses_none(mlflow_store, tiny_
 
 def test_a_validation_job_that_keeps_killing_its_actors_is_dropped_with_a_record(ray_session, mlflow_store,
                                                                                    tiny_job):
+    # the chaos strikes between updates: training must not hold for the validations it keeps failing
     cfg = load_config(CONFIG, tiny_job + ["train.total_steps=8192", "train.checkpoint_every=2",
-                                          "service.valid_episodes=20", "service.eval_chunk=20"])
+                                          "service.valid_episodes=20", "service.eval_chunk=20",
+                                          "service.max_validation_backlog=0"])
     kills = []
 
     def chaos(driver, metrics):
