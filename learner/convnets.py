@@ -186,8 +186,8 @@ class ConvLSTMCell(nn.Module):
                 x_gates: torch.Tensor | None = None, fused: torch.Tensor | None = None
                 ) -> tuple[torch.Tensor, torch.Tensor]:
         """One step. `x_gates`: `x_conv(x)` computed by the caller (then x is unused); `fused`: the
-        `fused_weight()`, one convolution of [x, h] instead of two (the same sum in another order: small
-        convolutions are bound by per-call overhead, so one of twice the inputs costs about one)."""
+        `fused_weight()`, one convolution of [x, h] instead of two (the same sum in another order; one
+        oneDNN call on twice the inputs runs faster than two, and one addition less)."""
         if x_gates is not None:
             gates = x_gates + self.h_conv(h)
         elif fused is not None:
