@@ -17,7 +17,12 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "smoke.yaml"
 
 
-def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path):
+def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, monkeypatch):
+    import learner.tracking
+
+    # MLflow logs system metrics after a whole sampling interval only: the tiny job on free cores can end
+    # inside the default 10 s
+    monkeypatch.setattr(learner.tracking, "SYSTEM_METRICS_INTERVAL_S", 1.0)
     cfg = load_config(CONFIG, tiny_job)
     lags = []
     driver = Driver(cfg, progress=False, on_update=lambda d, m: lags.append(m["policy_lag_max"]))
