@@ -47,6 +47,10 @@ def _index(zoo_dir: Path = ZOO_DIR) -> dict[str, dict[str, Any]]:
     return json.loads(path.read_text()) if path.is_file() else {}
 
 
+def _write_index(index: dict[str, dict[str, Any]], zoo_dir: Path) -> None:
+    (zoo_dir / INDEX).write_text(json.dumps(dict(sorted(index.items())), indent=2) + "\n")
+
+
 def entries(zoo_dir: Path = ZOO_DIR) -> list[ZooEntry]:
     return [ZooEntry(**rec) for rec in _index(zoo_dir).values()]
 
@@ -125,7 +129,7 @@ def export(ckpt: dict[str, Any], record: dict[str, Any], check: list[tuple[str, 
                            for (spec, b, s), r in zip(check, returns)])
     index = _index(zoo_dir)
     index[name] = item.__dict__
-    (zoo_dir / INDEX).write_text(json.dumps(dict(sorted(index.items())), indent=2) + "\n")
+    _write_index(index, zoo_dir)
     return item
 
 
@@ -143,5 +147,5 @@ def rerecord(name: str, zoo_dir: Path = ZOO_DIR) -> list[tuple[float, float]]:
     pairs = verify(name, zoo_dir)
     for check, (_, now) in zip(index[name]["check"], pairs):
         check["return"] = now
-    (zoo_dir / INDEX).write_text(json.dumps(dict(sorted(index.items())), indent=2) + "\n")
+    _write_index(index, zoo_dir)
     return [(recorded["return"], now) for recorded, now in pairs]
