@@ -520,20 +520,27 @@ class Driver:
         """Whether training waits for validation: `service.max_validation_backlog` checkpoints pending."""
         limit = self.cfg.service.max_validation_backlog
         held = limit > 0 and self.pool.pending >= limit
-        now = time.monotonic()
         if held and self.hold_since is None:
-            self.hold_since = now
+            self.hold_since = time.monotonic()
             self.log(f"training holds at {self.env_steps} env steps: {self.pool.pending} checkpoints await "
                      f"validation (service.max_validation_backlog {limit})")
-        elif not held and self.hold_since is not None:
-            self.hold_s += now - self.hold_since
-            self.log(f"training resumes after {now - self.hold_since:.0f} s held for validation")
-            self.tracker.log_metrics({"validation_hold_s": self.hold_s}, step=self.env_steps)
-            self.hold_since = None
+        elif not held:
+            self._end_hold("training resumes")
         return held
+
+    def _end_hold(self, what: str) -> None:
+        """A hold is over (validation caught up, or training stops while held): its seconds are counted."""
+        if self.hold_since is None:
+            return
+        seconds = time.monotonic() - self.hold_since
+        self.hold_s += seconds
+        self.hold_since = None
+        self.log(f"{what} after {seconds:.0f} s held for validation")
+        self.tracker.log_metrics({"validation_hold_s": self.hold_s}, step=self.env_steps)
 
     def _finish(self) -> dict[str, str]:
         """Training is done: last checkpoint, all validations, champion's final evaluation, the report."""
+        self._end_hold("training ends")
         while self.update is not None:
             self._collect_update(timeout=1.0)
         self.fleet.stop()
@@ -615,6 +622,7 @@ class Driver:
                      f"jsonwalker train --resume {self.run_id}")
             return
         self.log("interrupted: stopping rollouts, writing a final checkpoint (Ctrl-C again to abort)")
+        self._end_hold("training stops")
         if self.update is not None:
             self._collect_update(timeout=120.0)
         self.fleet.stop()
