@@ -128,6 +128,9 @@ class ServiceConfig:
     fragments_per_update: int = 0      # fragments joined into one learner update; 0: one per rollout worker
     prefetch: int = 1                  # sample calls queued per rollout worker
     max_policy_lag: int = 2            # fragments sampled more than this many versions ago are dropped
+    sample_while_learning: bool = True  # the rollout workers sample the next update (with the weights they have)
+                                        # while the learner trains; false: they wait for its new weights, as
+                                        # --serial alternates the two (a grid learner on 2 cores needs both)
     validation_workers: int = 1
     validation_cpus: float = 1.0
     validation_nice: int = 10          # validation actors' niceness above the job's: on a small machine they

@@ -22,7 +22,9 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    into the `FragmentLedger` (per worker, in seq order, exactly once), and a packed fragment ref that
    goes on, unfetched, into the buffer. The worker is sent its next call at once with the newest weights,
    unless the buffer already holds a full update's worth (gating: then it waits until the next update
-   is submitted), so workers keep sampling while the learner trains and fragments do not pile up.
+   is submitted), so workers keep sampling while the learner trains and fragments do not pile up. With
+   `service.sample_while_learning: false` they are sent nothing while an update runs: sampling and learning
+   alternate as in `--serial` (policy lag 0), for a learner that needs every core of a small machine.
 2. When no update is running and `fragments_per_update` fragments are buffered, they go to the
    learner as one update. A fragment whose weights version is more than `service.max_policy_lag`
    behind the learner's is dropped as stale (recorded in the ledger) - the lag bound; the others are
@@ -288,7 +290,10 @@ class Driver:
     # -- the loop -----------------------------------------------------------------------------------------
 
     def _feed_workers(self) -> None:
-        self.fleet.feed(self.version, self.weights_ref, gate=self.fpu)
+        ahead = self.cfg.service.sample_while_learning
+        if self.update is not None and not ahead:
+            return  # the learner has the machine to itself; the workers sample with its next weights
+        self.fleet.feed(self.version, self.weights_ref, gate=self.fpu, ahead=ahead)
 
     def _collect_fragments(self) -> None:
         for meta in self.fleet.collect():

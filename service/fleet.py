@@ -2,6 +2,7 @@
 
     fleet = RolloutFleet(config_dict, plan, prefetch=2, start_iteration=0, log=print)
     fleet.feed(version, weights_ref, gate=fragments_per_update)   # keep every actor `prefetch` calls ahead
+    fleet.feed(version, weights_ref, gate=fragments_per_update, ahead=False)   # ... but one update's calls at most
     for meta in fleet.collect():                                  # finished calls, checked into the ledger
         ...                                                        # meta["tag"], meta["episodes"]
     batch = fleet.take(n)                                          # (FragmentTag, fragment ref), oldest first
@@ -64,11 +65,15 @@ class RolloutFleet:
         """The oldest outstanding call of each actor (what the driver's `ray.wait` watches)."""
         return [w.pending[0][0] for w in self.workers.values() if w.pending]
 
-    def feed(self, version: int, weights_ref: Any, gate: int) -> None:
+    def feed(self, version: int, weights_ref: Any, gate: int, ahead: bool = True) -> None:
+        """Top every actor up to `prefetch` calls; `ahead` False: only until the buffered and outstanding
+        calls make one update (`gate`), so no actor samples past the next update with these weights."""
         if len(self.buffer) >= gate:
             return  # a full update is waiting already
         for w in self.workers.values():
             while len(w.pending) < self.prefetch:
+                if not ahead and len(self.buffer) + sum(len(x.pending) for x in self.workers.values()) >= gate:
+                    return
                 w.pending.append(tuple(w.handle.sample.remote(version, [weights_ref])))
 
     def collect(self) -> list[dict[str, Any]]:

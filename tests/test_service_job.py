@@ -59,6 +59,7 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     tables = sorted(Path(trained).glob("step-*.csv"))
     assert tables and [r["body"] for r in csv.DictReader(open(tables[-1]))] == ["bipedal-s01-k0", "bipedal-s04-k3"]
     assert max(lags) <= cfg.service.max_policy_lag
+    assert max(lags) >= 1   # the workers sampled during updates with the weights they had (sample_while_learning)
     steps = [m.step for m in client.get_metric_history(result.run_id, "env_steps_per_s")]
     assert steps == sorted(steps) and steps[-1] == result.env_steps
 
@@ -185,6 +186,20 @@ def test_a_grid_model_job_runs_end_to_end(ray_session, mlflow_store, tiny_job):
     assert run.data.params["env.obs_mode"] == "grid" and run.data.params["model.name"] == "cnn"
     assert float(run.data.tags["jsonwalker.ledger.bytes_per_transition"]) < 2000  # compact grids (a dense one is 46 KB)
     assert result.champion and "final/zero-shot/solved_fraction" in run.data.metrics
+
+
+def test_without_sampling_while_learning_sampling_and_learning_alternate(ray_session, mlflow_store, tiny_job):
+    """service.sample_while_learning false: the workers get no sample call while an update runs, so every
+    fragment is sampled with the newest weights (policy lag 0 in every update; by default it is 1 from the
+    second update on: the smoke test)."""
+    cfg = load_config(CONFIG, tiny_job + ["service.sample_while_learning=false", "train.checkpoint_every=0",
+                                          "tracking.experiment=smoke-alternate"])
+    lags = []
+    result = Driver(cfg, progress=False, on_update=lambda d, m: lags.append(m["policy_lag_max"])).run()
+    assert result.status == "FINISHED" and result.env_steps >= cfg.train.total_steps
+    assert len(lags) == 6 and max(lags) == 0
+    result.ledger.check()
+    assert result.ledger.steps["trained"] == result.env_steps and result.ledger.rejected == 0
 
 
 class _Watched(Driver):

@@ -51,5 +51,8 @@ service:
   validation_workers: 1
   validation_cpus: 0.5
   max_policy_lag: 2
+  sample_while_learning: false     # sampling and learning alternate, as --serial: the learner gets both cores
+                                   # (4-minute service runs, one after the other: 830 env steps/s against 680
+                                   # with the workers sampling beside it; --serial 816); the row's run predates it
   valid_episodes: 5                # x 30 validation bodies per checkpoint
   final_episodes: 100              # the champion on each of the 60 train and 30 test bodies (the paper)
