@@ -15,6 +15,8 @@ threads. Env steps/s include learning: after one warm-up update, the wall clock 
 - ours-serial-1: the same with one `learner.sampler.Sampler` in the learning process (sampler_workers 1).
 - ours-service: `service.driver.Driver`, 2 rollout actors x 16 envs x 256 steps + the learner actor (Ray start
                 and the end-of-job evaluation excluded: the rate between the first and the last update).
+- ours-service-alternate: the same with `service.sample_while_learning: false` (sampling and learning take turns,
+                as in the serial loop) and the learner on `--threads` threads, as ours-serial's.
 Also ours at the Table 1 recipe, for scale (not equal settings): `ours-lstm` (the MLP + LSTM 128 serial),
 `ours-convlstm` (configs/paper-convlstm-cpu.yaml's 8-16-16 ConvLSTM serial on paper-bipedal:train with the
 recipe's PPO, 32 envs x 64 steps per update: a quarter of the recipe's batch, one timed update, for time).
@@ -41,7 +43,7 @@ RECIPE = ["algo.name=ppo", "algo.epochs=10", "algo.minibatches=4", "algo.gae_lam
           "algo.adam_eps=1e-5", "algo.amsgrad=false", "algo.ent_coef=0", "algo.normalize_advantages=true",
           "algo.reward_clip=0"]  # the Table 1 recipe's algorithm (configs/table1/mlp.yaml)
 PEERS = ("sb3", "sb3-subproc", "rllib")
-OURS = ("ours-serial", "ours-serial-1", "ours-service", "ours-lstm", "ours-convlstm")
+OURS = ("ours-serial", "ours-serial-1", "ours-service", "ours-service-alternate", "ours-lstm", "ours-convlstm")
 
 
 def _ours_cfg(extra: list[str], preset: str = "canonical-mlp"):
@@ -131,16 +133,18 @@ def run_one(name: str, updates: int, threads: int) -> dict[str, float]:
                           [*RECIPE, "env.bodies=paper-bipedal:train", "env.num_envs=32", "algo.fragment_length=64",
                            f"train.threads={threads}"])
         return dict(zip(("env_steps", "seconds"), _serial(cfg, 1)))
-    if name == "ours-service":
+    if name in ("ours-service", "ours-service-alternate"):
         from service.driver import Driver
 
         cfg = _ours_cfg(["model.lstm=0", "env.num_envs=16", "algo.fragment_length=256",
-                         f"algo.minibatches={s['batch'] // s['minibatch']}", "train.threads=1",
+                         f"algo.minibatches={s['batch'] // s['minibatch']}",
                          f"train.total_steps={(updates + 1) * s['batch']}", "train.checkpoint_every=0",
                          "service.rollout_workers=2", "service.rollout_cpus=0.5", "service.learner_cpus=0.5",
                          "service.validation_cpus=0.5", "service.valid_bodies=[bipedal]", "service.valid_episodes=1",
                          "service.final_episodes=1", "service.test_bodies=''", "tracking.video_every_minutes=0",
-                         "tracking.experiment=peers"])
+                         "tracking.experiment=peers",
+                         f"service.sample_while_learning={name == 'ours-service'}",
+                         f"train.threads={threads if name == 'ours-service-alternate' else 1}"])
         marks: list[tuple[float, int]] = []
         with tempfile.TemporaryDirectory() as tmp:
             os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp}/mlflow.db"
