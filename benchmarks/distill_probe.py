@@ -50,7 +50,7 @@ from learner.envs import EnvSizes, grid_spec, make_env, policy_env_config, resol
 from learner.evaluate import EvalResult, evaluate, evaluation_pairs  # noqa: E402
 from learner.learner import Learner  # noqa: E402
 from learner.models import Policy, State  # noqa: E402
-from learner.observations import obs_to_torch  # noqa: E402
+from learner.observations import obs_to_torch, with_flat_size  # noqa: E402
 from learner.sampler_pool import make_sampler  # noqa: E402
 from learner.zoo import slim  # noqa: E402
 
@@ -114,7 +114,7 @@ def _teacher_obs(walkers: Walkers, teacher: Policy) -> dict[str, torch.Tensor]:
     flat = np.zeros((len(walkers.envs), teacher.spec.obs_dim), np.float32)
     d = min(flat.shape[1], walkers.flat.shape[1])
     flat[:, :d] = walkers.flat[:, :d]
-    return {"flat": torch.as_tensor(flat), "flat_size": torch.as_tensor(walkers.obs_sizes)}
+    return obs_to_torch(with_flat_size({"flat": flat}, walkers.obs_sizes))
 
 
 @torch.no_grad()
