@@ -1,14 +1,17 @@
 """Grid policies: body space in, motor space out (`cnn`, `resnet`, `convlstm`).
 
 Input: the dense body grid `obs["body_grid"]` (T x N x C x H x W, C = 20 by default) and the motor-space index
-map `obs["motor_cells"]` (T x N x M x 3: depth, row, col of each action entry's motor; padding rows are
-cleared in `obs["motor_mask"]`). The network maps the grid to three output grids of Q = 2 channels (one per
-depth group) and H' x W' cells (23 x 23 with the paper's first kernel 4, padding 1): the action mean, the
-log std and the value. `gather_motors` reads motor i's mean and log std from the cell of its position in
-its depth channel; the value is the mean of the value grid over the body's motors' cells, those set in
-`obs["motor_mask"]` (the gathers are learner.grids'). So one network drives bodies with any number of
-motors: M only sizes the index map. With `std_grid: false` the log std is no output of the network but a
-learned Q x H' x W' parameter, one log std per motor cell (state-independent, as the MLP's default).
+map `obs["motor_cells"]` (T x N x M x 3: depth, row, col of each action entry's motor; padding rows are cleared
+in `obs["motor_mask"]`). The network maps the grid to three output grids of Q = 2 channels (one per depth
+group) and H' x W' cells (23 x 23 with the paper's first kernel 4, padding 1): the action mean, the log std and
+the value. `gather_motors` reads motor i's mean and log std from the cell of its position in its depth channel;
+the value is the mean of the value grid over the body's motors' cells, those set in `obs["motor_mask"]` (the
+gathers are learner.grids'). So one network drives bodies with any number of motors: M only sizes the index
+map. The heads are convolved at the motors' cells only (each motor's 3 x 3 window of the last features: a
+body's few motors of the grid's 2 x 121 cells), the same numbers as the whole output grids read there;
+`heads(x)` without cells gives the grids (for a picture or a test). With `std_grid: false` the log std is no
+output of the network but a learned Q x H' x W' parameter, one log std per motor cell (state-independent, as
+the MLP's default).
 
 Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
 - `cnn`: conv(first_kernel, padding 1) then 3x3 convs, `channels` wide, ReLU; three 3x3 heads.
@@ -31,7 +34,7 @@ import torch
 from torch import nn
 
 from learner.config import ModelConfig
-from learner.grids import gather_motors, motor_value
+from learner.grids import gather_motors, masked_mean, motor_value
 from learner.models import ModelSpec, Policy, State
 from learner.normalizer import RunningNorm
 from learner.sparse_conv import occupied_conv2d
@@ -83,16 +86,53 @@ class _Heads(nn.Module):
         if self.std_from_features:
             nn.init.constant_(self.log_std.bias, init_log_std)
 
-    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(self, x: torch.Tensor, cells: torch.Tensor | None = None
+                ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """x (B x F x H' x W') -> the mean, log std and value grids (B x Q x H' x W'), or with `cells`
+        (B x M x 3: depth, row, col) their entries at those cells only (B x M each): the same numbers
+        (within float rounding) as `gather_motors` of the grids, computed from each motor's kernel window
+        of x (a few cells of the grid's hundreds)."""
+        if cells is None:
+            if self.std_from_features:
+                log_std = self.log_std(x)
+            else:
+                log_std = self.log_std_cells.expand(x.shape[0], *self.log_std_cells.shape)
+            return self.mean(x), log_std, self.value(x)
+        convs = [self.mean, self.log_std, self.value] if self.std_from_features else [self.mean, self.value]
+        out = _conv_at(x, cells, torch.cat([c.weight for c in convs]), torch.cat([c.bias for c in convs]))
         if self.std_from_features:
-            log_std = self.log_std(x)
+            mean, log_std, value = out.chunk(3, dim=-1)
         else:
-            log_std = self.log_std_cells.expand(x.shape[0], *self.log_std_cells.shape)
-        return self.mean(x), log_std, self.value(x)
+            (mean, value), log_std = out.chunk(2, dim=-1), None
+        depth = cells[..., :1].long()
+        pick = lambda g: g.gather(-1, depth).squeeze(-1)  # noqa: E731
+        if log_std is None:
+            return pick(mean), gather_motors(self.log_std_cells.expand(x.shape[0], -1, -1, -1), cells), pick(value)
+        return pick(mean), pick(log_std), pick(value)
+
+
+def _conv_at(x: torch.Tensor, cells: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """conv2d(x, weight, bias, stride 1, padding k // 2) of x (B x F x H x W) at the cells' (row, col) only
+    (cells B x M x 3, their depth unused; odd kernel k): B x M x out_channels."""
+    b, f, h, w = x.shape
+    k = weight.shape[-1]
+    pad = k // 2
+    xp = nn.functional.pad(x, (pad, pad, pad, pad)).flatten(2)      # B x F x S
+    taps = torch.arange(k, device=x.device)
+    rows = cells[..., 1].long()[..., None] + taps                   # B x M x k (padded coordinates)
+    cols = cells[..., 2].long()[..., None] + taps
+    where = (rows[..., :, None] * (w + 2 * pad) + cols[..., None, :]).flatten(-2)  # B x M x k*k
+    m = where.shape[1]
+    patch = xp.gather(2, where.flatten(1)[:, None, :].expand(b, f, -1)).view(b, f, m, k * k)
+    return torch.einsum("bfmt,oft->bmo", patch, weight.flatten(2)) + bias
 
 
 class GridPolicy(Policy):
-    """Shared plumbing: normalise the grid, run `body` (B x C x H x W -> B x F x H' x W'), read the motors."""
+    """Shared plumbing: normalise the grid, run `body` (B x C x H x W -> B x F x H' x W'), read the motors.
+    `heads_at_motors`: the heads convolve the motors' cells only (False: the whole output grids, then gather;
+    the same numbers; `benchmarks/learner_speed.py --variants full-heads occupied`)."""
+
+    heads_at_motors = True
 
     def __init__(self, cfg: ModelConfig, spec: ModelSpec, **kw):
         super().__init__(cfg, spec, **kw)
@@ -118,13 +158,18 @@ class GridPolicy(Policy):
     def read_out(self, feat: torch.Tensor, obs: dict[str, torch.Tensor]):
         """feat (T x N x F x H' x W') -> mean, log_std (T x N x M), value (T x N)."""
         t, n = feat.shape[:2]
-        mean_g, std_g, value_g = self.heads(feat.flatten(0, 1))
-        shape = (t, n, self.depths, *mean_g.shape[-2:])
         cells = obs["motor_cells"]
-        mean = gather_motors(mean_g.view(shape), cells)
-        log_std = gather_motors(std_g.reshape(shape), cells).clamp(self.cfg.log_std_min, self.cfg.log_std_max)
-        value = motor_value(value_g.view(shape), cells, obs["motor_mask"])
-        return mean, log_std, value
+        if self.heads_at_motors:
+            mean, log_std, value = (v.unflatten(0, (t, n)) for v in self.heads(feat.flatten(0, 1),
+                                                                                 cells.flatten(0, 1)))
+            value = masked_mean(value, obs["motor_mask"])
+        else:
+            mean_g, std_g, value_g = self.heads(feat.flatten(0, 1))
+            shape = (t, n, self.depths, *mean_g.shape[-2:])
+            mean = gather_motors(mean_g.view(shape), cells)
+            log_std = gather_motors(std_g.reshape(shape), cells)
+            value = motor_value(value_g.view(shape), cells, obs["motor_mask"])
+        return mean, log_std.clamp(self.cfg.log_std_min, self.cfg.log_std_max), value
 
 
 class CNNPolicy(GridPolicy):

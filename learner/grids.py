@@ -87,7 +87,11 @@ def gather_motors(grid: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
 def motor_value(grid: torch.Tensor, cells: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """The value estimate: the mean of the value grid (..., Q, H', W') at the motors' cells where `mask`
     (..., M) is set (all M when None) -> (...)."""
-    v = gather_motors(grid, cells)
+    return masked_mean(gather_motors(grid, cells), mask)
+
+
+def masked_mean(v: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+    """The mean of v (..., M) over the entries where `mask` (..., M) is set (all M when None) -> (...)."""
     if mask is None:
         return v.mean(-1)
     m = mask.to(v.dtype)

@@ -155,20 +155,54 @@ def test_model_reads_actions_and_value_at_the_motor_cells(family):
     """The mean of motor i is the mean grid at its (depth, row, col); the value is the motors' mean value cell."""
     torch.manual_seed(1)
     model = build_model(SMALL[family], spec_for("grid"))
-    grids = {}
-    model.heads.register_forward_hook(lambda mod, inp, out: grids.update(out=out))
+    features = {}
+    model.heads.register_forward_hook(lambda mod, inp, out: features.update(x=inp[0]))
     obs = episode_obs("humanoid", "grid", 1)
     mask = mask_for("humanoid", 1)
     with torch.no_grad():
         mean, log_std, value, _ = model.core(obs, model.initial_state(1), torch.ones(1, 1, dtype=torch.bool))
-    mean_g, std_g, value_g = (g[0] for g in grids["out"])
+        mean_g, std_g, value_g = (g[0] for g in model.heads(features["x"]))  # the whole output grids
     cells = obs["motor_cells"][0, 0]
     n = int(mask.sum())
+    assert n >= 8 and mean_g.shape == (2, 23, 23)
     for i in range(n):
         d, r, c = cells[i].tolist()
-        assert mean[0, 0, i] == mean_g[d, r, c] and log_std[0, 0, i] == std_g[d, r, c]
+        torch.testing.assert_close(mean[0, 0, i], mean_g[d, r, c], rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(log_std[0, 0, i], std_g[d, r, c], rtol=1e-5, atol=1e-6)
     v = torch.stack([value_g[tuple(cells[i].tolist())] for i in range(n)]).mean()
-    assert torch.allclose(value[0, 0], v)
+    torch.testing.assert_close(value[0, 0], v, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("family", ["cnn", "resnet", "convlstm"])
+@pytest.mark.parametrize("std_grid", [True, False])
+def test_heads_at_the_motor_cells_compute_the_whole_grid_heads_function(family, std_grid, monkeypatch):
+    """The heads convolve only the motors' kernel windows (GridPolicy.heads_at_motors): the same actions,
+    log stds, values and parameter gradients as the whole-grid heads read at the motor cells, for a body
+    with padded motor rows (a bipedal's 4 motors in the humanoid's padding) and episode starts mid-way."""
+    import dataclasses
+
+    from learner.convnets import GridPolicy
+
+    torch.manual_seed(2)
+    model = build_model(dataclasses.replace(SMALL[family], std_grid=std_grid), spec_for("grid"))
+    humanoid, bipedal = episode_obs("humanoid", "grid", 6), episode_obs("bipedal", "grid", 6)
+    obs = {k: torch.cat([humanoid[k], bipedal[k]], 1) for k in humanoid}
+    assert obs["motor_mask"][0, 1].sum() == 4 < obs["motor_mask"][0, 0].sum()
+    starts = torch.zeros(6, 2, dtype=torch.bool)
+    starts[0] = starts[3] = True
+    results = []
+    for at_motors in (True, False):
+        monkeypatch.setattr(GridPolicy, "heads_at_motors", at_motors)
+        model.zero_grad()
+        mean, log_std, value, _ = model.core(obs, model.initial_state(2), starts)
+        (mean.square().sum() + log_std.sum() + value.sum()).backward()
+        results.append(((mean, log_std, value), {k: p.grad.clone() for k, p in model.named_parameters()}))
+    (ours, ours_grad), (full, full_grad) = results
+    for a, b in zip(ours, full):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    assert ours_grad.keys() == full_grad.keys() and any(k.startswith("heads.") for k in ours_grad)
+    for k in full_grad:
+        torch.testing.assert_close(ours_grad[k], full_grad[k], rtol=1e-4, atol=1e-5)
 
 
 @pytest.mark.parametrize("family", ["cnn", "convlstm"])
