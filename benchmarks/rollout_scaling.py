@@ -16,16 +16,26 @@ Targets (2 cores): 2 actors >= 1.8x one actor; one actor >= 0.85x the bare loop.
 
 Part 2, learning on: the same config trained for `--learn-steps` env steps by the serial mode
 (`learner.serial.train_serial`, no MLflow) and by the service (`service.driver.Driver`, 2 rollout actors,
-validation of one checkpoint at the end): env steps/s, learner samples/s, policy lag, bytes per transition.
-The measurements run one after the other in one process, so machine noise hits them alike.
+validation of one checkpoint at the end), the service twice: sampling beside the learner (the default) and
+alternating with it (`service.sample_while_learning: false`): env steps/s from the end of the first update
+on (start-up excluded, alike for all three), learner samples/s, policy lag, bytes per transition. The runs go
+one after the other in one process, `--learn-rounds` times in turn, so machine noise hits them alike; the
+table gives medians. `--learn-config` trains a preset instead of the small MLP config, with its own learner
+threads; its serial run samples the service's 2 x `env.num_envs` envs in 2 sampler processes (the README's
+`--serial` recipe). The ConvLSTM row's recipe:
+
+    python benchmarks/rollout_scaling.py --rounds 1 --seconds 2 --learn-config table1/convlstm \
+        --learn-steps 163840 --learn-rounds 2
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import tempfile
 import time
+from pathlib import Path
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
@@ -40,6 +50,8 @@ from learner.config import load_config, to_dict  # noqa: E402
 from learner.learner import Learner  # noqa: E402
 from learner.sampler import Sampler  # noqa: E402
 from service.rollout import RolloutActor  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def config(args, extra=()):
@@ -84,44 +96,85 @@ def service_sampling(handles, weights_ref, seconds: float, prefetch: int) -> dic
                                                for k in ("env_share", "busy_share", "cpu_share")}}
 
 
-def learning(args, console) -> Table:
-    from learner.serial import train_serial
-    from service.driver import Driver
+def learning_configs(args) -> dict[str, object]:
+    """The three part-2 candidates' configs: serial, service sampling beside the learner, alternating."""
+    extra = [f"train.total_steps={args.learn_steps}", "train.checkpoint_every=0", "service.rollout_workers=2",
+             "service.rollout_cpus=0.5", "service.learner_cpus=0.5", "service.validation_cpus=0.5",
+             "service.valid_bodies=[bipedal]", "service.valid_episodes=1", "service.final_episodes=1",
+             "service.test_bodies=''", "service.multitask_bodies=[bipedal]", "tracking.experiment=rollout-scaling"]
+    if args.learn_config:
+        cfg = load_config(ROOT / "configs" / f"{args.learn_config}.yaml", extra)
+        serial = load_config(ROOT / "configs" / f"{args.learn_config}.yaml",
+                             [*extra, f"env.num_envs={2 * cfg.env.num_envs}", "train.sampler_workers=2"])
+    else:
+        extra += ["train.threads=1", "env.max_episode_steps=400"]
+        cfg = serial = config(args, extra)
+    return {"serial (--serial)": serial, "service, sampling beside the learner": _with(cfg, True),
+            "service, alternating (sample_while_learning false)": _with(cfg, False)}
 
-    extra = [f"train.total_steps={args.learn_steps}", "train.checkpoint_every=0", "train.threads=1",
-             "service.rollout_workers=2", "service.rollout_cpus=0.5", "service.learner_cpus=0.5",
-             "service.validation_cpus=0.5", "service.valid_bodies=[bipedal]", "service.valid_episodes=1",
-             "service.final_episodes=1", "service.test_bodies=''", "env.max_episode_steps=400",
-             "tracking.experiment=rollout-scaling"]
-    cfg = config(args, extra)
-    torch.set_num_threads(1)
-    t = time.perf_counter()
-    serial = train_serial(cfg, track=False, log=lambda s: None)
-    serial_sps = serial.env_steps / (time.perf_counter() - t)
+
+def _with(cfg, sample_while_learning: bool):
+    return dataclasses.replace(cfg, service=dataclasses.replace(cfg.service,
+                                                                sample_while_learning=sample_while_learning))
+
+
+def serial_run(cfg) -> dict[str, float]:
+    """train_serial's env steps/s from the end of its first update (the log line each iteration marks)."""
+    from learner.serial import train_serial
+
+    marks: list[tuple[float, int]] = []
+
+    def log(line: str) -> None:
+        if line.startswith("it "):
+            marks.append((time.perf_counter(), int(line.split()[3])))
+
+    torch.set_num_threads(cfg.train.threads or 1)
+    train_serial(cfg, track=False, log=log)
+    (t0, s0), (t1, s1) = marks[0], marks[-1]
+    return {"sps": (s1 - s0) / (t1 - t0)}
+
+
+def service_run(cfg) -> dict[str, float]:
+    from service.driver import Driver
 
     metrics: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp}/mlflow.db"
-        t0 = [0.0]
 
         def hook(driver, m):
-            if not metrics:
-                t0[0] = time.perf_counter()
             metrics.append(dict(m, t=time.perf_counter(),
-                                bytes_per_transition=driver.sampled_bytes / max(1, driver.sampled_steps)))
+                                bytes_per_transition=driver.fleet.sampled_bytes / max(1, driver.fleet.sampled_steps)))
 
         Driver(cfg, progress=False, on_update=hook, log=lambda s: None).run()
     later = metrics[1:]  # from the end of the first update: start-up excluded
     steps = later[-1]["env_steps_total"] - metrics[0]["env_steps_total"]
-    service_sps = steps / (later[-1]["t"] - metrics[0]["t"])
-    table = Table(title=f"learning on: {args.learn_steps} env steps, {args.envs} envs x {args.fragment} steps per fragment")
+    return {"sps": steps / (later[-1]["t"] - metrics[0]["t"]),
+            "learner": float(np.median([m["learner_samples_per_s"] for m in later])),
+            "lag_mean": float(np.mean([m["policy_lag_mean"] for m in later])),
+            "lag_max": max(m["policy_lag_max"] for m in later),
+            "bytes": later[-1]["bytes_per_transition"]}
+
+
+def learning(args, console) -> Table:
+    configs = learning_configs(args)
+    runs: dict[str, list[dict[str, float]]] = {name: [] for name in configs}
+    for _ in range(args.learn_rounds):
+        for name, cfg in configs.items():
+            runs[name].append(serial_run(cfg) if name.startswith("serial") else service_run(cfg))
+    med = lambda name, k: float(np.median([r[k] for r in runs[name]]))  # noqa: E731
+    first = next(iter(configs))
+    what = args.learn_config or f"MLP, {args.envs} envs x {args.fragment} steps per fragment"
+    table = Table(title=f"learning on: {what}, {args.learn_steps} env steps, {args.learn_rounds} rounds (medians)")
     for c in ("mode", "env steps/s", "vs serial", "learner samples/s", "policy lag mean / max", "bytes / transition"):
         table.add_column(c, justify="right")
-    table.add_row("serial (one process)", f"{serial_sps:.0f}", "1.00x", "-", "0 / 0", "-")
-    table.add_row("service, 2 rollout actors", f"{service_sps:.0f}", f"{service_sps / serial_sps:.2f}x",
-                  f"{np.median([m['learner_samples_per_s'] for m in later]):.0f}",
-                  f"{np.mean([m['policy_lag_mean'] for m in later]):.2f} / {max(m['policy_lag_max'] for m in later):.0f}",
-                  f"{later[-1]['bytes_per_transition']:.0f}")
+    for name in configs:
+        ratio = float(np.median([r["sps"] / b["sps"] for r, b in zip(runs[name], runs[first])]))
+        if name == first:
+            table.add_row(name, f"{med(name, 'sps'):.0f}", "1.00x", "-", "0 / 0", "-")
+        else:
+            table.add_row(name, f"{med(name, 'sps'):.0f}", f"{ratio:.2f}x", f"{med(name, 'learner'):.0f}",
+                          f"{med(name, 'lag_mean'):.2f} / {max(r['lag_max'] for r in runs[name]):.0f}",
+                          f"{med(name, 'bytes'):.0f}")
     return table
 
 
@@ -134,6 +187,8 @@ def main() -> None:
     parser.add_argument("--bodies", default="paper-bipedal:train")
     parser.add_argument("--prefetch", type=int, default=2)
     parser.add_argument("--learn-steps", type=int, default=40960, help="0: skip part 2")
+    parser.add_argument("--learn-rounds", type=int, default=1)
+    parser.add_argument("--learn-config", default="", help="part 2 trains this preset (configs/NAME.yaml)")
     args = parser.parse_args()
     console = Console(width=150)
 

@@ -56,6 +56,8 @@ class ModelConfig:
                                        # false: one learned log std per motor cell (state-independent, as the MLP)
     log_std_min: float = -5.0
     log_std_max: float = 2.0
+    gate_init: str = "torch"           # convlstm: torch (PyTorch's conv default) | orthogonal (each gate's weights
+                                       # orthogonal, gain 2; forget-gate bias 1): see learner.convnets
 
 
 @dataclass

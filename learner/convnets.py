@@ -22,7 +22,9 @@ Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
   the last layer's h. The first layer's input convolution does not depend on the state, so it runs once
   for all T x N grids before the recurrence, on CPU from the grids' occupied cells only (learner.sparse_conv);
   each later layer convolves [x, h] in one call (`fused_gates`; 1.24x the learner's samples/s on 2 cores,
-  `benchmarks/learner_speed.py --variants unfused occupied`).
+  `benchmarks/learner_speed.py --variants unfused occupied`). `gate_init`: `torch` (PyTorch's default conv
+  init; the presets') or `orthogonal` (`ConvLSTMCell.orthogonal_init`: features an order of magnitude larger
+  at the start, where the default's shrink through the layers).
 
 Grid normalisation (`obs_norm`, C channels): running statistics of the occupied cells' values per
 channel; inputs are divided by the channels' RMS (empty cells stay 0).
@@ -217,6 +219,18 @@ class ConvLSTMCell(nn.Module):
         self.x_conv = nn.Conv2d(inputs, 4 * hidden, kernel, padding=padding)
         self.h_conv = nn.Conv2d(hidden, 4 * hidden, hidden_kernel, padding=hidden_kernel // 2, bias=False)
 
+    def orthogonal_init(self, gain: float = 2.0, forget_bias: float = 1.0) -> None:
+        """Each gate's block of x_conv's and h_conv's weights orthogonal (rows of norm `gain`), biases 0 but the
+        forget gate's (`forget_bias`). With PyTorch's default init the features shrink layer by layer (each
+        layer's h is about sigmoid(o) * sigmoid(i) * g, a quarter of its gates): on bipedal grids the last h has
+        a std of 0.035 and the value head's output of 0.004; with this init 0.32 and 0.16."""
+        with torch.no_grad():
+            for conv in (self.x_conv, self.h_conv):
+                for block in conv.weight.chunk(4, dim=0):
+                    nn.init.orthogonal_(block.flatten(1), gain)
+            self.x_conv.bias.zero_()
+            self.x_conv.bias[self.hidden:2 * self.hidden] = forget_bias
+
     @property
     def fusable(self) -> bool:
         """Whether x_conv and h_conv can run as one convolution of [x, h] (same kernel and padding)."""
@@ -258,6 +272,11 @@ class ConvLSTMPolicy(GridPolicy):
             cells.append(ConvLSTMCell(inputs, width, kernel, padding=1 if k == 0 else cfg.kernel // 2))
             inputs = width
         self.cells = nn.ModuleList(cells)
+        if cfg.gate_init == "orthogonal":
+            for cell in self.cells:
+                cell.orthogonal_init()
+        elif cfg.gate_init != "torch":
+            raise ValueError(f"model.gate_init must be 'torch' or 'orthogonal', not {cfg.gate_init!r}")
 
     def initial_state(self, n, device=None):
         _, h, w = self.spec.motor_shape

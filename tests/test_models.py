@@ -301,3 +301,35 @@ def test_flatmlp_sparse_first_layer_equals_the_dense_product():
 def test_unknown_model_name():
     with pytest.raises(ValueError, match="unknown model"):
         build_model(ModelConfig(name="transformer"), ModelSpec(obs_dim=3, action_dim=1))
+
+
+def test_orthogonal_gate_init_keeps_the_convlstm_features_at_scale():
+    """model.gate_init orthogonal: each gate's block of weights has orthogonal rows of norm 2, the forget gate's
+    bias is 1 and the others 0; on a real bipedal episode the last layer's features and the value come out an
+    order of magnitude larger than with PyTorch's default init, whose features shrink layer by layer. An
+    unknown name is an error that names the field."""
+    import dataclasses
+
+    obs = episode_obs("bipedal", "grid", 30)
+    starts = torch.zeros(30, 1, dtype=torch.bool)
+    starts[0] = True
+    spread = {}
+    for init in ("torch", "orthogonal"):
+        torch.manual_seed(0)
+        model = build_model(dataclasses.replace(SMALL["convlstm"], channels=[8, 8, 8], gate_init=init),
+                            spec_for("grid"))
+        along = model.states_along(obs, model.initial_state(1), starts)
+        with torch.no_grad():
+            _, _, value, _ = model.core(obs, model.initial_state(1), starts)
+        spread[init] = (torch.stack([s["h2"] for s in along[5:]]).std(), value.std())
+    for cell in model.cells:
+        for conv in (cell.x_conv, cell.h_conv):
+            for block in conv.weight.detach().chunk(4):
+                rows = block.flatten(1)
+                torch.testing.assert_close(rows @ rows.T, 4 * torch.eye(rows.shape[0]), atol=1e-4, rtol=0)
+        h = cell.hidden
+        assert torch.equal(cell.x_conv.bias.detach(), torch.cat([torch.zeros(h), torch.ones(h), torch.zeros(2 * h)]))
+    (h_torch, v_torch), (h_orth, v_orth) = spread["torch"], spread["orthogonal"]
+    assert h_orth > 5 * h_torch and v_orth > 5 * v_torch, spread
+    with pytest.raises(ValueError, match="model.gate_init"):
+        build_model(dataclasses.replace(SMALL["convlstm"], gate_init="xavier"), spec_for("grid"))
