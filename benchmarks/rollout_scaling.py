@@ -36,6 +36,7 @@ import os
 import tempfile
 import time
 from pathlib import Path
+from typing import Any, Callable
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
 os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
@@ -96,8 +97,9 @@ def service_sampling(handles, weights_ref, seconds: float, prefetch: int) -> dic
                                                for k in ("env_share", "busy_share", "cpu_share")}}
 
 
-def learning_configs(args) -> dict[str, object]:
-    """The three part-2 candidates' configs: serial, service sampling beside the learner, alternating."""
+def learning_configs(args) -> dict[str, tuple[Callable[[Any], dict[str, float]], Any]]:
+    """The three part-2 candidates, each (how it runs, its config): serial, service sampling beside the
+    learner, service alternating with it."""
     extra = [f"train.total_steps={args.learn_steps}", "train.checkpoint_every=0", "service.rollout_workers=2",
              "service.rollout_cpus=0.5", "service.learner_cpus=0.5", "service.validation_cpus=0.5",
              "service.valid_bodies=[bipedal]", "service.valid_episodes=1", "service.final_episodes=1",
@@ -109,8 +111,9 @@ def learning_configs(args) -> dict[str, object]:
     else:
         extra += ["train.threads=1", "env.max_episode_steps=400"]
         cfg = serial = config(args, extra)
-    return {"serial (--serial)": serial, "service, sampling beside the learner": _with(cfg, True),
-            "service, alternating (sample_while_learning false)": _with(cfg, False)}
+    return {"serial (--serial)": (serial_run, serial),
+            "service, sampling beside the learner": (service_run, _with(cfg, True)),
+            "service, alternating (sample_while_learning false)": (service_run, _with(cfg, False))}
 
 
 def _with(cfg, sample_while_learning: bool):
@@ -155,26 +158,23 @@ def service_run(cfg) -> dict[str, float]:
             "bytes": later[-1]["bytes_per_transition"]}
 
 
-def learning(args, console) -> Table:
-    configs = learning_configs(args)
+def learning(args, configs) -> Table:
     runs: dict[str, list[dict[str, float]]] = {name: [] for name in configs}
     for _ in range(args.learn_rounds):
-        for name, cfg in configs.items():
-            runs[name].append(serial_run(cfg) if name.startswith("serial") else service_run(cfg))
+        for name, (run, cfg) in configs.items():
+            runs[name].append(run(cfg))
     med = lambda name, k: float(np.median([r[k] for r in runs[name]]))  # noqa: E731
     first = next(iter(configs))
     what = args.learn_config or f"MLP, {args.envs} envs x {args.fragment} steps per fragment"
     table = Table(title=f"learning on: {what}, {args.learn_steps} env steps, {args.learn_rounds} rounds (medians)")
     for c in ("mode", "env steps/s", "vs serial", "learner samples/s", "policy lag mean / max", "bytes / transition"):
         table.add_column(c, justify="right")
-    for name in configs:
+    table.add_row(first, f"{med(first, 'sps'):.0f}", "1.00x", "-", "0 / 0", "-")
+    for name in list(configs)[1:]:
         ratio = float(np.median([r["sps"] / b["sps"] for r, b in zip(runs[name], runs[first])]))
-        if name == first:
-            table.add_row(name, f"{med(name, 'sps'):.0f}", "1.00x", "-", "0 / 0", "-")
-        else:
-            table.add_row(name, f"{med(name, 'sps'):.0f}", f"{ratio:.2f}x", f"{med(name, 'learner'):.0f}",
-                          f"{med(name, 'lag_mean'):.2f} / {max(r['lag_max'] for r in runs[name]):.0f}",
-                          f"{med(name, 'bytes'):.0f}")
+        table.add_row(name, f"{med(name, 'sps'):.0f}", f"{ratio:.2f}x", f"{med(name, 'learner'):.0f}",
+                      f"{med(name, 'lag_mean'):.2f} / {max(r['lag_max'] for r in runs[name]):.0f}",
+                      f"{med(name, 'bytes'):.0f}")
     return table
 
 
@@ -191,6 +191,7 @@ def main() -> None:
     parser.add_argument("--learn-config", default="", help="part 2 trains this preset (configs/NAME.yaml)")
     args = parser.parse_args()
     console = Console(width=150)
+    learn = learning_configs(args) if args.learn_steps else {}  # a bad --learn-config fails before part 1
 
     cfg = config(args)
     _, weights = Learner(cfg).weights()
@@ -233,7 +234,7 @@ def main() -> None:
         ray.kill(h)
     if args.learn_steps:
         ray.shutdown()  # the driver starts its own embedded Ray, sized to the machine
-        console.print(learning(args, console))
+        console.print(learning(args, learn))
 
 
 if __name__ == "__main__":

@@ -375,6 +375,8 @@ def validate(cfg: Config, source: str = "config") -> None:
          f"not {cfg.train.sampler_workers!r}")
     need(cfg.env.grid_cells == 24 or cfg.env.obs_mode != "flat", "env.grid_cells needs a grid env.obs_mode")
     need(cfg.algo.lr_schedule in ("constant", "linear"), f"unknown algo.lr_schedule '{cfg.algo.lr_schedule}'")
+    need(cfg.model.gate_init in ("torch", "orthogonal"),
+         f"unknown model.gate_init '{cfg.model.gate_init}' (torch or orthogonal)")
     need(cfg.train.device in ("auto", "cpu", "cuda"), f"unknown train.device '{cfg.train.device}'")
     need(cfg.train.total_steps > 0, f"train.total_steps must be > 0, not {cfg.train.total_steps}")
     need(math.isfinite(cfg.algo.lr) and cfg.algo.lr > 0, f"algo.lr must be a finite number > 0, not {cfg.algo.lr}")

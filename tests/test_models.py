@@ -318,9 +318,9 @@ def test_orthogonal_gate_init_keeps_the_convlstm_features_at_scale():
         torch.manual_seed(0)
         model = build_model(dataclasses.replace(SMALL["convlstm"], channels=[8, 8, 8], gate_init=init),
                             spec_for("grid"))
-        along = model.states_along(obs, model.initial_state(1), starts)
+        along: list = []
         with torch.no_grad():
-            _, _, value, _ = model.core(obs, model.initial_state(1), starts)
+            _, _, value, _ = model.core(obs, model.initial_state(1), starts, along)
         spread[init] = (torch.stack([s["h2"] for s in along[5:]]).std(), value.std())
     for cell in model.cells:
         for conv in (cell.x_conv, cell.h_conv):
@@ -333,3 +333,7 @@ def test_orthogonal_gate_init_keeps_the_convlstm_features_at_scale():
     assert h_orth > 5 * h_torch and v_orth > 5 * v_torch, spread
     with pytest.raises(ValueError, match="model.gate_init"):
         build_model(dataclasses.replace(SMALL["convlstm"], gate_init="xavier"), spec_for("grid"))
+    from learner.config import ConfigError, load_config
+
+    with pytest.raises(ConfigError, match="model.gate_init 'xavier'"):
+        load_config(None, ["model.gate_init=xavier"])
