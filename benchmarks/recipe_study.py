@@ -7,7 +7,9 @@
 Each run is LABEL=RUN_ID, optionally @TRACKING_URI (default: MLFLOW_TRACKING_URI), so runs kept in different
 stores (a Table 1 row's and a study's) compare directly, or LABEL=ROW_FOLDER, a row exported by
 benchmarks/table1.py (`results/table1/rows/mlp`: its committed curves.csv, no entropy, and its preset's
-config as in this tree), so a row whose store is gone still serves as a reference. The first run is the
+config as in this tree), so a row whose store is gone still serves as a reference, or
+LABEL=STUDY_FOLDER#RUN, one run of a committed study (`results/table1/studies/convlstm-one-body#16eb1d3a`: the rows
+of its curves.csv whose run id starts with RUN; a study keeps no config, so none is compared). The first run is the
 baseline. Writes into --out:
 - `curves.csv`: label, run, metric, env_steps, value, up to --until env steps, for the metrics compared
   (training return over the last 100 episodes, policy entropy, validation return and solved fraction);
@@ -47,14 +49,21 @@ ROW_CURVES = {name: key for key, name in TABLE1_CURVES.items()}   # a row's curv
 class Run(NamedTuple):
     label: str
     run_id: str
-    store: str          # a tracking URI, or "" for a committed row folder (run_id is then its path)
+    store: str          # a tracking URI, "" for a committed row folder (run_id is then its path), or "study"
+                        # for one run of a committed study folder (run_id is then FOLDER#RUN)
 
 
 def parse_run(text: str) -> Run:
-    """LABEL=RUN_ID[@TRACKING_URI] or LABEL=ROW_FOLDER -> Run; a ValueError naming the argument otherwise."""
+    """LABEL=RUN_ID[@TRACKING_URI], LABEL=ROW_FOLDER or LABEL=STUDY_FOLDER#RUN -> Run; a ValueError naming the
+    argument otherwise."""
     label, sep, rest = text.partition("=")
     if sep and label and (Path(rest) / "curves.csv").is_file() and (Path(rest) / "meta.json").is_file():
         return Run(label, rest, "")
+    folder, hash_, prefix = rest.partition("#")
+    if sep and label and hash_:
+        if not (Path(folder) / "curves.csv").is_file() or not prefix:
+            raise ValueError(f"{text!r}: expected LABEL=STUDY_FOLDER#RUN, a folder with a curves.csv and a run id")
+        return Run(label, rest, "study")
     run_id, _, store = rest.partition("@")
     if not sep or not label or not run_id:
         raise ValueError(f"{text!r}: expected LABEL=RUN_ID, LABEL=RUN_ID@TRACKING_URI or LABEL=ROW_FOLDER")
@@ -94,10 +103,36 @@ def read_row(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
     return flatten(load_config(preset)), {k: sorted(c) for k, c in curves.items()}, end
 
 
+def read_study(run: Run, until: int) -> tuple[None, dict[str, list[tuple[int, float]]], int]:
+    """read_run of one run of a committed study folder: the rows of its curves.csv for that run (no config)."""
+    folder, _, prefix = run.run_id.partition("#")
+    path = Path(folder) / "curves.csv"
+    curves: dict[str, list[tuple[int, float]]] = {key: [] for key in METRICS}
+    end, seen = 0, set()
+    with open(path, newline="") as f:
+        for line, r in enumerate(csv.DictReader(f), start=2):
+            seen.add(r.get("run") or "")
+            if not (r.get("run") or "").startswith(prefix):
+                continue
+            try:
+                step, value = int(r["env_steps"]), float(r["value"])
+            except (KeyError, TypeError, ValueError) as e:
+                raise ValueError(f"{run.label}: {path} line {line}: expected label, run, metric, env_steps, value "
+                                 f"({e!r})") from e
+            end = max(end, step)
+            if r.get("metric") in METRICS and step <= until:
+                curves[r["metric"]].append((step, value))
+    if end == 0:
+        raise ValueError(f"{run.label}: no run {prefix} in {path} (it has {', '.join(sorted(seen)) or 'none'})")
+    return None, {k: sorted(c) for k, c in curves.items()}, end
+
+
 def read_run(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tuple[int, float]]], int]:
     """(flattened config.yaml, {metric: [(env_steps, value)]} up to `until`, the run's last step) of one run."""
     if not run.store:
         return read_row(run, until)
+    if run.store == "study":
+        return read_study(run, until)
     import mlflow
 
     from learner.config import config_from_dict, flatten
@@ -144,9 +179,16 @@ def write_study(runs: list[Run], out: Path, until: int, every: int, command: str
     plot(runs, [c for _, c, _ in read], out / "curves.png")
     lines = [f"# Recipe study: {' vs '.join(r.label for r in runs)}", "", f"Written by `{command}`.", ""]
     for k, (run, (config, _, _)) in enumerate(zip(runs, read)):
-        what = "baseline" if k == 0 else "; ".join(differences(read[0][0], config)) or "the same config"
+        if k == 0:
+            what = "baseline"
+        elif config is None or read[0][0] is None:
+            what = "config not compared (a committed study keeps none: its README says how it ran)"
+        else:
+            what = "; ".join(differences(read[0][0], config)) or "the same config"
         where = (f"the committed row `{run.run_id}` (its curves.csv; config: its preset as in this tree)"
-                 if not run.store else f"run `{run.run_id}` in `{run.store}`")
+                 if not run.store else f"run `{run.run_id.partition('#')[2]}` of the committed study "
+                 f"`{run.run_id.partition('#')[0]}` (its curves.csv)" if run.store == "study"
+                 else f"run `{run.run_id}` in `{run.store}`")
         lines.append(f"- **{run.label}**: {where}: {what}")
     steps = list(range(every, until + 1, every))
     lines += ["", "| env steps | " + " | ".join(f"{r.label}: {METRICS[m]}" for m in METRICS for r in runs) + " |",
@@ -184,7 +226,7 @@ def plot(runs: list[Run], curves: list[dict[str, list[tuple[int, float]]]], path
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("runs", nargs="+", metavar="LABEL=RUN_ID[@TRACKING_URI]", help="the first is the baseline")
+    parser.add_argument("runs", nargs="+", metavar="LABEL=RUN_ID[@TRACKING_URI]|ROW_FOLDER|STUDY_FOLDER#RUN", help="the first is the baseline")
     parser.add_argument("--out", required=True, type=Path, help="folder for curves.csv, curves.png, README.md")
     parser.add_argument("--until", type=int, default=1_500_000, help="env steps compared (default 1,500,000)")
     parser.add_argument("--every", type=int, default=250_000, help="table rows every this many env steps")

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import multiprocessing as mp
+import signal
 import traceback
 from typing import TYPE_CHECKING, Any
 
@@ -102,22 +103,38 @@ class SamplerPool:
         for k, conn in enumerate(self.conns):
             try:
                 status, value = conn.recv()
-            except EOFError:
-                raise RuntimeError(f"sampler worker {k} died (exit code {self.procs[k].exitcode})") from None
+            except (EOFError, ConnectionResetError):
+                raise RuntimeError(self._death(k)) from None
             if status == "error":
                 raise RuntimeError(f"sampler worker {k} failed:\n{value}")
             out.append(value)
         return out
 
+    def _send_all(self, message: tuple[str, Any]) -> None:
+        for k, conn in enumerate(self.conns):
+            try:
+                conn.send(message)
+            except (BrokenPipeError, ConnectionResetError):
+                raise RuntimeError(self._death(k)) from None
+
+    def _death(self, k: int) -> str:
+        """Why worker k's pipe closed: its exit code once it has exited (a signal by name), and where to look."""
+        proc = self.procs[k]
+        proc.join(timeout=5)
+        code = proc.exitcode
+        how = (f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 and
+               -code in signal.valid_signals() else f"exit code {code}" if code is not None else "still running")
+        return (f"sampler worker {k} (pid {proc.pid}) died ({how}); its own error, if it had one, is on stderr "
+                f"above (a script that trains with train.sampler_workers > 1 needs the "
+                f"`if __name__ == \"__main__\":` guard: the workers import its main module)")
+
     def set_weights(self, state_dict: dict[str, Any], version: int) -> None:
         arrays = {k: v.detach().cpu().numpy() for k, v in state_dict.items()}  # pickled as bytes, not shared
-        for conn in self.conns:
-            conn.send(("weights", (arrays, version)))
+        self._send_all(("weights", (arrays, version)))
         self._gather()
 
     def sample(self) -> Fragment:
-        for conn in self.conns:
-            conn.send(("sample", None))
+        self._send_all(("sample", None))
         return concat(self._gather())
 
     def close(self) -> None:

@@ -109,3 +109,34 @@ def test_a_committed_row_folder_is_a_reference_run(tmp_path, new_store, capsys):
         study.main([f"bad={bad}", "--out", str(tmp_path / "y")])
     assert f"bad: {bad / 'meta.json'}: not JSON" in capsys.readouterr().err
     assert not (tmp_path / "y").exists()
+
+
+def test_one_run_of_a_committed_study_is_a_reference_run(tmp_path, new_store, capsys):
+    """A run kept only in a committed study's curves.csv (its store gone) compares with a run in a store."""
+    folder = ROOT / "results" / "table1" / "studies" / "convlstm-one-body"
+    store = new_store(tmp_path)
+    other = make_run(store, False, {8192: -108.0, 245_760: -70.0, 499_712: -40.0})
+    out = tmp_path / "study"
+    assert study.main([f"one body={folder}#16eb1d3a", f"cells={other}@{store}", "--out", str(out),
+                       "--until", "500000", "--every", "250000"]) == 0
+
+    with open(folder / "curves.csv") as f:
+        kept = [(int(r["env_steps"]), float(r["value"])) for r in csv.DictReader(f)
+                if r["run"].startswith("16eb1d3a") and r["metric"] == "return_mean"]
+    at_250k = [v for s, v in kept if s <= 250_000][-1]
+    readme = (out / "README.md").read_text()
+    assert f"**one body**: run `16eb1d3a` of the committed study `{folder}`" in readme
+    assert "config not compared" in readme
+    line = next(x for x in readme.splitlines() if x.startswith("| 250,000"))
+    assert line.startswith(f"| 250,000 | {at_250k:.1f} | -70.0 |")
+    with open(out / "curves.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["label"] == "one body" and r["metric"] == "return_mean"]
+    assert [(int(r["env_steps"]), float(r["value"])) for r in rows] == [(s, v) for s, v in kept if s <= 500_000]
+
+    with pytest.raises(SystemExit):
+        study.main([f"x={folder}#0000", "--out", str(tmp_path / "y")])
+    assert f"x: no run 0000 in {folder / 'curves.csv'} (it has " in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        study.main([f"x={tmp_path}#16eb1d3a", "--out", str(tmp_path / "y")])
+    assert "expected LABEL=STUDY_FOLDER#RUN" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()

@@ -3,6 +3,9 @@ the same seed giving the same fragments, worker errors raised in the parent, and
 
 from __future__ import annotations
 
+import os
+import signal
+
 import numpy as np
 import pytest
 import torch
@@ -60,3 +63,15 @@ def test_sampler_workers_is_checked_and_a_serial_run_uses_them():
                              "train.checkpoint_every=0", "eval.every=0"])
     result = train_serial(cfg, track=False, log=lambda line: None)
     assert result.status == "FINISHED" and result.env_steps == 96 and result.iterations == 2
+
+
+def test_a_worker_that_dies_is_named_with_its_signal():
+    cfg = load_config(None, OVERRIDES)
+    pool = SamplerPool(cfg, seed=0, workers=2)
+    try:
+        os.kill(pool.procs[1].pid, signal.SIGKILL)
+        with pytest.raises(RuntimeError, match=rf"sampler worker 1 \(pid {pool.procs[1].pid}\) died \(killed by "
+                                               r"signal SIGKILL\)"):
+            pool.sample()
+    finally:
+        pool.close()
