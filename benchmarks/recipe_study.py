@@ -30,7 +30,7 @@ import shlex
 import sys
 import tempfile
 from pathlib import Path
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import yaml
 
@@ -88,43 +88,44 @@ def read_row(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
     preset = ROOT / words[words.index("--config") + 1]
     if not preset.is_file():
         raise ValueError(f"{run.label}: {folder / 'meta.json'}: its preset {preset} is not in this tree")
-    curves: dict[str, list[tuple[int, float]]] = {key: [] for key in METRICS}
-    end = 0
-    with open(folder / "curves.csv", newline="") as f:
-        for line, r in enumerate(csv.DictReader(f), start=2):
-            try:
-                step, value = int(r["env_steps"]), float(r["value"])
-            except (KeyError, TypeError, ValueError) as e:
-                raise ValueError(f"{run.label}: {folder / 'curves.csv'} line {line}: expected curve, env_steps, "
-                                 f"value ({e!r})") from e
-            end = max(end, step)
-            if r.get("curve") in ROW_CURVES and step <= until:
-                curves[ROW_CURVES[r["curve"]]].append((step, value))
-    return flatten(load_config(preset)), {k: sorted(c) for k, c in curves.items()}, end
+    curves, end = _committed_curves(folder / "curves.csv", run.label, "curve, env_steps, value", lambda r: True,
+                                    lambda r: ROW_CURVES.get(r.get("curve") or ""), until)
+    return flatten(load_config(preset)), curves, end
 
 
 def read_study(run: Run, until: int) -> tuple[None, dict[str, list[tuple[int, float]]], int]:
     """read_run of one run of a committed study folder: the rows of its curves.csv for that run (no config)."""
     folder, _, prefix = run.run_id.partition("#")
     path = Path(folder) / "curves.csv"
+    curves, end = _committed_curves(path, run.label, "label, run, metric, env_steps, value",
+                                    lambda r: (r.get("run") or "").startswith(prefix), lambda r: r.get("metric"), until)
+    if end == 0:
+        with open(path, newline="") as f:
+            seen = sorted({r.get("run") or "" for r in csv.DictReader(f)})
+        raise ValueError(f"{run.label}: no run {prefix} in {path} (it has {', '.join(seen) or 'none'})")
+    return None, curves, end
+
+
+def _committed_curves(path: Path, label: str, columns: str, keep: Callable[[dict], bool],
+                      metric: Callable[[dict], str | None], until: int
+                      ) -> tuple[dict[str, list[tuple[int, float]]], int]:
+    """The curves of a committed curves.csv: its rows that `keep` accepts, under `metric(row)` (rows of other
+    metrics skipped), up to `until`; and the last env step of the kept rows. A bad row is an error naming it."""
     curves: dict[str, list[tuple[int, float]]] = {key: [] for key in METRICS}
-    end, seen = 0, set()
+    end = 0
     with open(path, newline="") as f:
         for line, r in enumerate(csv.DictReader(f), start=2):
-            seen.add(r.get("run") or "")
-            if not (r.get("run") or "").startswith(prefix):
+            if not keep(r):
                 continue
             try:
                 step, value = int(r["env_steps"]), float(r["value"])
             except (KeyError, TypeError, ValueError) as e:
-                raise ValueError(f"{run.label}: {path} line {line}: expected label, run, metric, env_steps, value "
-                                 f"({e!r})") from e
+                raise ValueError(f"{label}: {path} line {line}: expected {columns} ({e!r})") from e
             end = max(end, step)
-            if r.get("metric") in METRICS and step <= until:
-                curves[r["metric"]].append((step, value))
-    if end == 0:
-        raise ValueError(f"{run.label}: no run {prefix} in {path} (it has {', '.join(sorted(seen)) or 'none'})")
-    return None, {k: sorted(c) for k, c in curves.items()}, end
+            key = metric(r)
+            if key in curves and step <= until:
+                curves[key].append((step, value))
+    return {k: sorted(c) for k, c in curves.items()}, end
 
 
 def read_run(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tuple[int, float]]], int]:
