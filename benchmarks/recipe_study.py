@@ -186,10 +186,13 @@ def write_study(runs: list[Run], out: Path, until: int, every: int, command: str
             what = "config not compared (a committed study keeps none: its README says how it ran)"
         else:
             what = "; ".join(differences(read[0][0], config)) or "the same config"
-        where = (f"the committed row `{run.run_id}` (its curves.csv; config: its preset as in this tree)"
-                 if not run.store else f"run `{run.run_id.partition('#')[2]}` of the committed study "
-                 f"`{run.run_id.partition('#')[0]}` (its curves.csv)" if run.store == "study"
-                 else f"run `{run.run_id}` in `{run.store}`")
+        if not run.store:
+            where = f"the committed row `{run.run_id}` (its curves.csv; config: its preset as in this tree)"
+        elif run.store == "study":
+            folder, _, prefix = run.run_id.partition("#")
+            where = f"run `{prefix}` of the committed study `{folder}` (its curves.csv)"
+        else:
+            where = f"run `{run.run_id}` in `{run.store}`"
         lines.append(f"- **{run.label}**: {where}: {what}")
     steps = list(range(every, until + 1, every))
     lines += ["", "| env steps | " + " | ".join(f"{r.label}: {METRICS[m]}" for m in METRICS for r in runs) + " |",
@@ -227,7 +230,8 @@ def plot(runs: list[Run], curves: list[dict[str, list[tuple[int, float]]]], path
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("runs", nargs="+", metavar="LABEL=RUN_ID[@TRACKING_URI]|ROW_FOLDER|STUDY_FOLDER#RUN", help="the first is the baseline")
+    parser.add_argument("runs", nargs="+", metavar="LABEL=RUN_ID[@TRACKING_URI]|ROW_FOLDER|STUDY_FOLDER#RUN",
+                        help="the first is the baseline")
     parser.add_argument("--out", required=True, type=Path, help="folder for curves.csv, curves.png, README.md")
     parser.add_argument("--until", type=int, default=1_500_000, help="env steps compared (default 1,500,000)")
     parser.add_argument("--every", type=int, default=250_000, help="table rows every this many env steps")

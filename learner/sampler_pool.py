@@ -123,7 +123,8 @@ class SamplerPool:
         proc.join(timeout=5)
         code = proc.exitcode
         how = (f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 and
-               -code in signal.valid_signals() else f"exit code {code}" if code is not None else "still running")
+               -code in signal.valid_signals() else f"exit code {code}" if code is not None
+               else "its pipe closed, the process still running after 5 s")
         return (f"sampler worker {k} (pid {proc.pid}) died ({how}); its own error, if it had one, is on stderr "
                 f"above (a script that trains with train.sampler_workers > 1 needs the "
                 f"`if __name__ == \"__main__\":` guard: the workers import its main module)")
