@@ -26,6 +26,7 @@ import argparse
 import csv
 import json
 import os
+import re
 import shlex
 import sys
 import tempfile
@@ -67,6 +68,9 @@ def parse_run(text: str) -> Run:
     run_id, _, store = rest.partition("@")
     if not sep or not label or not run_id:
         raise ValueError(f"{text!r}: expected LABEL=RUN_ID, LABEL=RUN_ID@TRACKING_URI or LABEL=ROW_FOLDER")
+    if not re.fullmatch(r"[0-9a-f]+", run_id):
+        raise ValueError(f"{text!r}: {run_id!r} is not an MLflow run id (hex digits), nor a row or study folder"
+                         " (a label ends at the first '=')")
     store = store or os.environ.get("MLFLOW_TRACKING_URI", "")
     if not store:
         raise ValueError(f"{text!r}: no store: add @TRACKING_URI or set MLFLOW_TRACKING_URI")

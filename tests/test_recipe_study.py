@@ -67,6 +67,9 @@ def test_a_run_not_in_its_store_or_a_malformed_argument_is_named(tmp_path, mlflo
     with pytest.raises(SystemExit):
         study.main(["just-a-run-id", "--out", str(tmp_path / "x")])
     assert "'just-a-run-id': expected LABEL=RUN_ID" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # an '=' in the label: the rest is taken for the source
+        study.main(["log std <= -0.5=0123abcd", "--out", str(tmp_path / "x")])
+    assert "' -0.5=0123abcd' is not an MLflow run id" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
 
 
