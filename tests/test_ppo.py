@@ -224,18 +224,19 @@ def test_table1_rows_share_one_recipe():
     """The four Table 1 rows: the same algorithm, budget, validation and final protocol; the paper splits.
 
     The ConvLSTM's update is sized for a grid model on 2 cores (fewer epochs, more minibatches, truncated
-    backprop); everything else of the algorithm, and the samples per update, are the MLP's."""
+    backprop) and its step size and entropy bonus tuned for it (results/table1/studies/convlstm-entropy-capped-long);
+    everything else of the algorithm, and the samples per update, are the MLP's."""
     from dataclasses import asdict
 
     from service.driver import split_specs
 
     rows = {r: load_config(CONFIGS / "table1" / f"{r}.yaml") for r in ("mlp", "flatmlp", "convlstm", "canonical-mlp")}
     mlp = rows["mlp"]
-    sizing = ("epochs", "minibatches", "bptt_length")
+    tuned = ("epochs", "minibatches", "bptt_length", "lr", "ent_coef")
     for name, cfg in rows.items():
         algo, ref = asdict(cfg.algo), asdict(mlp.algo)
         if name == "convlstm":
-            for k in sizing:
+            for k in tuned:
                 algo.pop(k), ref.pop(k)
         assert algo == ref, name
         assert cfg.service.rollout_workers * cfg.env.num_envs * cfg.algo.fragment_length == 8192, name
@@ -250,3 +251,5 @@ def test_table1_rows_share_one_recipe():
     assert rows["convlstm"].env.grid_cells == 12 and rows["flatmlp"].env.grid_cells == 24
     c = rows["convlstm"].algo
     assert (c.epochs, c.minibatches, c.bptt_length) == (4, 8, 16) and mlp.algo.epochs == 10
+    assert (c.lr, c.ent_coef, rows["convlstm"].model.log_std_max) == (2.0e-3, 0.01, -0.5)
+    assert (mlp.algo.lr, mlp.algo.ent_coef) == (3.0e-4, 0.0)

@@ -21,19 +21,23 @@ model:
   first_kernel: 4
   kernel: 3
   init_log_std: -0.5
+  log_std_max: -0.5                # the std grid held at or below its start (0.61): with the entropy bonus and no
+                                   # bound its entropy ran from 4 to 10.6 in 885k env steps on the 60 bodies
 algo:
   name: ppo
   fragment_length: 256
   gamma: 0.99
   gae_lambda: 0.95
-  lr: 3.0e-4
+  lr: 2.0e-3                       # with ent_coef 0.01 and the bound above (the MLPs: 3e-4, 0): training return
+                                   # +1.7 at 3.5M env steps and +31.8 at 4.0M against the committed row's -45 / -58
+                                   # (results/table1/studies/convlstm-entropy-capped-long); the row predates it
   lr_schedule: linear
   epochs: 4
   minibatches: 8
   bptt_length: 16
   clip: 0.2
   vf_coef: 0.5
-  ent_coef: 0.0
+  ent_coef: 0.01                   # the paper's bonus
   max_grad_norm: 0.5
 train:
   total_steps: 6000000
