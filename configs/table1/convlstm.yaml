@@ -1,7 +1,8 @@
 # Table 1, row "ConvLSTM": body-space grid in, motor-space grid out (obs_mode grid, 20 channels as the
 # paper), a CPU-sized ConvLSTM (8-8-8 channels, first kernel 4; the paper's 32-64-128-128 is
 # configs/paper-convlstm.yaml, for a GPU). The Table 1 recipe of configs/table1/mlp.yaml (same algorithm,
-# same env-step budget, same samples per update), with the update sized for a grid model on 2 cores:
+# same env-step budget, same samples per update), with its step size and entropy bonus tuned for it (below)
+# and the update sized for a grid model on 2 cores:
 # 4 epochs of 8 minibatches (32 gradient steps per update; the MLP's 10 x 4 make 40) and truncated
 # backprop through 16-step chunks whose start states are recomputed (whole 256-step sequences put a batch
 # of 8 through each step: 2.2x slower). Learner speed on 2 cores, benchmarks/learner_speed.py, 12 x 12 grid:
