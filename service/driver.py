@@ -78,7 +78,7 @@ from learner.learner import build_policy
 from service.cluster import connect_ray, plan_resources
 from service.final_evaluation import FinalEvaluation
 from service.fleet import MAX_FAILURES, RolloutFleet
-from service.interrupts import raise_if_signalled, stop_on_signals
+from service.interrupts import raise_if_signalled, signals_deferred, stop_on_signals
 from service.learner_actor import LearnerActor
 from service.media import JobMedia
 from service.progress import Progress
@@ -328,22 +328,25 @@ class Driver:
         if self.update is None or not ray.wait([self.update[0]], timeout=timeout)[0]:
             return False
         metrics_ref, weights_ref, fresh = self.update
-        self.update = None
-        try:
+        try:  # a stop while waiting here leaves the update in flight, for the final checkpoint to collect
             metrics = ray.get(metrics_ref)
         except ray.exceptions.RayActorError as exc:
+            self.update = None
             self._restart_learner(exc, fresh)
             return True
         except (ray.exceptions.ObjectLostError, ray.exceptions.RayTaskError) as exc:
             if not _lost_object(exc):
                 raise
+            self.update = None
             self._drop_lost(fresh, exc)
             return True
-        for tag, _ in fresh:
-            self.fleet.ledger.outcome(tag, "trained")
-        self.weights_ref = weights_ref
-        self.version, self.env_steps, self.iteration = int(metrics["version"]), int(metrics["env_steps_total"]), \
-            int(metrics["iteration"])
+        with signals_deferred():  # the learner moved on: so do the step count, the version and the ledger, at once
+            self.update = None
+            for tag, _ in fresh:
+                self.fleet.ledger.outcome(tag, "trained")
+            self.weights_ref = weights_ref
+            self.version, self.env_steps, self.iteration = int(metrics["version"]), \
+                int(metrics["env_steps_total"]), int(metrics["iteration"])
         metrics = self._log_iteration(metrics)
         if self.on_update is not None:
             self.on_update(self, metrics)

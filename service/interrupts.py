@@ -7,6 +7,9 @@
 
 A KeyboardInterrupt raised while the main thread runs one of Ray's Cython callbacks is printed as
 "Exception ignored" and lost (ray#7734), so the handler also records the signal and the loop checks it.
+
+    with signals_deferred():          # driver state updated from one result: a signal waits for the block's end
+        ...
 """
 
 from __future__ import annotations
@@ -17,12 +20,28 @@ import threading
 from typing import Iterator
 
 SIGNALLED: list[int] = []
+_DEFERRING: list[bool] = []
 
 
 def on_signal(signum, frame) -> None:
-    """The handler: remember the signal, raise KeyboardInterrupt."""
+    """The handler: remember the signal, raise KeyboardInterrupt (inside `signals_deferred`: at its end)."""
     SIGNALLED.append(signum)
-    raise KeyboardInterrupt(f"signal {signum}")
+    if not _DEFERRING:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """A block that a stop must not cut in two (e.g. the driver taking an update's result into its step count,
+    version and ledger): a signal that arrives inside it is raised when the block has run to its end."""
+    before = len(SIGNALLED)
+    _DEFERRING.append(True)
+    try:
+        yield
+    finally:
+        _DEFERRING.pop()
+    if len(SIGNALLED) > before and not _DEFERRING:
+        raise KeyboardInterrupt(f"signal {SIGNALLED[-1]}")
 
 
 def raise_if_signalled() -> None:

@@ -225,6 +225,54 @@ def test_an_interrupt_swallowed_by_a_library_still_stops_the_job():
     assert signal.getsignal(signal.SIGTERM) == before and not interrupts.SIGNALLED
 
 
+def test_a_stop_while_an_update_is_collected_keeps_the_step_count_with_the_learner(ray_session, mlflow_store,
+                                                                                     tiny_job, monkeypatch):
+    """A signal that lands while the driver waits for an update's result (ray.get) leaves the update in flight:
+    the final checkpoint collects it, so the step count it reports, the checkpoint's step and the ledger's trained
+    steps agree (the update used to be dropped: "stopped at 768", checkpoint at 1024)."""
+    from service import interrupts
+
+    cfg = load_config(CONFIG, tiny_job)
+    real_get, real_maybe_update, fired, submitted = ray.get, Driver._maybe_update, [], []
+
+    def recording_maybe_update(self):
+        real_maybe_update(self)
+        if self.update is not None:
+            submitted[:] = [self.update[0]]  # the metrics of the update in flight
+
+    def interrupted_get(ref, *args, **kwargs):
+        if not fired and submitted and ref is submitted[0] and driver.iteration == 2:
+            fired.append(driver.env_steps)
+            interrupts.SIGNALLED.append(signal.SIGTERM)
+            raise KeyboardInterrupt("signal 15")
+        return real_get(ref, *args, **kwargs)
+
+    monkeypatch.setattr(ray, "get", interrupted_get)
+    monkeypatch.setattr(Driver, "_maybe_update", recording_maybe_update)
+    driver = Driver(cfg, progress=False)
+    result = driver.run()
+    assert fired == [512] and result.status == "KILLED"
+    assert result.env_steps == 768 == result.checkpoints[-1]["step"]
+    assert result.ledger.steps["trained"] == result.env_steps
+    files = [f.path for f in mlflow.MlflowClient().list_artifacts(result.run_id, "checkpoints")]
+    assert files[-1] == f"checkpoints/step-{result.env_steps:09d}.pt"
+
+
+def test_a_signal_inside_a_deferred_block_is_raised_at_its_end():
+    from service import interrupts
+
+    done = []
+    with interrupts.stop_on_signals():
+        with pytest.raises(KeyboardInterrupt, match=str(int(signal.SIGTERM))):
+            with interrupts.signals_deferred():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.5)
+                done.append("the block ran to its end")
+        assert done == ["the block ran to its end"]
+        with interrupts.signals_deferred():  # a signal from before the block is not raised again
+            pass
+
+
 def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(ray_session, mlflow_store, tiny_job,
                                                                                 request):
     """The final evaluation keeps its finished episodes in the run: a stop mid-way (Ctrl-C, SIGTERM, the end of
