@@ -5,6 +5,7 @@
     python benchmarks/learner_speed.py --presets table1/convlstm --variants two-pass occupied  # PPO's value pass
     python benchmarks/learner_speed.py --presets table1/convlstm --variants unfused occupied   # gate convolutions
     python benchmarks/learner_speed.py --presets table1/convlstm --variants full-heads occupied  # the heads
+    python benchmarks/learner_speed.py --presets table1/convlstm --variants torch-tanh occupied  # the cells' tanh
 
 For each preset (configs/NAME.yaml, its own num_envs and fragment_length): the time of `Sampler.sample()`
 (batched inference + env steps), of `Learner.update()` (the whole PPO/A2C update on that fragment), and the
@@ -17,7 +18,8 @@ to the first:
 - `two-pass`: the chunks' start states from a second recurrent pass (`Policy.evaluate_along`'s default);
 - `unfused`: each layer after the first convolves x and h separately (two calls) instead of [x, h] in one;
 - `full-heads`: the heads convolve the whole output grids, then the motors' cells are read (training: the
-  motors' kernel windows only, `GridPolicy.heads_at_motors`).
+  motors' kernel windows only, `GridPolicy.heads_at_motors`);
+- `torch-tanh`: the cells' tanh is torch.tanh (training, on CPU: `learner.convnets.fast_tanh`).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ from rich.console import Console
 from rich.table import Table
 
 from learner.config import load_config
-from learner.convnets import ConvLSTMPolicy, GridPolicy
+from learner.convnets import ConvLSTMCell, ConvLSTMPolicy, GridPolicy
 from learner.learner import Learner
 from learner.models import Policy
 from learner.sampler import Sampler
@@ -42,24 +44,25 @@ from learner.sampler import Sampler
 ROOT = Path(__file__).resolve().parents[1]
 
 
-VARIANTS = ("occupied", "dense", "two-pass", "unfused", "full-heads")
+VARIANTS = ("occupied", "dense", "two-pass", "unfused", "full-heads", "torch-tanh")
 
 
 @contextlib.contextmanager
 def variant(name: str) -> Iterator[None]:
     """ConvLSTMPolicy as the variant computes (class attributes, restored after)."""
     saved = (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.__dict__["evaluate_along"],
-             ConvLSTMPolicy.fused_gates, GridPolicy.heads_at_motors)
+             ConvLSTMPolicy.fused_gates, GridPolicy.heads_at_motors, ConvLSTMCell.fast_tanh)
     ConvLSTMPolicy.occupied_first_layer = name != "dense"
     ConvLSTMPolicy.fused_gates = name != "unfused"
     GridPolicy.heads_at_motors = name != "full-heads"
+    ConvLSTMCell.fast_tanh = name != "torch-tanh"
     if name == "two-pass":
         ConvLSTMPolicy.evaluate_along = Policy.evaluate_along
     try:
         yield
     finally:
         (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.evaluate_along, ConvLSTMPolicy.fused_gates,
-         GridPolicy.heads_at_motors) = saved
+         GridPolicy.heads_at_motors, ConvLSTMCell.fast_tanh) = saved
 
 
 def measure(preset: str, rounds: int, overrides: list[str], variants: tuple[str, ...] = ("occupied",)

@@ -24,7 +24,8 @@ Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
   each later layer convolves [x, h] in one call (`fused_gates`; 1.24x the learner's samples/s on 2 cores,
   `benchmarks/learner_speed.py --variants unfused occupied`). `gate_init`: `torch` (PyTorch's default conv
   init; the presets') or `orthogonal` (`ConvLSTMCell.orthogonal_init`: features an order of magnitude larger
-  at the start, where the default's shrink through the layers).
+  at the start, where the default's shrink through the layers). On CPU the cells' tanh is `fast_tanh`
+  (2 sigmoid(2x) - 1; this torch build's AVX-512 tanh is 10x its sigmoid: 7% of a PPO update went to it).
 
 Grid normalisation (`obs_norm`, C channels): running statistics of the occupied cells' values per
 channel; inputs are divided by the channels' RMS (empty cells stay 0).
@@ -210,8 +211,33 @@ class ResNetPolicy(CNNPolicy):
         self.body = nn.Sequential(*blocks)
 
 
+class _SigmoidTanh(torch.autograd.Function):
+    """tanh(x) computed as 2 sigmoid(2x) - 1, with tanh's own backward (1 - y^2) from the saved output."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor) -> torch.Tensor:
+        y = torch.sigmoid(x * 2).mul_(2).sub_(1)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
+def fast_tanh(x: torch.Tensor) -> torch.Tensor:
+    """tanh within float rounding (1.8e-7 at most in float32), on CPU as 2 sigmoid(2x) - 1: with 1 thread
+    64 x 8 x 11 x 11 values take 164 us through torch.tanh and 34 us this way (sigmoid alone: 16 us;
+    `benchmarks/learner_speed.py --variants torch-tanh occupied`). CUDA tensors take torch.tanh."""
+    return torch.tanh(x) if x.is_cuda else _SigmoidTanh.apply(x)
+
+
 class ConvLSTMCell(nn.Module):
-    """h, c = ConvLSTM(x, (h, c)): the four gates (i, f, g, o) from the convolutions of x and of h."""
+    """h, c = ConvLSTM(x, (h, c)): the four gates (i, f, g, o) from the convolutions of x and of h.
+    `fast_tanh` (class attribute): its tanh is `fast_tanh` (False: torch.tanh)."""
+
+    fast_tanh = True
 
     def __init__(self, inputs: int, hidden: int, kernel: int, padding: int, hidden_kernel: int = 3):
         super().__init__()
@@ -255,8 +281,9 @@ class ConvLSTMCell(nn.Module):
         else:
             gates = self.x_conv(x) + self.h_conv(h)
         i, f, g, o = gates.chunk(4, dim=1)
-        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-        return torch.sigmoid(o) * torch.tanh(c), c
+        tanh = fast_tanh if self.fast_tanh else torch.tanh
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * tanh(g)
+        return torch.sigmoid(o) * tanh(c), c
 
 
 class ConvLSTMPolicy(GridPolicy):

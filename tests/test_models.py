@@ -111,6 +111,47 @@ def test_paper_sizes():
     assert mean.shape == log_std.shape == (1, 1, SIZES.action) and value.shape == (1, 1)
 
 
+def test_fast_tanh_is_tanh_with_tanh_s_gradient():
+    """`fast_tanh` (2 sigmoid(2x) - 1) against torch.tanh: values within float rounding over the whole range
+    (saturation at +-1, no nan far out), the gradient 1 - tanh^2, double-precision gradcheck."""
+    from learner.convnets import fast_tanh
+
+    x = torch.cat([torch.linspace(-30, 30, 2001), torch.tensor([-1e4, -88.0, 0.0, 88.0, 1e4])])
+    torch.testing.assert_close(fast_tanh(x), torch.tanh(x), rtol=0, atol=3e-7)
+    assert fast_tanh(torch.tensor([-1e4, 1e4])).tolist() == [-1.0, 1.0]
+    strided = torch.randn(4, 32, 5, 5)[:, 16:24]                    # a gate chunk, as the cells take it
+    xa, xb = strided.clone().requires_grad_(), strided.clone().requires_grad_()
+    probe = torch.randn(4, 8, 5, 5)
+    (fast_tanh(xa) * probe).sum().backward()
+    (torch.tanh(xb) * probe).sum().backward()
+    torch.testing.assert_close(xa.grad, xb.grad, rtol=1e-5, atol=1e-6)
+    assert torch.autograd.gradcheck(fast_tanh, torch.randn(3, 4, dtype=torch.float64, requires_grad=True))
+
+
+def test_convlstm_with_fast_tanh_is_the_torch_tanh_model():
+    """The cells' tanh through `fast_tanh` (the default) or torch.tanh: the same outputs and gradients
+    within float rounding on real body grids."""
+    from learner.convnets import ConvLSTMCell
+
+    torch.manual_seed(0)
+    model = build_model(ModelConfig(name="convlstm", channels=[8, 8, 8]), spec_for("grid"))
+    obs = episode_obs("bipedal", "grid", 12)
+    starts = torch.zeros(12, 1, dtype=torch.bool)
+    starts[0] = True
+    out = {}
+    try:
+        for fast in (False, True):
+            ConvLSTMCell.fast_tanh = fast
+            mean, log_std, value, last = model.core(obs, model.initial_state(1), starts)
+            loss = mean.square().sum() + value.square().sum() + sum(v.square().sum() for v in last.values())
+            out[fast] = (mean, value, *last.values(), *torch.autograd.grad(loss, list(model.parameters())))
+    finally:
+        ConvLSTMCell.fast_tanh = True
+    for got, want in zip(out[True], out[False]):
+        torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
+    assert out[True][0].abs().max() > 0 and not torch.equal(out[True][2], out[False][2])
+
+
 def test_convlstm_fused_gate_convolution_is_the_two_convolutions():
     """Layers after the first convolve [x, h] in one call (`fused_gates`): the outputs and every gradient
     are those of x_conv(x) + h_conv(h), up to the float sums' order. The state is reset only at steps with
