@@ -50,6 +50,19 @@ class TrainResult:
 
 def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max_seconds: float = 0.0,
                  log: Callable[[str], None] = print) -> TrainResult:
+    """Train `cfg` serially (see the module docstring). SIGTERM raises KeyboardInterrupt from the first line
+    on, so a stop at any moment after the MLflow run exists ends it KILLED with a final checkpoint (a stop
+    before it exists creates none)."""
+    previous = _on_sigterm_interrupt()
+    try:
+        return _train(cfg, resume, track, max_seconds, log)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
+           log: Callable[[str], None]) -> TrainResult:
     if cfg.train.threads:
         torch.set_num_threads(cfg.train.threads)
     ckpt = None
@@ -64,25 +77,13 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
     else:
         learner = Learner(cfg)
     eval_bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)
-    sampler = make_sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
-    tracker = None
-    if track:
-        from learner.tracking import Tracker
-
-        try:
-            tracker = Tracker.start(cfg, resume_run_id=resume, log=log)
-        except BaseException:
-            sampler.close()
-            raise
+    sampler = tracker = None
     returns0, lengths0 = episodes_of(ckpt)
     recent: deque[float] = deque(returns0, maxlen=100)
     lengths: deque[int] = deque(lengths0, maxlen=100)
     start = time.perf_counter()
     eval_seconds = 0.0  # spent in the periodic evaluations (eval/eval_seconds): time to solve net of measuring
     model_id = None
-    if tracker:
-        log(f"MLflow run {tracker.run_id}")
-
     saved_at, stored_at = -1, time.monotonic()
 
     def checkpoint(resume_point: bool = False) -> str | None:
@@ -97,8 +98,13 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
                 model_id, saved_at = logged, learner.iteration
         return model_id
 
-    previous = _on_sigterm_interrupt()
-    try:
+    try:  # from the run's creation on, any stop or failure ends it (KILLED, FAILED) and closes the sampler
+        sampler = make_sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
+        if track:
+            from learner.tracking import Tracker
+
+            tracker = Tracker.start(cfg, resume_run_id=resume, log=log)
+            log(f"MLflow run {tracker.run_id}")
         while learner.env_steps < cfg.train.total_steps:
             if max_seconds and time.perf_counter() - start > max_seconds:
                 log(f"stopping: wall-clock limit of {max_seconds:.0f} s reached")
@@ -144,7 +150,8 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
         status = "FINISHED"
     except KeyboardInterrupt:
         status = "KILLED"
-        log(f"interrupted at {learner.env_steps} env steps: writing a final checkpoint")
+        if tracker:
+            log(f"interrupted at {learner.env_steps} env steps: writing a final checkpoint")
         try:
             checkpoint()
         except BaseException as exc:
@@ -160,9 +167,8 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
             tracker.end(status)
         raise
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
-        sampler.close()
+        if sampler is not None:
+            sampler.close()
     if tracker and status == "FINISHED":
         tracker.end(status)
     return TrainResult(tracker.run_id if tracker else None, learner.env_steps, learner.iteration,

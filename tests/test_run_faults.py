@@ -103,6 +103,26 @@ def test_resume_refuses_a_run_a_live_job_is_writing(mlflow_store, tiny_job, tmp_
     assert "continue with" in out
 
 
+def test_a_sigterm_the_moment_the_run_exists_ends_it_killed(mlflow_store, tiny_job):
+    """SIGTERM is handled from train_serial's first line: one that lands as the MLflow run is announced (raised
+    from inside that log call) ends the run KILLED with a final checkpoint. Before, the handler came later and
+    such a signal killed the job with its run left RUNNING (CI, under load: exit -15 where 130 was due)."""
+    raised, before = [], signal.getsignal(signal.SIGTERM)   # the default, or the session's Ray's own
+
+    def log(line: str) -> None:
+        if line.startswith("MLflow run ") and not raised:
+            raised.append(signal.getsignal(signal.SIGTERM))
+            assert raised[0] is not before, "not train_serial's SIGTERM handler yet: the signal would end the job"
+            signal.raise_signal(signal.SIGTERM)
+
+    result = train_serial(load_config(CONFIG, tiny_job), log=log)
+    assert raised and result.status == "KILLED" and result.env_steps == 0
+    run = mlflow.MlflowClient().get_run(result.run_id)
+    assert run.info.status == "KILLED"
+    assert logged_models(result.run_id)                                  # the final checkpoint
+    assert signal.getsignal(signal.SIGTERM) is before                    # the handler is handed back
+
+
 def test_resume_takes_the_newest_intact_checkpoint_and_says_which(mlflow_store, tiny_job, tmp_path):
     from learner.tracking import resume_checkpoint
 
