@@ -25,7 +25,8 @@ Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
   `benchmarks/learner_speed.py --variants unfused occupied`). `gate_init`: `torch` (PyTorch's default conv
   init; the presets') or `orthogonal` (`ConvLSTMCell.orthogonal_init`: features an order of magnitude larger
   at the start, where the default's shrink through the layers). On CPU the cells' tanh is `fast_tanh`
-  (2 sigmoid(2x) - 1; this torch build's AVX-512 tanh is 10x its sigmoid: 7% of a PPO update went to it).
+  (2 sigmoid(2x) - 1; this torch build's AVX-512 tanh is 10x its sigmoid: 7% of a PPO update went to it;
+  the learner 1.09x, `benchmarks/learner_speed.py --presets table1/convlstm --variants torch-tanh occupied`).
 
 Grid normalisation (`obs_norm`, C channels): running statistics of the occupied cells' values per
 channel; inputs are divided by the channels' RMS (empty cells stay 0).
