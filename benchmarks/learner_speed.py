@@ -51,18 +51,18 @@ VARIANTS = ("occupied", "dense", "two-pass", "unfused", "full-heads", "torch-tan
 def variant(name: str) -> Iterator[None]:
     """ConvLSTMPolicy as the variant computes (class attributes, restored after)."""
     saved = (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.__dict__["evaluate_along"],
-             ConvLSTMPolicy.fused_gates, GridPolicy.heads_at_motors, ConvLSTMCell.fast_tanh)
+             ConvLSTMPolicy.fused_gates, GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid)
     ConvLSTMPolicy.occupied_first_layer = name != "dense"
     ConvLSTMPolicy.fused_gates = name != "unfused"
     GridPolicy.heads_at_motors = name != "full-heads"
-    ConvLSTMCell.fast_tanh = name != "torch-tanh"
+    ConvLSTMCell.tanh_by_sigmoid = name != "torch-tanh"
     if name == "two-pass":
         ConvLSTMPolicy.evaluate_along = Policy.evaluate_along
     try:
         yield
     finally:
         (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.evaluate_along, ConvLSTMPolicy.fused_gates,
-         GridPolicy.heads_at_motors, ConvLSTMCell.fast_tanh) = saved
+         GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid) = saved
 
 
 def measure(preset: str, rounds: int, overrides: list[str], variants: tuple[str, ...] = ("occupied",)

@@ -25,8 +25,9 @@ Families (ModelConfig fields: `channels`, `first_kernel`, `kernel`):
   `benchmarks/learner_speed.py --variants unfused occupied`). `gate_init`: `torch` (PyTorch's default conv
   init; the presets') or `orthogonal` (`ConvLSTMCell.orthogonal_init`: features an order of magnitude larger
   at the start, where the default's shrink through the layers). On CPU the cells' tanh is `fast_tanh`
-  (2 sigmoid(2x) - 1; this torch build's AVX-512 tanh is 10x its sigmoid: 7% of a PPO update went to it;
-  the learner 1.09x, `benchmarks/learner_speed.py --presets table1/convlstm --variants torch-tanh occupied`).
+  (2 sigmoid(2x) - 1; in a profiled PPO update this torch build's tanh took 5x the time of sigmoid on the
+  same tensors, 9% of the update): `benchmarks/learner_speed.py --presets table1/convlstm --variants
+  torch-tanh occupied`, 3 rounds on 2 cores: learner 1.09x, sampler 0.92x, serial 1.04x.
 
 Grid normalisation (`obs_norm`, C channels): running statistics of the occupied cells' values per
 channel; inputs are divided by the channels' RMS (empty cells stay 0).
@@ -228,17 +229,16 @@ class _SigmoidTanh(torch.autograd.Function):
 
 
 def fast_tanh(x: torch.Tensor) -> torch.Tensor:
-    """tanh within float rounding (1.8e-7 at most in float32), on CPU as 2 sigmoid(2x) - 1: with 1 thread
-    64 x 8 x 11 x 11 values take 164 us through torch.tanh and 34 us this way (sigmoid alone: 16 us;
-    `benchmarks/learner_speed.py --variants torch-tanh occupied`). CUDA tensors take torch.tanh."""
+    """tanh within float rounding (3e-7 in float32, tests/test_models.py), on CPU as 2 sigmoid(2x) - 1 with
+    tanh's backward (the speed: the module docstring). CUDA tensors take torch.tanh."""
     return torch.tanh(x) if x.is_cuda else _SigmoidTanh.apply(x)
 
 
 class ConvLSTMCell(nn.Module):
     """h, c = ConvLSTM(x, (h, c)): the four gates (i, f, g, o) from the convolutions of x and of h.
-    `fast_tanh` (class attribute): its tanh is `fast_tanh` (False: torch.tanh)."""
+    `tanh_by_sigmoid` (class attribute): its tanh is `fast_tanh` (False: torch.tanh)."""
 
-    fast_tanh = True
+    tanh_by_sigmoid = True
 
     def __init__(self, inputs: int, hidden: int, kernel: int, padding: int, hidden_kernel: int = 3):
         super().__init__()
@@ -282,7 +282,7 @@ class ConvLSTMCell(nn.Module):
         else:
             gates = self.x_conv(x) + self.h_conv(h)
         i, f, g, o = gates.chunk(4, dim=1)
-        tanh = fast_tanh if self.fast_tanh else torch.tanh
+        tanh = fast_tanh if self.tanh_by_sigmoid else torch.tanh
         c = torch.sigmoid(f) * c + torch.sigmoid(i) * tanh(g)
         return torch.sigmoid(o) * tanh(c), c
 

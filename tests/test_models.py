@@ -141,12 +141,12 @@ def test_convlstm_with_fast_tanh_is_the_torch_tanh_model():
     out = {}
     try:
         for fast in (False, True):
-            ConvLSTMCell.fast_tanh = fast
+            ConvLSTMCell.tanh_by_sigmoid = fast
             mean, log_std, value, last = model.core(obs, model.initial_state(1), starts)
             loss = mean.square().sum() + value.square().sum() + sum(v.square().sum() for v in last.values())
             out[fast] = (mean, value, *last.values(), *torch.autograd.grad(loss, list(model.parameters())))
     finally:
-        ConvLSTMCell.fast_tanh = True
+        ConvLSTMCell.tanh_by_sigmoid = True
     for got, want in zip(out[True], out[False]):
         torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
     assert out[True][0].abs().max() > 0 and not torch.equal(out[True][2], out[False][2])
