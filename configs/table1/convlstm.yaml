@@ -30,10 +30,9 @@ algo:
   gamma: 0.99
   gae_lambda: 0.95
   lr: 2.0e-3                       # with ent_coef 0.01 and the bound above (the MLPs: 3e-4, 0): training return
-                                   # +1.7 at 3.5M env steps and +31.8 at 4.0M against the committed row's -45 / -58
-                                   # (results/table1/studies/convlstm-entropy-capped-long); the committed row
-                                   # predates it; retrained with it: 27% of the validation bodies solved at 5.45M
-                                   # env steps (results/table1/studies/convlstm-row-retrain)
+                                   # +1.7 at 3.5M env steps and +31.8 at 4.0M against the earlier row's -45 / -58
+                                   # (results/table1/studies/convlstm-entropy-capped-long); the row with it:
+                                   # 51.7% / 33.3% solved (the earlier row 0% / 0%: studies/convlstm-row-815e7b2)
   lr_schedule: linear
   epochs: 4
   minibatches: 8
