@@ -18,7 +18,9 @@ Part 2, learning on: the same config trained for `--learn-steps` env steps by th
 (`learner.serial.train_serial`, no MLflow) and by the service (`service.driver.Driver`, 2 rollout actors,
 validation of one checkpoint at the end), the service twice: sampling beside the learner (the default) and
 alternating with it (`service.sample_while_learning: false`): env steps/s from the end of the first update
-on (start-up excluded, alike for all three), learner samples/s, policy lag, bytes per transition. The runs go
+on (start-up excluded, alike for all three), learner samples/s (inside `Learner.update()`), the seconds
+of each update's cycle spent outside `Learner.update()` (sampling, transport, the driver; beside the learner
+the sampling overlaps it), policy lag, bytes per transition. The runs go
 one after the other in one process, `--learn-rounds` times in turn, so machine noise hits them alike; the
 table gives medians. `--learn-config` trains a preset instead of the small MLP config, with its own learner
 threads; its serial run samples the service's 2 x `env.num_envs` envs in 2 sampler processes (the README's
@@ -126,15 +128,19 @@ def serial_run(cfg) -> dict[str, float]:
     from learner.serial import train_serial
 
     marks: list[tuple[float, int]] = []
+    learner: list[float] = []
 
     def log(line: str) -> None:
         if line.startswith("it "):
-            marks.append((time.perf_counter(), int(line.split()[3])))
+            words = line.split()
+            marks.append((time.perf_counter(), int(words[3])))
+            learner.append(float(words[words.index("learner") + 1].rstrip("/s")))
 
     torch.set_num_threads(cfg.train.threads or 1)
     train_serial(cfg, track=False, log=log)
     (t0, s0), (t1, s1) = marks[0], marks[-1]
-    return {"sps": (s1 - s0) / (t1 - t0)}
+    outside = [(tb - ta) - (sb - sa) / rate for (ta, sa), (tb, sb), rate in zip(marks, marks[1:], learner[1:])]
+    return {"sps": (s1 - s0) / (t1 - t0), "learner": float(np.median(learner[1:])), "outside": float(np.median(outside))}
 
 
 def service_run(cfg) -> dict[str, float]:
@@ -153,6 +159,7 @@ def service_run(cfg) -> dict[str, float]:
     steps = later[-1]["env_steps_total"] - metrics[0]["env_steps_total"]
     return {"sps": steps / (later[-1]["t"] - metrics[0]["t"]),
             "learner": float(np.median([m["learner_samples_per_s"] for m in later])),
+            "outside": float(np.median([(b["t"] - a["t"]) - b["learner_seconds"] for a, b in zip(metrics, later)])),
             "lag_mean": float(np.mean([m["policy_lag_mean"] for m in later])),
             "lag_max": max(m["policy_lag_max"] for m in later),
             "bytes": later[-1]["bytes_per_transition"]}
@@ -167,12 +174,15 @@ def learning(args, configs) -> Table:
     first = next(iter(configs))
     what = args.learn_config or f"MLP, {args.envs} envs x {args.fragment} steps per fragment"
     table = Table(title=f"learning on: {what}, {args.learn_steps} env steps, {args.learn_rounds} rounds (medians)")
-    for c in ("mode", "env steps/s", "vs serial", "learner samples/s", "policy lag mean / max", "bytes / transition"):
+    for c in ("mode", "env steps/s", "vs serial", "learner samples/s", "s per update outside update()",
+              "policy lag mean / max", "bytes / transition"):
         table.add_column(c, justify="right")
-    table.add_row(first, f"{med(first, 'sps'):.0f}", "1.00x", "-", "0 / 0", "-")
+    table.add_row(first, f"{med(first, 'sps'):.0f}", "1.00x", f"{med(first, 'learner'):.0f}",
+                  f"{med(first, 'outside'):.2f}", "0 / 0", "-")
     for name in list(configs)[1:]:
         ratio = float(np.median([r["sps"] / b["sps"] for r, b in zip(runs[name], runs[first])]))
         table.add_row(name, f"{med(name, 'sps'):.0f}", f"{ratio:.2f}x", f"{med(name, 'learner'):.0f}",
+                      f"{med(name, 'outside'):.2f}",
                       f"{med(name, 'lag_mean'):.2f} / {max(r['lag_max'] for r in runs[name]):.0f}",
                       f"{med(name, 'bytes'):.0f}")
     return table

@@ -136,7 +136,8 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
                 log(f"it {it:5d} steps {learner.env_steps:9d} t {metrics['wall_seconds']:6.0f}s "
                     f"return {metrics.get('return_mean', float('nan')):7.1f} "
                     f"{'eval ' + format(metrics['eval/return_mean'], '.1f') + ' ' if 'eval/return_mean' in metrics else ''}"
-                    f"sps {metrics['env_steps_per_s']:5.0f} kl {metrics['approx_kl']:.4f} "
+                    f"sps {metrics['env_steps_per_s']:5.0f} learner {metrics['learner_samples_per_s']:.0f}/s "
+                    f"kl {metrics['approx_kl']:.4f} "
                     f"ent {metrics['entropy']:.2f} ev {metrics['explained_variance']:.2f}")
             if cfg.train.checkpoint_every and it % cfg.train.checkpoint_every == 0:
                 checkpoint()
