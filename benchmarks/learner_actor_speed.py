@@ -8,7 +8,7 @@ envs each, as the service's rollout actors) sample one update's fragments per ro
 weights; the fragments are packed and put in the object store as the rollout actors ship them. Then, in
 turn each round, the in-process `CentralLearner` (the actor's own class, here in the driver) and the
 `LearnerActor` (1 process, the preset's `train.threads`) each run one update on those same objects. Both
-start from the same seed, so they compute the same updates. Reported, medians over rounds: samples/s inside
+start from the same weights and seed. Reported, medians over rounds: samples/s inside
 `Learner.update()` (the `learner_samples_per_s` metric the service logs) and per call from the caller's side
 (unpacking, the weights returned through the object store included), with the actor / in-process ratios.
 Nothing else runs meanwhile: the gap it shows is the actor's own, not the sampling beside it.
@@ -38,8 +38,9 @@ from service.rollout import FragmentTag, pack  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def fragments(cfg, workers: int, rounds: int, weights: dict[str, torch.Tensor]) -> list[list]:
-    """`rounds` lists of `workers` packed fragments, sampled with `weights` (version 0)."""
+def fragments(cfg, workers: int, rounds: int, weights: dict[str, torch.Tensor]) -> tuple[list[list], int]:
+    """`rounds` lists of `workers` packed fragments, sampled with `weights` (version 0), and the env steps
+    of one list (one update's samples)."""
     samplers = [Sampler(cfg, seed=w) for w in range(workers)]
     out = []
     for s in samplers:
@@ -53,7 +54,7 @@ def fragments(cfg, workers: int, rounds: int, weights: dict[str, torch.Tensor]) 
         out.append([ray.put(p) for p in packed])
     for s in samplers:
         s.close()
-    return out
+    return out, sum(p.tag.env_steps for p in packed)
 
 
 def main() -> None:
@@ -70,10 +71,9 @@ def main() -> None:
         local = CentralLearner(config, [])
         remote = LearnerActor.options(num_cpus=1).remote(config, [])
         info = ray.get(remote.info.remote())
-        data = fragments(cfg, args.workers, args.rounds + 1, local.weights())
+        data, steps = fragments(cfg, args.workers, args.rounds + 1, local.weights())
         inside: dict[str, list[float]] = {"in-process": [], "actor": []}
         call: dict[str, list[float]] = {"in-process": [], "actor": []}
-        steps = 0
         for r, refs in enumerate(data):
             for name in ("in-process", "actor"):
                 t0 = time.perf_counter()
@@ -83,7 +83,6 @@ def main() -> None:
                     m_ref, w_ref = remote.update.remote(*refs)
                     metrics, _ = ray.get([m_ref, w_ref])
                 seconds = time.perf_counter() - t0
-                steps = int(metrics["learner_seconds"] * metrics["learner_samples_per_s"] + 0.5)
                 if r:  # round 0 warms both up
                     inside[name].append(metrics["learner_samples_per_s"])
                     call[name].append(steps / seconds)
