@@ -1,17 +1,21 @@
-"""The learner's update in this process against the same update inside the service's Ray actor.
+"""What Ray costs the learner: one update in a process with no Ray running, the same update with the
+service's embedded Ray up, and inside the service's learner actor.
 
     python benchmarks/learner_actor_speed.py [--preset table1/convlstm] [--rounds 5] [--workers 2]
 
-The service's learner (`service.learner_actor.LearnerActor`) logs fewer samples/s than `Learner.update()`
-run in a plain process. This benchmark puts both on the same data: `--workers` samplers (`env.num_envs`
-envs each, as the service's rollout actors) sample one update's fragments per round with the initial
-weights; the fragments are packed and put in the object store as the rollout actors ship them. Then, in
-turn each round, the in-process `CentralLearner` (the actor's own class, here in the driver) and the
-`LearnerActor` (1 process, the preset's `train.threads`) each run one update on those same objects. Both
-start from the same weights and seed. Reported, medians over rounds: samples/s inside
-`Learner.update()` (the `learner_samples_per_s` metric the service logs) and per call from the caller's side
-(unpacking, the weights returned through the object store included), with the actor / in-process ratios.
-Nothing else runs meanwhile: the gap it shows is the actor's own, not the sampling beside it.
+`--workers` samplers (`env.num_envs` envs each, as the service's rollout actors) sample `--rounds` updates'
+fragments with the initial weights, packed as the rollout actors ship them. Each round then runs, in turn:
+1. no Ray: `CentralLearner.update()` (the actor's own class, here in this process) on the packed fragments;
+2. Ray up: an embedded Ray started as a job starts it (`service.cluster.connect_ray`), with the service's
+   idle actors beside (2 rollout-sized actors waiting blocked in `ray.get`, as between their calls in the
+   alternating service, and 1 idle validation-sized actor), the same in-process update on fragments that
+   now come from the object store;
+3. actor: the same update in a `LearnerActor` (the preset's `train.threads`), its first update discarded
+   (warm-up). Ray is stopped at the end of each round.
+Reported, medians over rounds: samples/s inside `Learner.update()` (the `learner_samples_per_s` metric the
+service logs), per call from the caller's side (unpacking and the weights returned included), the share of
+the learner threads' time spent waiting for a CPU (`learner_cpu_wait_share`: other processes' wake-ups
+preempting them), and each candidate's ratio to no Ray, per round. Nothing else of ours runs meanwhile.
 """
 
 from __future__ import annotations
@@ -23,7 +27,6 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-os.environ.setdefault("RAY_worker_niceness", "0")
 
 import ray  # noqa: E402
 import torch  # noqa: E402
@@ -32,13 +35,15 @@ from rich.table import Table  # noqa: E402
 
 from learner.config import load_config, to_dict  # noqa: E402
 from learner.sampler import Sampler  # noqa: E402
+from service.cluster import connect_ray  # noqa: E402
 from service.learner_actor import CentralLearner, LearnerActor  # noqa: E402
-from service.rollout import FragmentTag, pack  # noqa: E402
+from service.rollout import FragmentTag, Packed, pack  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+CANDIDATES = ("no Ray", "Ray up, in this process", "Ray up, learner actor")
 
 
-def fragments(cfg, workers: int, rounds: int, weights: dict[str, torch.Tensor]) -> tuple[list[list], int]:
+def fragments(cfg, workers: int, rounds: int, weights: dict[str, torch.Tensor]) -> tuple[list[list[Packed]], int]:
     """`rounds` lists of `workers` packed fragments, sampled with `weights` (version 0), and the env steps
     of one list (one update's samples)."""
     samplers = [Sampler(cfg, seed=w) for w in range(workers)]
@@ -51,10 +56,33 @@ def fragments(cfg, workers: int, rounds: int, weights: dict[str, torch.Tensor]) 
         for w, s in enumerate(samplers):
             frag = s.sample()
             packed.append(pack(frag, FragmentTag(w, 0, r, 0, frag.env_steps, 0, 0.0, 0.0)))
-        out.append([ray.put(p) for p in packed])
+        out.append(packed)
     for s in samplers:
         s.close()
-    return out, sum(p.tag.env_steps for p in packed)
+    return out, sum(p.tag.env_steps for p in out[0])
+
+
+@ray.remote(num_cpus=0.5)
+class Bystander:
+    """An actor doing nothing, as the service's rollout and validation actors between their calls."""
+
+    def ready(self) -> int:
+        return os.getpid()
+
+    def wait_for(self, refs: list) -> None:
+        ray.get(refs[0])
+
+
+@ray.remote(num_cpus=0)
+def _release(seconds: float) -> int:
+    time.sleep(seconds)
+    return 0
+
+
+def timed(update, steps: int) -> tuple[dict[str, float], float]:
+    t0 = time.perf_counter()
+    metrics = update()
+    return metrics, steps / (time.perf_counter() - t0)
 
 
 def main() -> None:
@@ -65,39 +93,44 @@ def main() -> None:
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     args = p.parse_args()
     cfg = load_config(ROOT / "configs" / f"{args.preset}.yaml", args.set)
-    ray.init(address="local", num_cpus=os.cpu_count(), include_dashboard=False, log_to_driver=False)
-    try:
-        config = to_dict(cfg)
-        local = CentralLearner(config, [])
-        remote = LearnerActor.options(num_cpus=1).remote(config, [])
-        info = ray.get(remote.info.remote())
-        data, steps = fragments(cfg, args.workers, args.rounds + 1, local.weights())
-        inside: dict[str, list[float]] = {"in-process": [], "actor": []}
-        call: dict[str, list[float]] = {"in-process": [], "actor": []}
-        for r, refs in enumerate(data):
-            for name in ("in-process", "actor"):
-                t0 = time.perf_counter()
-                if name == "in-process":
-                    metrics, _ = local.update(*ray.get(refs))
-                else:
-                    m_ref, w_ref = remote.update.remote(*refs)
-                    metrics, _ = ray.get([m_ref, w_ref])
-                seconds = time.perf_counter() - t0
-                if r:  # round 0 warms both up
-                    inside[name].append(metrics["learner_samples_per_s"])
-                    call[name].append(steps / seconds)
-    finally:
-        ray.shutdown()
+    config = to_dict(cfg)
+    torch.set_num_threads(1)
+    local = CentralLearner(config, [])              # sets this process's torch threads to train.threads
+    threads = torch.get_num_threads()
+    data, steps = fragments(cfg, args.workers, args.rounds + 1, local.weights())
+    local.update(*data[0])                          # warm-up
+    rows: dict[str, list[tuple[float, float, float]]] = {c: [] for c in CANDIDATES}
+    actor_threads = None
+    for packed in data[1:]:
+        metrics, per_call = timed(lambda: local.update(*packed)[0], steps)
+        rows["no Ray"].append((metrics["learner_samples_per_s"], per_call, metrics.get("learner_cpu_wait_share", 0.0)))
+        connect_ray()
+        try:
+            bystanders = [Bystander.remote() for _ in range(2)] + [Bystander.remote()]
+            ray.get([b.ready.remote() for b in bystanders])
+            release = _release.remote(600)
+            waiting = [b.wait_for.remote([release]) for b in bystanders[:2]]
+            actor = LearnerActor.options(num_cpus=0.5).remote(config, [], threads=threads)
+            actor_threads = ray.get(actor.info.remote())["threads"]
+            refs = [ray.put(x) for x in packed]
+            ray.get(actor.update.remote(*refs)[0])  # warm-up
+            metrics, per_call = timed(lambda: local.update(*ray.get(refs))[0], steps)
+            rows[CANDIDATES[1]].append((metrics["learner_samples_per_s"], per_call,
+                                        metrics.get("learner_cpu_wait_share", 0.0)))
+            metrics, per_call = timed(lambda: ray.get(list(actor.update.remote(*refs)))[0], steps)
+            rows[CANDIDATES[2]].append((metrics["learner_samples_per_s"], per_call,
+                                        metrics.get("learner_cpu_wait_share", 0.0)))
+            del waiting
+        finally:
+            ray.shutdown()
     table = Table(title=f"{args.preset}: one update of {steps:,} samples ({args.workers} fragments), "
-                        f"{args.rounds} rounds; torch threads here {torch.get_num_threads()}, "
-                        f"in the actor {info['threads']}")
-    for col in ("learner", "samples/s inside update()", "samples/s per call"):
+                        f"{args.rounds} rounds; torch threads {threads} here, {actor_threads} in the actor")
+    for col in ("learner", "samples/s inside update()", "samples/s per call", "CPU wait share", "vs no Ray"):
         table.add_column(col, justify="left" if col == "learner" else "right")
-    med = {k: (statistics.median(inside[k]), statistics.median(call[k])) for k in inside}
-    for name, (a, b) in med.items():
-        table.add_row(name, f"{a:,.0f}", f"{b:,.0f}")
-    ratios = [statistics.median(x / y for x, y in zip(src["actor"], src["in-process"])) for src in (inside, call)]
-    table.add_row("actor / in-process", *(f"{x:.2f}x" for x in ratios))
+    for name, values in rows.items():
+        ratio = statistics.median(v[0] / b[0] for v, b in zip(values, rows["no Ray"]))
+        table.add_row(name, *(f"{statistics.median(v[i] for v in values):,.0f}" for i in (0, 1)),
+                      f"{statistics.median(v[2] for v in values):.1%}", f"{ratio:.2f}x")
     Console(width=max(Console().width, 120)).print(table)
 
 

@@ -15,10 +15,11 @@ them alike; the table gives medians over rounds (throughput, and the per-round r
 Targets (2 cores): 2 actors >= 1.8x one actor; one actor >= 0.85x the bare loop.
 
 Part 2, learning on: the same config trained for `--learn-steps` env steps by the serial mode
-(`learner.serial.train_serial`, no MLflow) and by the service (`service.driver.Driver`, 2 rollout actors,
+(`learner.serial.train_serial`) and by the service (`service.driver.Driver`, 2 rollout actors,
 validation of one checkpoint at the end), the service twice: sampling beside the learner (the default) and
-alternating with it (`service.sample_while_learning: false`): env steps/s from the end of the first update
-on (start-up excluded, alike for all three), learner samples/s (inside `Learner.update()`), the seconds
+alternating with it (`service.sample_while_learning: false`), each logging its metrics to a MLflow store
+of its own (a temporary sqlite file) as a job does: env steps/s from the end of the first update on
+(start-up excluded, alike for all three), learner samples/s (inside `Learner.update()`), the seconds
 of each update's cycle spent outside `Learner.update()` (sampling, transport, the driver; beside the learner
 the sampling overlaps it), policy lag, bytes per transition. The runs go
 one after the other in one process, `--learn-rounds` times in turn, so machine noise hits them alike; the
@@ -137,7 +138,9 @@ def serial_run(cfg) -> dict[str, float]:
             learner.append(float(words[words.index("learner") + 1].rstrip("/s")))
 
     torch.set_num_threads(cfg.train.threads or 1)
-    train_serial(cfg, track=False, log=log)
+    with tempfile.TemporaryDirectory() as tmp:   # tracked as the README's --serial is, and as the service is
+        os.environ["MLFLOW_TRACKING_URI"] = f"sqlite:///{tmp}/mlflow.db"
+        train_serial(cfg, track=True, log=log)
     (t0, s0), (t1, s1) = marks[0], marks[-1]
     outside = [(tb - ta) - (sb - sa) / rate for (ta, sa), (tb, sb), rate in zip(marks, marks[1:], learner[1:])]
     return {"sps": (s1 - s0) / (t1 - t0), "learner": float(np.median(learner[1:])), "outside": float(np.median(outside))}

@@ -11,12 +11,16 @@ log-probs they carry, and `policy_lag` (this learner's version minus the fragmen
 observation normaliser merges the fragments' raw observations after the update on them: the loss sees the
 statistics the data was sampled with (on-policy ratio exactly 1), the next version acts with the new ones.
 Counters: `version` (weights updates so far), `env_steps` (steps trained on), `iteration`.
+`learner_cpu_wait_share` (Linux): the share of the update's thread time spent runnable but waiting for a
+CPU; above a few % other processes are taking the learner's cores (its parallel regions wait for the
+slowest thread, so a little stolen CPU costs it more).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
+from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
@@ -30,6 +34,20 @@ from learner.observations import obs_to_torch
 from learner.ppo import Batch, ppo_update
 
 CHECKPOINT_FORMAT = "jsonwalker-checkpoint/1"
+
+
+def cpu_wait_seconds() -> float | None:
+    """Seconds this process's threads have spent runnable but not running (Linux schedstat); None elsewhere."""
+    tasks = Path("/proc/self/task")
+    if not tasks.is_dir():
+        return None
+    total = 0
+    for task in tasks.iterdir():
+        try:
+            total += int((task / "schedstat").read_text().split()[1])
+        except (OSError, IndexError, ValueError):  # a thread that ended meanwhile, or no schedstats
+            pass
+    return total / 1e9
 
 
 def pick_device(name: str = "auto") -> torch.device:
@@ -109,7 +127,7 @@ class Learner:
     def update(self, fragments: Fragment | Sequence[Fragment]) -> dict[str, float]:
         """One update on the fragments (joined along the env axis); returns its metrics."""
         frag = fragments if isinstance(fragments, Fragment) else concat(list(fragments))
-        start = time.perf_counter()
+        start, wait0 = time.perf_counter(), cpu_wait_seconds()
         self.policy.train()
         batch = to_batch(frag, self.device, self.policy.spec.grid_shape)
         if type(self.policy).model_inputs is not Policy.model_inputs:  # one call: one layout for both parts
@@ -131,6 +149,8 @@ class Learner:
         metrics.update(lr=lr, policy_lag_mean=float(lag.mean()), policy_lag_max=float(lag.max()),
                        learner_seconds=seconds, learner_samples_per_s=frag.env_steps / max(seconds, 1e-9),
                        version=float(self.version))
+        if wait0 is not None:
+            metrics["learner_cpu_wait_share"] = (cpu_wait_seconds() - wait0) / max(seconds * torch.get_num_threads(), 1e-9)
         return metrics
 
     # -- checkpoints --------------------------------------------------------------------------------------

@@ -183,6 +183,7 @@ RUN_METRICS = (
     "return_mean", "episode_length_mean",                                       # training episodes (last 100)
     "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "grad_norm", "explained_variance", "lr",
     "env_steps_per_s", "sampled_steps_per_s", "learner_samples_per_s", "rollout_busy_share",   # throughput
+    "learner_cpu_wait_share",
     "policy_lag_mean", "policy_lag_max",
     "rollout_restarts", "validation_restarts", "learner_restarts", "validation_dropped", "fragments_stale",
     "validation_hold_s",                                                        # training held for validation

@@ -31,6 +31,13 @@ sets it to 0, so the learner and rollout actors run at the job's priority and th
 `service.validation_nice` levels below, only take the CPU training leaves. (On 2 cores, validation at
 the same priority as training cut the learner to 40% of its speed.) On a cluster, start each node with
 `RAY_worker_niceness=0 ray start ...` for the same.
+
+Quiet: every wake-up of one of Ray's threads on a machine the learner fills preempts one of its threads,
+and its parallel regions then wait for that one (`learner_cpu_wait_share`). An embedded Ray (2 cores, 3
+idle actors) wakes ~1,900 times a second and cost a 2-thread ConvLSTM learner in the same process 15% of
+its speed (benchmarks/learner_actor_speed.py measures the wait share). Embedded Ray therefore runs without
+its metrics collection and event stats (nothing reads them: no dashboard, no Prometheus), and idle rollout
+actors wait blocked in `ray.get` (service.driver). Each variable is only a default: set it to override.
 """
 
 from __future__ import annotations
@@ -46,6 +53,11 @@ import ray
 from learner.config import Config
 
 ENV_DEFAULTS = {"RAY_USAGE_STATS_ENABLED": "0", "MLFLOW_DISABLE_TELEMETRY": "true"}
+EMBEDDED_ENV = {
+    "RAY_worker_niceness": "0",              # workers at the job's priority (Ray's default +15): see Priorities
+    "RAY_enable_metrics_collection": "0",    # no dashboard, no Prometheus here: see Quiet
+    "RAY_event_stats": "0",
+}
 LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"   # "0": single-machine Ray, node IP = loopback (Ray 2.61)
 
 
@@ -97,8 +109,9 @@ def connect_ray() -> bool:
         return False
     if os.environ.get("RAY_ADDRESS"):
         ray.init(log_to_driver=True)
-    else:  # workers at the job's own priority (Ray's default is +15), so validation can yield to training
-        os.environ.setdefault("RAY_worker_niceness", "0")
+    else:
+        for k, v in EMBEDDED_ENV.items():
+            os.environ.setdefault(k, v)
         with servers_in_own_session():  # a signal to the job's process group reaches the driver only
             loopback_ray_init(num_cpus=os.cpu_count(), include_dashboard=False)   # listens on 127.0.0.1 only
     return True

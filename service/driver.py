@@ -23,8 +23,13 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    goes on, unfetched, into the buffer. The worker is sent its next call at once with the newest weights,
    unless the buffer already holds a full update's worth (gating: then it waits until the next update
    is submitted), so workers keep sampling while the learner trains and fragments do not pile up. With
-   `service.sample_while_learning: false` they are sent nothing while an update runs: sampling and learning
-   alternate as in `--serial` (policy lag 0), for a learner that needs every core of a small machine.
+   `service.sample_while_learning: false` sampling and learning alternate as in `--serial` (policy lag 0),
+   for a learner that needs every core of a small machine: the next update's calls go out with the update
+   itself, carrying the weights ref it will return, and each worker waits inside its call until the weights
+   exist. So sampling starts the moment an update ends, with no round trip through the driver (its MLflow
+   logging included), and the waiting workers stay blocked in `ray.get` (an idle Ray actor wakes 100 times
+   a second to check for signals, a blocked one about once: on 2 cores each wake-up preempts one of the
+   learner's threads, and its parallel regions wait for it).
 2. When no update is running and `fragments_per_update` fragments are buffered, they go to the
    learner as one update. A fragment whose weights version is more than `service.max_policy_lag`
    behind the learner's is dropped as stale (recorded in the ledger) - the lag bound; the others are
@@ -323,6 +328,9 @@ class Driver:
         if fresh:
             metrics_ref, weights_ref = self.learner.update.remote(*[r for _, r in fresh])
             self.update = (metrics_ref, weights_ref, fresh)
+            last = self.env_steps + sum(tag.env_steps for tag, _ in fresh) >= self.cfg.train.total_steps
+            if not self.cfg.service.sample_while_learning and not last:
+                self.fleet.feed(self.version + 1, weights_ref, gate=self.fpu, ahead=False)
 
     def _collect_update(self, timeout: float = 0.0) -> bool:
         if self.update is None or not ray.wait([self.update[0]], timeout=timeout)[0]:

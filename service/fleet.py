@@ -3,6 +3,7 @@
     fleet = RolloutFleet(config_dict, plan, prefetch=2, start_iteration=0, log=print)
     fleet.feed(version, weights_ref, gate=fragments_per_update)   # keep every actor `prefetch` calls ahead
     fleet.feed(version, weights_ref, gate=fragments_per_update, ahead=False)   # ... but one update's calls at most
+    fleet.feed(version + 1, update_weights_ref, gate=..., ahead=False)        # calls that wait for an update's weights
     for meta in fleet.collect():                                  # finished calls, checked into the ledger
         ...                                                        # meta["tag"], meta["episodes"]
     batch = fleet.take(n)                                          # (FragmentTag, fragment ref), oldest first
@@ -11,7 +12,9 @@ Each actor (`service.rollout.RolloutActor`) always has `prefetch` `sample(versio
 queued. A finished call yields a small meta (its `FragmentTag` and finished episodes), checked into the
 `FragmentLedger` (per worker, in seq order, exactly once), and a packed fragment ref that goes on, unfetched,
 into the buffer. Feeding stops while the buffer holds a full update (`gate`), so actors keep sampling while
-the learner trains and fragments do not pile up.
+the learner trains and fragments do not pile up. A call may carry the weights ref of an update still
+running: the actor waits inside the call (`ray.get`) and samples the moment the weights exist; if that
+update fails, it samples with the weights it holds (the fragment's tag says which version).
 
 An actor whose call fails with `RayActorError` is replaced (incarnation + 1, a fresh seed) and continues at
 the ledger's next seq; fragments it delivered stay counted, the call it died in never existed. One that dies
@@ -70,8 +73,10 @@ class RolloutFleet:
         calls make one update (`gate`), so no actor samples past the next update with these weights."""
         if len(self.buffer) >= gate:
             return  # a full update is waiting already
-        for w in self.workers.values():
-            while len(w.pending) < self.prefetch:
+        for depth in range(1, self.prefetch + 1):  # round-robin: under the gate, the calls spread over the actors
+            for w in self.workers.values():
+                if len(w.pending) >= depth:
+                    continue
                 if not ahead and len(self.buffer) + sum(len(x.pending) for x in self.workers.values()) >= gate:
                     return
                 w.pending.append(tuple(w.handle.sample.remote(version, [weights_ref])))

@@ -227,14 +227,18 @@ class RolloutWorker:
 
     @ray.method(num_returns=2)
     def sample(self, version: int, weights: Sequence[Any] = ()) -> tuple[dict[str, Any], Packed]:
-        """The next fragment, sampled with weights `version` (loaded from `weights[0]` if not held yet).
+        """The next fragment, sampled with weights `version` (loaded from `weights[0]` if not held yet; a ref
+        to weights not made yet is waited for, and if they never come the weights held are used).
 
         Two results: a small `meta` ({"tag": FragmentTag, "episodes": {body_id, return, length}}) for the
         driver's bookkeeping, and the packed fragment, which can go on to the learner without the driver
         ever fetching it."""
         if weights and int(version) != self.sampler.version:
             w = weights[0]
-            self.sampler.set_weights(ray.get(w) if isinstance(w, ray.ObjectRef) else w, int(version))
+            try:  # a ref of an update still running: wait for it here (a blocked worker wakes rarely)
+                self.sampler.set_weights(ray.get(w) if isinstance(w, ray.ObjectRef) else w, int(version))
+            except ray.exceptions.RayError:
+                pass  # that update failed (its learner died, its fragments were lost): sample with the weights held
         start, env0 = time.perf_counter(), self._env_clock[0]
         frag = self.sampler.sample()
         seconds = time.perf_counter() - start

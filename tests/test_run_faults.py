@@ -283,8 +283,9 @@ def test_an_mlflow_error_at_the_end_neither_hides_the_crash_nor_leaves_actors(ra
             ray.get(handle.__ray_ready__.remote(), timeout=60)
 
 
-def test_the_learner_actors_death_does_not_end_the_job(ray_session, mlflow_store, tiny_job):
-    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=2048"])
+@pytest.mark.parametrize("sample_while_learning", [True, False])   # False: calls wait for the dead learner's weights
+def test_the_learner_actors_death_does_not_end_the_job(ray_session, mlflow_store, tiny_job, sample_while_learning):
+    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=2048", f"service.sample_while_learning={sample_while_learning}"])
     events = {}
 
     def chaos(driver, metrics):

@@ -188,18 +188,34 @@ def test_a_grid_model_job_runs_end_to_end(ray_session, mlflow_store, tiny_job):
     assert result.champion and "final/zero-shot/solved_fraction" in run.data.metrics
 
 
+class _Prequeued(Driver):
+    """The real driver, noting the sample calls outstanding (and the weights versions asked for) each time it
+    has just submitted an update."""
+
+    def _maybe_update(self) -> None:
+        before = self.update
+        super()._maybe_update()
+        if self.update is not None and self.update is not before:
+            self.at_submit.append(sum(len(w.pending) for w in self.fleet.workers.values()))
+
+
 def test_without_sampling_while_learning_sampling_and_learning_alternate(ray_session, mlflow_store, tiny_job):
-    """service.sample_while_learning false: the workers get no sample call while an update runs, so every
-    fragment is sampled with the newest weights (policy lag 0 in every update; by default it is 1 from the
-    second update on: the smoke test)."""
+    """service.sample_while_learning false: the next update's sample calls go out with the update, carrying
+    the weights it will make, so every fragment is sampled with the newest weights (policy lag 0 in every
+    update; by default it is 1 from the second update on: the smoke test) and no worker waits for the
+    driver to see the update end; the last update gets no calls after it."""
     cfg = load_config(CONFIG, tiny_job + ["service.sample_while_learning=false", "train.checkpoint_every=0",
                                           "tracking.experiment=smoke-alternate"])
     lags = []
-    result = Driver(cfg, progress=False, on_update=lambda d, m: lags.append(m["policy_lag_max"])).run()
+    driver = _Prequeued(cfg, progress=False, on_update=lambda d, m: lags.append(m["policy_lag_max"]))
+    driver.at_submit = []
+    result = driver.run()
     assert result.status == "FINISHED" and result.env_steps >= cfg.train.total_steps
     assert len(lags) == 6 and max(lags) == 0
+    assert driver.at_submit == [2] * 5 + [0]         # one call per worker (fragments_per_update 2), none after the last
     result.ledger.check()
     assert result.ledger.steps["trained"] == result.env_steps and result.ledger.rejected == 0
+    assert result.ledger.count("unused") == 0
 
 
 class _Watched(Driver):

@@ -97,3 +97,54 @@ def test_fragments_arrive_complete_and_in_order_per_worker(ray_session, cfg):
     assert 0 < timing["env_share"] <= timing["busy_share"] <= 1
     for a in (actors[1], replacement):
         ray.kill(a)
+
+
+@ray.remote
+def _later(value, seconds):
+    import time
+
+    time.sleep(seconds)
+    return value
+
+
+@ray.remote
+def _failing_update():
+    raise RuntimeError("the update failed")
+
+
+def test_a_call_waits_for_weights_not_made_yet_and_samples_with_its_own_if_they_never_come(ray_session, cfg):
+    """The alternating service sends the next sample call with the ref of the update still running: the
+    worker waits for those weights inside the call; when that update fails, it samples with the weights it
+    holds and its tag says so (the driver then judges the fragment's lag as for any other)."""
+    version, weights = Learner(cfg).weights()
+    changed = {k: v + 1.0 if v.is_floating_point() else v for k, v in weights.items()}
+    actor = RolloutActor.options(num_cpus=0.5).remote(to_dict(cfg), 0, 0, 0)
+    first = ray.get(actor.sample.remote(1, [ray.put(weights)])[0])
+    assert first["tag"].version == 1
+
+    meta_ref, frag_ref = actor.sample.remote(2, [_later.remote(changed, 2.0)])   # made 2 s from now
+    assert not ray.wait([meta_ref], timeout=1.0)[0]                               # the call waits for them
+    assert ray.get(meta_ref)["tag"].version == 2
+    names = tuple(b.name for b in Sampler(cfg, seed=0).bodies)
+    assert (unpack(ray.get(frag_ref), names).versions == 2).all()
+
+    meta = ray.get(actor.sample.remote(3, [_failing_update.remote()])[0])           # weights that never come
+    assert meta["tag"].version == 2 and meta["tag"].seq == 2
+    ray.kill(actor)
+
+
+def test_the_fleet_spreads_calls_over_its_workers_under_the_gate(ray_session, cfg):
+    """prefetch 2, gate of 2 fragments, not sampling ahead: one call to each worker, not two to the first."""
+    from service.cluster import Plan
+    from service.fleet import RolloutFleet
+
+    fleet = RolloutFleet(to_dict(cfg), Plan(2, 0.5, 0.5, 0.0, 1, 0.5, 2.0), prefetch=2, start_iteration=0,
+                         log=lambda s: None)
+    weights_ref = ray.put(Learner(cfg).weights()[1])
+    fleet.feed(1, weights_ref, gate=2, ahead=False)
+    assert [len(w.pending) for w in fleet.workers.values()] == [1, 1]
+    fleet.feed(1, weights_ref, gate=8)
+    assert [len(w.pending) for w in fleet.workers.values()] == [2, 2]
+    ray.get([m for w in fleet.workers.values() for m, _ in w.pending])
+    assert len(fleet.collect()) == 4
+    fleet.stop()
