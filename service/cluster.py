@@ -33,11 +33,12 @@ the same priority as training cut the learner to 40% of its speed.) On a cluster
 `RAY_worker_niceness=0 ray start ...` for the same.
 
 Quiet: every wake-up of one of Ray's threads on a machine the learner fills preempts one of its threads,
-and its parallel regions then wait for that one (`learner_cpu_wait_share`). An embedded Ray (2 cores, 3
-idle actors) wakes ~1,900 times a second and cost a 2-thread ConvLSTM learner in the same process 15% of
-its speed (benchmarks/learner_actor_speed.py measures the wait share). Embedded Ray therefore runs without
-its metrics collection and event stats (nothing reads them: no dashboard, no Prometheus), and idle rollout
-actors wait blocked in `ray.get` (service.driver). Each variable is only a default: set it to override.
+and its parallel regions then wait for that one (`learner_cpu_wait_share`). An embedded Ray on 2 cores with
+3 idle actors wakes its threads ~1,900 times a second; with it up, a 2-thread ConvLSTM learner's threads
+wait for a CPU 5-6% of the time against 1% with no Ray (benchmarks/learner_actor_speed.py). Embedded Ray
+therefore runs without its metrics collection and event stats (nothing reads them here: no dashboard, no
+Prometheus), and the alternating service's rollout actors wait blocked in `ray.get` rather than idle
+(service.driver). Each variable is only a default: set it to override.
 """
 
 from __future__ import annotations
