@@ -79,10 +79,12 @@ def _release(seconds: float) -> int:
     return 0
 
 
-def timed(update, steps: int) -> tuple[dict[str, float], float]:
+def timed(update, steps: int) -> tuple[float, float, float]:
+    """One update: (samples/s inside it, samples/s per call, its threads' CPU wait share)."""
     t0 = time.perf_counter()
     metrics = update()
-    return metrics, steps / (time.perf_counter() - t0)
+    return metrics["learner_samples_per_s"], steps / (time.perf_counter() - t0), \
+        metrics.get("learner_cpu_wait_share", 0.0)
 
 
 def main() -> None:
@@ -102,25 +104,20 @@ def main() -> None:
     rows: dict[str, list[tuple[float, float, float]]] = {c: [] for c in CANDIDATES}
     actor_threads = None
     for packed in data[1:]:
-        metrics, per_call = timed(lambda: local.update(*packed)[0], steps)
-        rows["no Ray"].append((metrics["learner_samples_per_s"], per_call, metrics.get("learner_cpu_wait_share", 0.0)))
+        rows[CANDIDATES[0]].append(timed(lambda: local.update(*packed)[0], steps))
         connect_ray()
         try:
-            bystanders = [Bystander.remote() for _ in range(2)] + [Bystander.remote()]
+            bystanders = [Bystander.remote() for _ in range(3)]   # 2 rollout-sized (blocked) + 1 validation (idle)
             ray.get([b.ready.remote() for b in bystanders])
             release = _release.remote(600)
-            waiting = [b.wait_for.remote([release]) for b in bystanders[:2]]
+            for b in bystanders[:2]:
+                b.wait_for.remote([release])
             actor = LearnerActor.options(num_cpus=0.5).remote(config, [], threads=threads)
             actor_threads = ray.get(actor.info.remote())["threads"]
             refs = [ray.put(x) for x in packed]
             ray.get(actor.update.remote(*refs)[0])  # warm-up
-            metrics, per_call = timed(lambda: local.update(*ray.get(refs))[0], steps)
-            rows[CANDIDATES[1]].append((metrics["learner_samples_per_s"], per_call,
-                                        metrics.get("learner_cpu_wait_share", 0.0)))
-            metrics, per_call = timed(lambda: ray.get(list(actor.update.remote(*refs)))[0], steps)
-            rows[CANDIDATES[2]].append((metrics["learner_samples_per_s"], per_call,
-                                        metrics.get("learner_cpu_wait_share", 0.0)))
-            del waiting
+            rows[CANDIDATES[1]].append(timed(lambda: local.update(*ray.get(refs))[0], steps))
+            rows[CANDIDATES[2]].append(timed(lambda: ray.get(list(actor.update.remote(*refs)))[0], steps))
         finally:
             ray.shutdown()
     table = Table(title=f"{args.preset}: one update of {steps:,} samples ({args.workers} fragments), "
@@ -128,7 +125,7 @@ def main() -> None:
     for col in ("learner", "samples/s inside update()", "samples/s per call", "CPU wait share", "vs no Ray"):
         table.add_column(col, justify="left" if col == "learner" else "right")
     for name, values in rows.items():
-        ratio = statistics.median(v[0] / b[0] for v, b in zip(values, rows["no Ray"]))
+        ratio = statistics.median(v[0] / b[0] for v, b in zip(values, rows[CANDIDATES[0]]))
         table.add_row(name, *(f"{statistics.median(v[i] for v in values):,.0f}" for i in (0, 1)),
                       f"{statistics.median(v[2] for v in values):.1%}", f"{ratio:.2f}x")
     Console(width=max(Console().width, 120)).print(table)

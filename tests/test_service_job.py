@@ -189,8 +189,7 @@ def test_a_grid_model_job_runs_end_to_end(ray_session, mlflow_store, tiny_job):
 
 
 class _Prequeued(Driver):
-    """The real driver, noting the sample calls outstanding (and the weights versions asked for) each time it
-    has just submitted an update."""
+    """The real driver, noting the sample calls outstanding each time it has just submitted an update."""
 
     def _maybe_update(self) -> None:
         before = self.update
