@@ -6,6 +6,7 @@
     python benchmarks/learner_speed.py --presets table1/convlstm --variants unfused occupied   # gate convolutions
     python benchmarks/learner_speed.py --presets table1/convlstm --variants full-heads occupied  # the heads
     python benchmarks/learner_speed.py --presets table1/convlstm --variants torch-tanh occupied  # the cells' tanh
+    python benchmarks/learner_speed.py --presets table1/convlstm --variants autograd-conv occupied  # first layer
 
 For each preset (configs/NAME.yaml, its own num_envs and fragment_length): the time of `Sampler.sample()`
 (batched inference + env steps), of `Learner.update()` (the whole PPO/A2C update on that fragment), and the
@@ -19,7 +20,9 @@ to the first:
 - `unfused`: each layer after the first convolves x and h separately (two calls) instead of [x, h] in one;
 - `full-heads`: the heads convolve the whole output grids, then the motors' cells are read (training: the
   motors' kernel windows only, `GridPolicy.heads_at_motors`);
-- `torch-tanh`: the cells' tanh is torch.tanh (training, on CPU: `learner.convnets.fast_tanh`).
+- `torch-tanh`: the cells' tanh is torch.tanh (training, on CPU: `learner.convnets.fast_tanh`);
+- `autograd-conv`: the first layer from the occupied cells as before learner.sparse_conv's hand-written
+  backward: differentiable torch ops (zeros, index_add, the bias added after), a contiguous N x C x H x W copy.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
+from learner import convnets
 from learner.config import load_config
 from learner.convnets import ConvLSTMCell, ConvLSTMPolicy, GridPolicy
 from learner.learner import Learner
@@ -44,30 +48,53 @@ from learner.sampler import Sampler
 ROOT = Path(__file__).resolve().parents[1]
 
 
-VARIANTS = ("occupied", "dense", "two-pass", "unfused", "full-heads", "torch-tanh")
+VARIANTS = ("occupied", "dense", "two-pass", "unfused", "full-heads", "torch-tanh", "autograd-conv")
+
+
+def autograd_occupied_conv2d(x, weight, bias, padding, cells=None):
+    """learner.sparse_conv.occupied_conv2d as it was before its own backward (commit f2c3951)."""
+    b, c, h, w = x.shape
+    out_ch, _, kh, kw = weight.shape
+    oh, ow = h + 2 * padding - kh + 1, w + 2 * padding - kw + 1
+    bi, ri, ci = (x != 0).any(1).nonzero(as_tuple=True)
+    values = x[bi, :, ri, ci]
+    z = (values if cells is None else cells(values)) @ weight.permute(1, 2, 3, 0).reshape(c, kh * kw * out_ch)
+    taps = torch.arange(kh * kw, device=x.device)
+    y = ri[:, None] + padding - taps // kw
+    col = ci[:, None] + padding - taps % kw
+    inside = (y >= 0) & (y < oh) & (col >= 0) & (col < ow)
+    n = b * oh * ow
+    target = torch.where(inside, (bi[:, None] * oh + y) * ow + col, n)
+    out = x.new_zeros(n + 1, out_ch).index_add_(0, target.flatten(), z.view(-1, out_ch))
+    out = out[:n].view(b, oh, ow, out_ch).permute(0, 3, 1, 2).contiguous()
+    return out if bias is None else out + bias[:, None, None]
 
 
 @contextlib.contextmanager
 def variant(name: str) -> Iterator[None]:
     """ConvLSTMPolicy as the variant computes (class attributes, restored after)."""
     saved = (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.__dict__["evaluate_along"],
-             ConvLSTMPolicy.fused_gates, GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid)
+             ConvLSTMPolicy.fused_gates, GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid,
+             convnets.occupied_conv2d)
     ConvLSTMPolicy.occupied_first_layer = name != "dense"
     ConvLSTMPolicy.fused_gates = name != "unfused"
     GridPolicy.heads_at_motors = name != "full-heads"
     ConvLSTMCell.tanh_by_sigmoid = name != "torch-tanh"
+    if name == "autograd-conv":
+        convnets.occupied_conv2d = autograd_occupied_conv2d
     if name == "two-pass":
         ConvLSTMPolicy.evaluate_along = Policy.evaluate_along
     try:
         yield
     finally:
         (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.evaluate_along, ConvLSTMPolicy.fused_gates,
-         GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid) = saved
+         GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid, convnets.occupied_conv2d) = saved
 
 
 def measure(preset: str, rounds: int, overrides: list[str], variants: tuple[str, ...] = ("occupied",)
             ) -> dict[str, dict[str, float]]:
-    """Per variant, the medians over rounds; variants alternate within each round."""
+    """Per variant, the medians over rounds; variants alternate within each round, in reverse order every
+    other round (A B, B A, ...: a machine getting faster or slower favours neither)."""
     cfg = load_config(ROOT / "configs" / f"{preset}.yaml", overrides)
     runs = {}
     for v in variants:
@@ -77,8 +104,8 @@ def measure(preset: str, rounds: int, overrides: list[str], variants: tuple[str,
             sampler.set_weights(*reversed(learner.weights()))
             sampler.sample()  # warm-up (env resets, first allocations)
         runs[v] = (learner, sampler, [], [])
-    for _ in range(rounds):
-        for v, (learner, sampler, sample_s, update_s) in runs.items():
+    for r in range(rounds):
+        for v, (learner, sampler, sample_s, update_s) in list(runs.items())[::-1 if r % 2 else 1]:
             with variant(v):
                 t0 = time.perf_counter()
                 frag = sampler.sample()

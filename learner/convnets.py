@@ -275,7 +275,7 @@ class ConvLSTMCell(nn.Module):
         `fused_weight()`, one convolution of [x, h] instead of two (the same sum in another order; one
         oneDNN call on twice the inputs runs faster than two, and one addition less)."""
         if x_gates is not None:
-            gates = x_gates + self.h_conv(h)
+            gates = self.h_conv(h) + x_gates       # h_conv's first: the sum takes its layout, not x_gates' view
         elif fused is not None:
             gates = nn.functional.conv2d(torch.cat([x, h], dim=1), fused, self.x_conv.bias,
                                          padding=self.x_conv.padding)

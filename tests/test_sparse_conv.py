@@ -43,6 +43,25 @@ def test_equals_conv2d_with_its_gradients(kernel, padding, cells):
                                F.conv2d(x, weight.detach(), None, padding=padding), rtol=1e-5, atol=1e-5)
 
 
+def test_its_own_backward_passes_gradcheck_and_its_result_feeds_the_cells_in_their_layout():
+    """The hand-written backward against finite differences (float64; taps falling outside at the corners);
+    the result is a channels-last view, not a copy, and a ConvLSTM cell fed with it as its first layer's input
+    gates still computes in N x C x H x W (its gate slices ran 2x slower channels last)."""
+    from learner.convnets import ConvLSTMCell
+
+    x = sparse_grids(3, 4, 6, 7, 5, seed=3).double()
+    x[0, 1, 0, 0], x[2, 0, -1, -1] = 1.0, -1.0
+    weight = torch.randn(8, 4, 4, 4, dtype=torch.float64, requires_grad=True)
+    bias = torch.randn(8, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda w, b: occupied_conv2d(x, w, b, 1), (weight, bias))
+    out = occupied_conv2d(x, weight, bias, 1)
+    assert out.is_contiguous(memory_format=torch.channels_last) and not out.is_contiguous()
+    cell = ConvLSTMCell(4, 2, 4, padding=1).double()
+    h = c = torch.randn(3, 2, *out.shape[-2:], dtype=torch.float64)
+    h, c = cell(None, h, c, x_gates=out)
+    assert h.is_contiguous() and c.is_contiguous()
+
+
 def test_convlstm_from_occupied_cells_equals_the_dense_model():
     """The ConvLSTM's first layer from the occupied cells: the same actions, values and gradients as the
     dense convolution, on real body grids (the 24 x 24 paper grid and the 12 x 12 centre)."""
