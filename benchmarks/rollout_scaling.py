@@ -22,8 +22,8 @@ of its own (a temporary sqlite file) as a job does: env steps/s from the end of 
 (start-up excluded, alike for all three), learner samples/s (inside `Learner.update()`), the seconds
 of each update's cycle spent outside `Learner.update()` (sampling, transport, the driver; beside the learner
 the sampling overlaps it), policy lag, bytes per transition. The runs go
-one after the other in one process, `--learn-rounds` times in turn, so machine noise hits them alike; the
-table gives medians. `--learn-config` trains a preset instead of the small MLP config, with its own learner
+one after the other in one process, `--learn-rounds` times in turn (the order reversed every other round),
+so machine noise hits them alike; the table gives medians. `--learn-modes serial alternating` runs only those. `--learn-config` trains a preset instead of the small MLP config, with its own learner
 threads; its serial run samples the service's 2 x `env.num_envs` envs in 2 sampler processes (the README's
 `--serial` recipe). The ConvLSTM row's recipe:
 
@@ -101,8 +101,8 @@ def service_sampling(handles, weights_ref, seconds: float, prefetch: int) -> dic
 
 
 def learning_configs(args) -> dict[str, tuple[Callable[[Any], dict[str, float]], Any]]:
-    """The three part-2 candidates, each (how it runs, its config): serial, service sampling beside the
-    learner, service alternating with it."""
+    """The part-2 candidates of `--learn-modes`, serial first (the ratios' base), each (how it runs, its
+    config): serial, service sampling beside the learner, service alternating with it."""
     extra = [f"train.total_steps={args.learn_steps}", "train.checkpoint_every=0", "service.rollout_workers=2",
              "service.rollout_cpus=0.5", "service.learner_cpus=0.5", "service.validation_cpus=0.5",
              "service.valid_bodies=[bipedal]", "service.valid_episodes=1", "service.final_episodes=1",
@@ -114,9 +114,10 @@ def learning_configs(args) -> dict[str, tuple[Callable[[Any], dict[str, float]],
     else:
         extra += ["train.threads=1", "env.max_episode_steps=400"]
         cfg = serial = config(args, extra)
-    return {"serial (--serial)": (serial_run, serial),
-            "service, sampling beside the learner": (service_run, _with(cfg, True)),
-            "service, alternating (sample_while_learning false)": (service_run, _with(cfg, False))}
+    modes = {"serial": ("serial (--serial)", (serial_run, serial)),
+             "beside": ("service, sampling beside the learner", (service_run, _with(cfg, True))),
+             "alternating": ("service, alternating (sample_while_learning false)", (service_run, _with(cfg, False)))}
+    return dict(modes[m] for m in ["serial", *[m for m in args.learn_modes if m != "serial"]])
 
 
 def _with(cfg, sample_while_learning: bool):
@@ -170,8 +171,8 @@ def service_run(cfg) -> dict[str, float]:
 
 def learning(args, configs) -> Table:
     runs: dict[str, list[dict[str, float]]] = {name: [] for name in configs}
-    for _ in range(args.learn_rounds):
-        for name, (run, cfg) in configs.items():
+    for r in range(args.learn_rounds):   # in reverse order every other round: A B, B A, ...
+        for name, (run, cfg) in list(configs.items())[::-1 if r % 2 else 1]:
             runs[name].append(run(cfg))
     med = lambda name, k: float(np.median([r[k] for r in runs[name]]))  # noqa: E731
     first = next(iter(configs))
@@ -202,6 +203,8 @@ def main() -> None:
     parser.add_argument("--learn-steps", type=int, default=40960, help="0: skip part 2")
     parser.add_argument("--learn-rounds", type=int, default=1)
     parser.add_argument("--learn-config", default="", help="part 2 trains this preset (configs/NAME.yaml)")
+    parser.add_argument("--learn-modes", nargs="+", choices=["serial", "beside", "alternating"],
+                        default=["serial", "beside", "alternating"], help="part 2's candidates (serial always)")
     args = parser.parse_args()
     console = Console(width=150)
     learn = learning_configs(args) if args.learn_steps else {}  # a bad --learn-config fails before part 1

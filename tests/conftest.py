@@ -1,6 +1,6 @@
 """Shared fixtures. `ray_session`: ONE small local Ray instance for every service test (real Ray, started
-once per test session: `ray.init(num_cpus=2)`, listening on 127.0.0.1 only as a job's embedded Ray does;
-Ray's local_mode no longer exists)."""
+once per test session: `ray.init(num_cpus=2)`, listening on 127.0.0.1 only and with the environment of a
+job's embedded Ray, service.cluster's ENV_DEFAULTS and EMBEDDED_ENV; Ray's local_mode no longer exists)."""
 
 import os
 import shutil
@@ -10,13 +10,14 @@ from typing import Callable
 
 import pytest
 
-os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
-os.environ.setdefault("RAY_worker_niceness", "0")  # as service.cluster.connect_ray starts embedded Ray
 # Ray's single-machine mode (service.cluster.loopback_ray_init): the session's Ray listens on loopback only,
 # and the subprocess drivers that join it by RAY_ADDRESS=127.0.0.1:PORT keep that address (else Ray turns it
-# into the machine's outward address, where nothing listens).
+# into the machine's outward address, where nothing listens). Set before ray is imported (the next import).
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
+from service.cluster import EMBEDDED_ENV, ENV_DEFAULTS  # noqa: E402
+
+for _key, _value in {**ENV_DEFAULTS, **EMBEDDED_ENV}.items():   # the session's Ray as a job's embedded Ray
+    os.environ.setdefault(_key, _value)
 
 
 @pytest.fixture(scope="session")
