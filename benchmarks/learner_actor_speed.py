@@ -3,15 +3,17 @@ service's embedded Ray up, and inside the service's learner actor.
 
     python benchmarks/learner_actor_speed.py [--preset table1/convlstm] [--rounds 5] [--workers 2]
 
-`--workers` samplers (`env.num_envs` envs each, as the service's rollout actors) sample `--rounds` updates'
-fragments with the initial weights, packed as the rollout actors ship them. Each round then runs, in turn:
+`--workers` samplers (`env.num_envs` envs each, as the service's rollout actors) sample each update's
+fragments with the weights of the learner it feeds (lag 0, as the alternating service: the update takes the
+values they carry), packed as the rollout actors ship them; sampling is not timed. Each round runs, in turn:
 1. no Ray: `CentralLearner.update()` (the actor's own class, here in this process) on the packed fragments;
 2. Ray up: an embedded Ray started as a job starts it (`service.cluster.connect_ray`), with the service's
    idle actors beside (2 rollout-sized actors waiting blocked in `ray.get`, as between their calls in the
    alternating service, and 1 idle validation-sized actor), the same in-process update on fragments that
    now come from the object store;
 3. actor: the same update in a `LearnerActor` (the preset's `train.threads`), its first update discarded
-   (warm-up). Ray is stopped at the end of each round.
+   (warm-up). Ray is stopped at the end of each round. `--set algo.reuse_values=false`: every update
+   recomputes its values (the value pass).
 Reported, medians over rounds: samples/s inside `Learner.update()` (the `learner_samples_per_s` metric the
 service logs), per call from the caller's side (unpacking and the weights returned included), the share of
 the learner threads' time spent waiting for a CPU (`learner_cpu_wait_share`: other processes' wake-ups
@@ -43,23 +45,26 @@ ROOT = Path(__file__).resolve().parents[1]
 CANDIDATES = ("no Ray", "Ray up, in this process", "Ray up, learner actor")
 
 
-def fragments(cfg, workers: int, rounds: int, weights: dict[str, torch.Tensor]) -> tuple[list[list[Packed]], int]:
-    """`rounds` lists of `workers` packed fragments, sampled with `weights` (version 0), and the env steps
-    of one list (one update's samples)."""
-    samplers = [Sampler(cfg, seed=w) for w in range(workers)]
-    out = []
-    for s in samplers:
-        s.set_weights(weights, 0)
-        s.sample()  # warm-up: env resets, first allocations
-    for r in range(rounds):
+class Fragments:
+    """`workers` samplers (seeds 0..workers-1) that sample one update's fragments, packed as the rollout
+    actors ship them, with the weights and version of the learner they will feed (lag 0, as in the
+    alternating service: the update takes the values they carry, `algo.reuse_values`)."""
+
+    def __init__(self, cfg, workers: int):
+        self.samplers = [Sampler(cfg, seed=w) for w in range(workers)]
+
+    def sample(self, weights: dict[str, torch.Tensor], version: int) -> tuple[list[Packed], int]:
+        """The packed fragments and their env steps."""
         packed = []
-        for w, s in enumerate(samplers):
+        for w, s in enumerate(self.samplers):
+            s.set_weights(weights, version)
             frag = s.sample()
-            packed.append(pack(frag, FragmentTag(w, 0, r, 0, frag.env_steps, 0, 0.0, 0.0)))
-        out.append(packed)
-    for s in samplers:
-        s.close()
-    return out, sum(p.tag.env_steps for p in out[0])
+            packed.append(pack(frag, FragmentTag(w, 0, version, version, frag.env_steps, 0, 0.0, 0.0)))
+        return packed, sum(p.tag.env_steps for p in packed)
+
+    def close(self) -> None:
+        for s in self.samplers:
+            s.close()
 
 
 @ray.remote(num_cpus=0.5)
@@ -79,12 +84,12 @@ def _release(seconds: float) -> int:
     return 0
 
 
-def timed(update, steps: int) -> tuple[float, float, float]:
-    """One update: (samples/s inside it, samples/s per call, its threads' CPU wait share)."""
+def timed(update, steps: int) -> tuple[float, float, float, float]:
+    """One update: (samples/s inside it, samples/s per call, its threads' CPU wait share, values reused)."""
     t0 = time.perf_counter()
     metrics = update()
     return metrics["learner_samples_per_s"], steps / (time.perf_counter() - t0), \
-        metrics.get("learner_cpu_wait_share", 0.0)
+        metrics.get("learner_cpu_wait_share", 0.0), metrics["values_reused"]
 
 
 def main() -> None:
@@ -99,11 +104,13 @@ def main() -> None:
     torch.set_num_threads(1)
     local = CentralLearner(config, [])              # sets this process's torch threads to train.threads
     threads = torch.get_num_threads()
-    data, steps = fragments(cfg, args.workers, args.rounds + 1, local.weights())
-    local.update(*data[0])                          # warm-up
-    rows: dict[str, list[tuple[float, float, float]]] = {c: [] for c in CANDIDATES}
-    actor_threads = None
-    for packed in data[1:]:
+    source = Fragments(cfg, args.workers)
+    lag0 = lambda: source.sample(local.weights(), local.learner.version)  # noqa: E731
+    local.update(*lag0()[0])                        # warm-up
+    rows: dict[str, list[tuple[float, float, float, float]]] = {c: [] for c in CANDIDATES}
+    actor_threads = steps = None
+    for _ in range(args.rounds):
+        packed, steps = lag0()
         rows[CANDIDATES[0]].append(timed(lambda: local.update(*packed)[0], steps))
         connect_ray()
         try:
@@ -114,20 +121,25 @@ def main() -> None:
                 b.wait_for.remote([release])
             actor = LearnerActor.options(num_cpus=0.5).remote(config, [], threads=threads)
             actor_threads = ray.get(actor.info.remote())["threads"]
-            refs = [ray.put(x) for x in packed]
-            ray.get(actor.update.remote(*refs)[0])  # warm-up
+            refs = [ray.put(x) for x in lag0()[0]]
             rows[CANDIDATES[1]].append(timed(lambda: local.update(*ray.get(refs))[0], steps))
+            refs = [ray.put(x) for x in source.sample(ray.get(actor.weights.remote()), 0)[0]]
+            ray.get(actor.update.remote(*refs)[0])  # warm-up
+            refs = [ray.put(x) for x in source.sample(ray.get(actor.weights.remote()), 1)[0]]
             rows[CANDIDATES[2]].append(timed(lambda: ray.get(list(actor.update.remote(*refs)))[0], steps))
         finally:
             ray.shutdown()
+    source.close()
     table = Table(title=f"{args.preset}: one update of {steps:,} samples ({args.workers} fragments), "
                         f"{args.rounds} rounds; torch threads {threads} here, {actor_threads} in the actor")
-    for col in ("learner", "samples/s inside update()", "samples/s per call", "CPU wait share", "vs no Ray"):
+    for col in ("learner", "samples/s inside update()", "samples/s per call", "CPU wait share", "values reused",
+                "vs no Ray"):
         table.add_column(col, justify="left" if col == "learner" else "right")
     for name, values in rows.items():
         ratio = statistics.median(v[0] / b[0] for v, b in zip(values, rows[CANDIDATES[0]]))
         table.add_row(name, *(f"{statistics.median(v[i] for v in values):,.0f}" for i in (0, 1)),
-                      f"{statistics.median(v[2] for v in values):.1%}", f"{ratio:.2f}x")
+                      f"{statistics.median(v[2] for v in values):.1%}", f"{sum(v[3] for v in values):.0f}/{len(values)}",
+                      f"{ratio:.2f}x")
     Console(width=max(Console().width, 120)).print(table)
 
 

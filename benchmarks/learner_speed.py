@@ -7,6 +7,7 @@
     python benchmarks/learner_speed.py --presets table1/convlstm --variants full-heads occupied  # the heads
     python benchmarks/learner_speed.py --presets table1/convlstm --variants torch-tanh occupied  # the cells' tanh
     python benchmarks/learner_speed.py --presets table1/convlstm --variants autograd-conv occupied  # first layer
+    python benchmarks/learner_speed.py --presets table1/convlstm --variants recompute-values occupied  # value pass
 
 For each preset (configs/NAME.yaml, its own num_envs and fragment_length): the time of `Sampler.sample()`
 (batched inference + env steps), of `Learner.update()` (the whole PPO/A2C update on that fragment), and the
@@ -22,7 +23,9 @@ to the first:
   motors' kernel windows only, `GridPolicy.heads_at_motors`);
 - `torch-tanh`: the cells' tanh is torch.tanh (training, on CPU: `learner.convnets.fast_tanh`);
 - `autograd-conv`: the first layer from the occupied cells as before learner.sparse_conv's hand-written
-  backward: differentiable torch ops (zeros, index_add, the bias added after), a contiguous N x C x H x W copy.
+  backward: differentiable torch ops (zeros, index_add, the bias added after), a contiguous N x C x H x W copy;
+- `recompute-values`: the update recomputes the values and BPTT chunk states in a value pass even on data of
+  its own weights (training: `algo.reuse_values`, the sampler's numbers at lag 0; any preset).
 """
 
 from __future__ import annotations
@@ -48,7 +51,8 @@ from learner.sampler import Sampler
 ROOT = Path(__file__).resolve().parents[1]
 
 
-VARIANTS = ("occupied", "dense", "two-pass", "unfused", "full-heads", "torch-tanh", "autograd-conv")
+VARIANTS = ("occupied", "dense", "two-pass", "unfused", "full-heads", "torch-tanh", "autograd-conv",
+            "recompute-values")
 
 
 def autograd_occupied_conv2d(x, weight, bias, padding, cells=None):
@@ -75,20 +79,22 @@ def variant(name: str) -> Iterator[None]:
     """ConvLSTMPolicy as the variant computes (class attributes, restored after)."""
     saved = (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.__dict__["evaluate_along"],
              ConvLSTMPolicy.fused_gates, GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid,
-             convnets.occupied_conv2d)
+             convnets.occupied_conv2d, Learner.__dict__["_reusable"])
     ConvLSTMPolicy.occupied_first_layer = name != "dense"
     ConvLSTMPolicy.fused_gates = name != "unfused"
     GridPolicy.heads_at_motors = name != "full-heads"
     ConvLSTMCell.tanh_by_sigmoid = name != "torch-tanh"
     if name == "autograd-conv":
         convnets.occupied_conv2d = autograd_occupied_conv2d
+    if name == "recompute-values":
+        Learner._reusable = lambda self, frag: False
     if name == "two-pass":
         ConvLSTMPolicy.evaluate_along = Policy.evaluate_along
     try:
         yield
     finally:
         (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.evaluate_along, ConvLSTMPolicy.fused_gates,
-         GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid, convnets.occupied_conv2d) = saved
+         GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid, convnets.occupied_conv2d, Learner._reusable) = saved
 
 
 def measure(preset: str, rounds: int, overrides: list[str], variants: tuple[str, ...] = ("occupied",)
@@ -141,7 +147,8 @@ def main() -> None:
     for preset in args.presets:
         cfg = load_config(ROOT / "configs" / f"{preset}.yaml", args.set)
         runs = measure(preset, args.rounds, args.set,
-                       tuple(args.variants) if cfg.model.name == "convlstm" else ("occupied",))
+                       tuple(args.variants) if cfg.model.name == "convlstm" else
+                       tuple(v for v in args.variants if v in ("occupied", "recompute-values")) or ("occupied",))
         for v, r in runs.items():
             name = preset + ("" if len(runs) == 1 else f" ({v})")
             table.add_row(name, f"{cfg.algo.fragment_length} x {cfg.env.num_envs}", f"{r['fragment_kb']:.0f}",

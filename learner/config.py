@@ -86,6 +86,8 @@ class AlgoConfig:
     reward_scale: float = 1.0
     reward_clip: float = 0.0           # 0: none; the paper's A2C clipped rewards to [-1, 1]
     target_kl: float = 0.0             # 0: no early stop of the epochs
+    reuse_values: bool = True          # lag 0: the update takes the values (and BPTT chunk states) the sampler
+                                       # computed with the same weights instead of a second pass (learner.ppo)
 
 
 @dataclass

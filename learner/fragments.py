@@ -2,7 +2,9 @@
 
 A fragment is a handful of contiguous numpy arrays, time-major (T x N x ...), cheap to pickle and to put
 in Ray's object store. It carries everything the loss needs, so the learner can train on data sampled
-by an older weights version: the behaviour log-probs and the version that produced them.
+by an older weights version: the behaviour log-probs and the version that produced them. With
+`algo.reuse_values` the sampler also records what the update's value pass would recompute from the same
+weights (`next_value`, `chunk_states`), so an update on data of its own weights version skips that pass.
 
     frag.obs["flat"]      T x N x D float32   raw (unnormalised) observations; grid models add the compact
                                               grid arrays of learner.grids (densified on the learner)
@@ -19,6 +21,9 @@ by an older weights version: the behaviour log-probs and the version that produc
     frag.body_ids         T x N int32         index into `body_names`
     frag.state[k]         N x ...             recurrent state before step 0 ({} for feed-forward models)
     frag.versions         N int64             weights version that sampled each env's column
+    frag.next_value       N float32           V(next_obs) with the state after the last step (None: not recorded)
+    frag.chunk_states[k]  T/L-1 x N x ...     recurrent state before steps L, 2L, ..., T-L (BPTT chunks of
+                                              L = algo.bptt_length steps; {} unless recorded)
     frag.episodes         {"body_id", "return", "length"}: K episodes that finished inside the fragment
     frag.body_names       tuple of the body names behind body_ids
 
@@ -53,6 +58,8 @@ class Fragment:
     versions: np.ndarray
     episodes: dict[str, np.ndarray] = field(default_factory=dict)
     body_names: tuple[str, ...] = ()
+    next_value: np.ndarray | None = None
+    chunk_states: dict[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -98,6 +105,11 @@ class Fragment:
                     raise ValueError(f"fragment {group} '{k}' has shape {a.shape}, expected ({n}, ...)")
         if self.versions.shape != (n,):
             raise ValueError(f"fragment versions has shape {self.versions.shape}, expected ({n},)")
+        if self.next_value is not None and self.next_value.shape != (n,):
+            raise ValueError(f"fragment next_value has shape {self.next_value.shape}, expected ({n},)")
+        for k, a in self.chunk_states.items():
+            if a.ndim < 2 or a.shape[1] != n:
+                raise ValueError(f"fragment chunk_states '{k}' has shape {a.shape}, expected (chunks, {n}, ...)")
 
 
 def concat(fragments: list[Fragment]) -> Fragment:
@@ -117,6 +129,8 @@ def concat(fragments: list[Fragment]) -> Fragment:
         return np.concatenate([get(f) for f in fragments], axis=axis)
 
     kw = {name: join(lambda f, n=name: getattr(f, n), 1) for name in _STEP_FIELDS}
+    recorded = all(f.next_value is not None for f in fragments)   # the recorded values: all or none
+    chunked = recorded and all(f.chunk_states for f in fragments)
     return Fragment(
         obs={k: join(lambda f, k=k: f.obs[k], 1) for k in first.obs},
         next_obs={k: join(lambda f, k=k: f.next_obs[k], 0) for k in first.next_obs},
@@ -124,5 +138,7 @@ def concat(fragments: list[Fragment]) -> Fragment:
         versions=join(lambda f: f.versions, 0),
         episodes={k: join(lambda f, k=k: f.episodes[k], 0) for k in first.episodes},
         body_names=first.body_names,
+        next_value=join(lambda f: f.next_value, 0) if recorded else None,
+        chunk_states={k: join(lambda f, k=k: f.chunk_states[k], 1) for k in first.chunk_states} if chunked else {},
         **kw,
     )

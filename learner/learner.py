@@ -7,7 +7,9 @@
     learner.restore(ckpt)                         # same weights, optimizer, normaliser, step counts
 
 `update` accepts fragments sampled with any weights version: the loss weights them through the behaviour
-log-probs they carry, and `policy_lag` (this learner's version minus the fragment's) is reported. The
+log-probs they carry, and `policy_lag` (this learner's version minus the fragment's) is reported. On
+fragments of its own current version (lag 0) that carry them (`algo.reuse_values`), the update takes the
+sampler's values and BPTT chunk states instead of recomputing them (metric `values_reused`: 1). The
 observation normaliser merges the fragments' raw observations after the update on them: the loss sees the
 statistics the data was sampled with (on-policy ratio exactly 1), the next version acts with the new ones.
 Counters: `version` (weights updates so far), `env_steps` (steps trained on), `iteration`.
@@ -31,7 +33,7 @@ from learner.envs import EnvSizes, model_spec, resolve_bodies
 from learner.fragments import Fragment, concat
 from learner.models import ModelSpec, Policy, build_model
 from learner.observations import obs_to_torch
-from learner.ppo import Batch, ppo_update
+from learner.ppo import Batch, chunked, ppo_update
 
 CHECKPOINT_FORMAT = "jsonwalker-checkpoint/1"
 
@@ -135,6 +137,12 @@ class Learner:
                                                for k, v in batch.obs.items()})
             batch = dataclasses.replace(batch, obs={k: v[:-1] for k, v in joined.items()},
                                         next_obs={k: v[-1] for k, v in joined.items()})
+        reuse = self._reusable(frag)
+        if reuse:
+            batch = dataclasses.replace(batch, values=torch.as_tensor(frag.values, device=self.device),
+                                        next_value=torch.as_tensor(frag.next_value, device=self.device),
+                                        chunk_states={k: torch.as_tensor(v, device=self.device)
+                                                      for k, v in frag.chunk_states.items()})
         lr = self._lr()
         for group in self.optimizer.param_groups:
             group["lr"] = lr
@@ -148,10 +156,17 @@ class Learner:
         seconds = time.perf_counter() - start
         metrics.update(lr=lr, policy_lag_mean=float(lag.mean()), policy_lag_max=float(lag.max()),
                        learner_seconds=seconds, learner_samples_per_s=frag.env_steps / max(seconds, 1e-9),
-                       version=float(self.version))
+                       version=float(self.version), values_reused=float(reuse))
         if wait0 is not None:
             metrics["learner_cpu_wait_share"] = (cpu_wait_seconds() - wait0) / max(seconds * torch.get_num_threads(), 1e-9)
         return metrics
+
+    def _reusable(self, frag: Fragment) -> bool:
+        """Whether the fragment carries the value pass's numbers for this learner's weights (`algo.reuse_values`,
+        every column sampled with the current version, and the BPTT chunks' states where the update needs them)."""
+        a = self.cfg.algo
+        return (a.reuse_values and frag.next_value is not None and bool((frag.versions == self.version).all())
+                and (bool(frag.chunk_states) or not chunked(self.policy, a.bptt_length, frag.shape[0])))
 
     # -- checkpoints --------------------------------------------------------------------------------------
 

@@ -5,7 +5,10 @@
 
 The update, step by step (`ppo_update`):
 1. Re-evaluate the values of the whole fragment (and of the observation after it) with the current
-   weights, from the fragment's stored recurrent start state; GAE over them. A step cut by the time limit
+   weights, from the fragment's stored recurrent start state; GAE over them. A batch sampled with these
+   very weights (lag 0: `--serial`, the alternating service) with `algo.reuse_values` carries those numbers
+   from the sampler (`Batch.values`, `next_value`, `chunk_states`): the pass is skipped (the same numbers
+   within float rounding; it was a fifth of a ConvLSTM update on 2 cores). A step cut by the time limit
    bootstraps from the behaviour value of its final observation (`bootstrap_values`, already in the scaled
    units the value learns); a terminated one does not bootstrap. Rewards are first scaled (`reward_scale`)
    and clipped (`reward_clip`) if configured.
@@ -87,6 +90,9 @@ class Batch:
     bootstrap_values: torch.Tensor
     starts: torch.Tensor
     state: State
+    values: torch.Tensor | None = None        # T x N, with next_value (N) and chunk_states: the sampler's
+    next_value: torch.Tensor | None = None    # numbers for these weights (set only at lag 0: the update then
+    chunk_states: State | None = None         # skips its value pass); chunk_states[k]: C x N x ... ({}: none)
 
 
 def _with_next(batch: Batch) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
@@ -96,11 +102,12 @@ def _with_next(batch: Batch) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     return obs, torch.cat([batch.starts, done.unsqueeze(0)])
 
 
-def _chunked(policy: Policy, bptt: int, t_len: int) -> bool:
+def chunked(policy: Policy, bptt: int, t_len: int) -> bool:
+    """Whether the update cuts T-step sequences into BPTT chunks of `bptt` steps (recurrent models)."""
     return policy.recurrent and 0 < bptt < t_len
 
 
-def _sequences(policy: Policy, batch: Batch, bptt: int, along: list[State] | None
+def _sequences(policy: Policy, batch: Batch, bptt: int, along: list[State] | dict[int, State] | None
                ) -> tuple[torch.Tensor, torch.Tensor, State]:
     """Time and env indices (L x M) of M sequences of L steps, and their start states (M x ...), taken from
     `along` (the state before each step, from the value pass) when `_chunked`."""
@@ -110,7 +117,7 @@ def _sequences(policy: Policy, batch: Batch, bptt: int, along: list[State] | Non
         tt = torch.arange(t_len, device=dev).repeat_interleave(n).unsqueeze(0)
         ee = torch.arange(n, device=dev).repeat(t_len).unsqueeze(0)
         return tt, ee, {}
-    if not _chunked(policy, bptt, t_len):
+    if not chunked(policy, bptt, t_len):
         tt = torch.arange(t_len, device=dev).unsqueeze(1).expand(t_len, n)
         ee = torch.arange(n, device=dev).unsqueeze(0).expand(t_len, n)
         return tt, ee, batch.state
@@ -142,14 +149,21 @@ def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, c
 
     # 1. values with the current weights, GAE
     with torch.no_grad():
-        obs_ext, starts_ext = _with_next(batch)
-        dummy = torch.zeros((t_len + 1, n, batch.actions.shape[-1]), device=batch.actions.device)
-        along = None
-        if _chunked(policy, cfg.bptt_length, t_len):  # the chunks' start states from the same pass
-            ev, along = policy.evaluate_along(obs_ext, batch.state, starts_ext, dummy)
+        along: list[State] | dict[int, State] | None = None
+        if batch.values is not None:   # sampled with these weights: the sampler's values and states
+            values, next_value = batch.values, batch.next_value
+            if chunked(policy, cfg.bptt_length, t_len):
+                along = {0: batch.state}
+                for j in range(t_len // cfg.bptt_length - 1):
+                    along[(j + 1) * cfg.bptt_length] = {k: v[j] for k, v in batch.chunk_states.items()}
         else:
-            ev = policy.evaluate(obs_ext, batch.state, starts_ext, dummy)
-        values, next_value = ev.value[:-1], ev.value[-1]
+            obs_ext, starts_ext = _with_next(batch)
+            dummy = torch.zeros((t_len + 1, n, batch.actions.shape[-1]), device=batch.actions.device)
+            if chunked(policy, cfg.bptt_length, t_len):  # the chunks' start states from the same pass
+                ev, along = policy.evaluate_along(obs_ext, batch.state, starts_ext, dummy)
+            else:
+                ev = policy.evaluate(obs_ext, batch.state, starts_ext, dummy)
+            values, next_value = ev.value[:-1], ev.value[-1]
         rewards = batch.rewards * cfg.reward_scale
         if cfg.reward_clip > 0:
             rewards = rewards.clamp(-cfg.reward_clip, cfg.reward_clip)

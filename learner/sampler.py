@@ -9,7 +9,10 @@ seeded with `seed`), together with the terrain seed of that episode, and set wit
 `env.reset(seed=..., options={"body": ...})`; so a sampler with the same seed, weights and body list
 produces the same fragments. Envs keep running across `sample()` calls (fragments cut episodes anywhere):
 each fragment records the recurrent state at its start, where episodes start, the behaviour log-probs and
-values, and, for episodes cut by the time limit, the value of their final observation. Episodes that ended
+values, and, for episodes cut by the time limit, the value of their final observation; with
+`record_values` (default: `algo.reuse_values`) also the value after its last step and the state at each BPTT
+chunk's start, what an update of the same weights would otherwise recompute (learner.ppo; a rollout actor
+sampling beside the learner, whose fragments arrive a version late, records none). Episodes that ended
 inside the fragment are summarised in `frag.episodes` (body id, return, length).
 
 In the grid observation modes the envs themselves run in obs_mode "flat" and `bodies.grid_observations` encodes
@@ -47,6 +50,7 @@ class Sampler:
             cfg.model, model_spec(cfg.env, self.sizes), cfg.algo.normalize_obs, cfg.algo.normalize_value)
         self.policy.to(self.device).eval()
         self.version = 0
+        self.record_values = cfg.algo.reuse_values   # next_value and chunk states in each fragment (see sample)
         self.rng = np.random.default_rng(cfg.env.seed if seed is None else seed)
         n = cfg.env.num_envs
         self.envs = [make_env(cfg.env, self.bodies[0], self.sizes, flat=True) for _ in range(n)]
@@ -117,8 +121,14 @@ class Sampler:
         body_ids = np.empty((t_len, n), np.int32)
         start_state = {k: v.cpu().numpy().copy() for k, v in self.state.items()}
         ep_body, ep_ret, ep_len = [], [], []
+        record = self.record_values
+        bptt = self.cfg.algo.bptt_length
+        chunk_at = bptt if record and self.policy.recurrent and 0 < bptt < t_len else 0
+        chunk_states: list[dict[str, np.ndarray]] = []
 
         for t in range(t_len):
+            if chunk_at and t and t % chunk_at == 0:
+                chunk_states.append({k: v.cpu().numpy().copy() for k, v in self.state.items()})
             mask = self.action_mask(self.body_ids)
             for k, v in self.obs.items():
                 obs_buf[k][t] = v
@@ -154,6 +164,8 @@ class Sampler:
                 boot[t, [c[0] for c in cut]] = self._final_values(cut)
         self.total_steps += t_len * n
         return Fragment(
+            next_value=self._next_value() if record else None,
+            chunk_states={k: np.stack([c[k] for c in chunk_states]) for k in start_state} if chunk_states else {},
             obs=compact(obs_buf, self.grid_width), next_obs=compact({k: v.copy() for k, v in self.obs.items()},
                                                                     self.grid_width),
             actions=actions, action_mask=masks, logp=logp, values=values, rewards=rewards,
@@ -164,6 +176,14 @@ class Sampler:
                       "length": np.asarray(ep_len, np.int64)},
             body_names=self.body_names,
         )
+
+    def _next_value(self) -> np.ndarray:
+        """V(the observation after the fragment) with the state after its last step: what the update's value
+        pass computes at step T (the state is not advanced; no noise is drawn)."""
+        obs_t = obs_to_torch(self.obs, self.device, self.grid_shape)
+        mask = torch.as_tensor(self.action_mask(self.body_ids), device=self.device)
+        starts = torch.as_tensor(self.starts, device=self.device)
+        return self.policy.act(obs_t, self.state, starts, mask, deterministic=True).value.cpu().numpy()
 
     def _final_values(self, cut: list[tuple[int, dict[str, np.ndarray], int]]) -> np.ndarray:
         """V(final observation) of episodes cut by the time limit, with the state after their last step."""

@@ -215,6 +215,8 @@ class RolloutWorker:
         self.cfg = config if isinstance(config, Config) else config_from_dict(config, "rollout worker config")
         self.worker_id, self.incarnation, self.seq = int(worker_id), int(incarnation), int(start_seq)
         self.sampler = Sampler(self.cfg, seed=worker_seed(self.cfg.env.seed, worker_id, incarnation, segment))
+        # beside the learner a fragment arrives a version late: the update recomputes its values anyway
+        self.sampler.record_values = self.cfg.algo.reuse_values and not self.cfg.service.sample_while_learning
         self._env_clock = [0.0]
         self.sampler.envs = [_Timed(e, self._env_clock) for e in self.sampler.envs]
         self.born, self.cpu0 = time.perf_counter(), time.process_time()

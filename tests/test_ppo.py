@@ -1,5 +1,6 @@
 """GAE and the PPO/A2C losses against hand-computed values; the update on real fragments; configs."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -135,6 +136,40 @@ def test_a2c_preset_and_bptt_chunks():
     learner = Learner(cfg)
     s = Sampler(cfg)
     assert math.isfinite(learner.update(s.sample())["value_loss"])
+
+
+REUSE_CASES = {
+    "feed-forward": ["model.lstm=0"],
+    "lstm-whole-fragments": [],
+    "lstm-bptt-chunks": ["algo.bptt_length=8", "algo.minibatches=2"],
+    "convlstm-bptt-chunks": ["model.name=convlstm", "model.channels=[4, 4]", "env.obs_mode=grid", "env.grid_cells=12",
+                             "env.bodies=[bipedal, centipede]", "algo.bptt_length=8", "algo.minibatches=2"],
+}
+
+
+@pytest.mark.parametrize("case", REUSE_CASES)
+def test_a_lag_zero_update_takes_the_samplers_values_and_equals_the_recomputed_update(case):
+    """`algo.reuse_values`: on fragments of the learner's own version the update skips its value pass and
+    takes the sampler's values, value after the fragment and BPTT chunk states: the weights and losses after
+    it are those of the update that recomputes them (within float rounding: other batch shapes). A fragment
+    of an older version, or one that does not carry them, is recomputed."""
+    cfg = tiny("algo.epochs=2", *REUSE_CASES[case])
+    reused, recomputed = Learner(cfg), Learner(cfg)                 # the same seed: the same weights
+    samplers = [Sampler(cfg, seed=s) for s in (3, 4)]
+    for s in samplers:
+        s.set_weights(*reversed(reused.weights()))
+    frag = concat([s.sample() for s in samplers])
+    chunks = 32 // cfg.algo.bptt_length - 1 if cfg.algo.bptt_length else 0
+    assert frag.next_value.shape == (8,) and all(len(v) == chunks for v in frag.chunk_states.values())
+    assert bool(frag.chunk_states) == (chunks > 0)
+    bare = dataclasses.replace(frag, next_value=None, chunk_states={})
+    m_reused, m_recomputed = reused.update(frag), recomputed.update(bare)
+    assert (m_reused["values_reused"], m_recomputed["values_reused"]) == (1.0, 0.0)
+    for k in ("policy_loss", "value_loss", "explained_variance", "value_mean", "advantage_mean"):
+        assert m_reused[k] == pytest.approx(m_recomputed[k], rel=1e-3, abs=1e-5), k
+    for a, b in zip(reused.policy.state_dict().values(), recomputed.policy.state_dict().values()):
+        torch.testing.assert_close(a, b, rtol=1e-3, atol=1e-5)
+    assert reused.update(concat([s.sample() for s in samplers]))["values_reused"] == 0.0   # lag 1: recomputed
 
 
 def test_observation_normaliser_statistics():

@@ -40,6 +40,7 @@ def test_serial_run_checkpoints_resume_and_cli(store, capsys):
                 "approx_kl", "clip_fraction", "grad_norm", "episode_length_mean", "eval/return_mean"):
         assert key in run.data.metrics, key
     assert [m.step for m in client.get_metric_history(result.run_id, "policy_loss")] == [32, 64]
+    assert [m.value for m in client.get_metric_history(result.run_id, "values_reused")] == [1.0, 1.0]  # lag 0
     wall, spent = run.data.metrics["eval/wall_seconds"], run.data.metrics["eval/eval_seconds"]
     assert 0 < spent < wall < result.seconds
     sys.path.insert(0, str(CONFIGS.parent / "benchmarks"))

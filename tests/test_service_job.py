@@ -24,8 +24,9 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     # inside the default 10 s
     monkeypatch.setattr(learner.tracking, "SYSTEM_METRICS_INTERVAL_S", 1.0)
     cfg = load_config(CONFIG, tiny_job)
-    lags = []
-    driver = Driver(cfg, progress=False, on_update=lambda d, m: lags.append(m["policy_lag_max"]))
+    lags, reused = [], []
+    driver = Driver(cfg, progress=False,
+                    on_update=lambda d, m: (lags.append(m["policy_lag_max"]), reused.append(m["values_reused"])))
     result = driver.run()
     client = mlflow.MlflowClient()
 
@@ -60,6 +61,7 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     assert tables and [r["body"] for r in csv.DictReader(open(tables[-1]))] == ["bipedal-s01-k0", "bipedal-s04-k3"]
     assert max(lags) <= cfg.service.max_policy_lag
     assert max(lags) >= 1   # the workers sampled during updates with the weights they had (sample_while_learning)
+    assert max(reused) == 0  # ... so their fragments carry no values to reuse: every update recomputes them
     steps = [m.step for m in client.get_metric_history(result.run_id, "env_steps_per_s")]
     assert steps == sorted(steps) and steps[-1] == result.env_steps
 
@@ -202,15 +204,17 @@ def test_without_sampling_while_learning_sampling_and_learning_alternate(ray_ses
     """service.sample_while_learning false: the next update's sample calls go out with the update, carrying
     the weights it will make, so every fragment is sampled with the newest weights (policy lag 0 in every
     update; by default it is 1 from the second update on: the smoke test) and no worker waits for the
-    driver to see the update end; the last update gets no calls after it."""
+    driver to see the update end; the last update gets no calls after it. Every update takes the values
+    its fragments carry (algo.reuse_values) instead of a value pass."""
     cfg = load_config(CONFIG, tiny_job + ["service.sample_while_learning=false", "train.checkpoint_every=0",
                                           "tracking.experiment=smoke-alternate"])
-    lags = []
-    driver = _Prequeued(cfg, progress=False, on_update=lambda d, m: lags.append(m["policy_lag_max"]))
+    lags, reused = [], []
+    driver = _Prequeued(cfg, progress=False,
+                        on_update=lambda d, m: (lags.append(m["policy_lag_max"]), reused.append(m["values_reused"])))
     driver.at_submit = []
     result = driver.run()
     assert result.status == "FINISHED" and result.env_steps >= cfg.train.total_steps
-    assert len(lags) == 6 and max(lags) == 0
+    assert len(lags) == 6 and max(lags) == 0 and reused == [1.0] * 6
     assert driver.at_submit == [2] * 5 + [0]         # one call per worker (fragments_per_update 2), none after the last
     result.ledger.check()
     assert result.ledger.steps["trained"] == result.env_steps and result.ledger.rejected == 0

@@ -68,7 +68,7 @@ def test_time_limit_bootstrap_is_not_scaled_twice():
 def test_minibatches_cover_every_sequence(envs, minibatches, sizes):
     """Recurrent models split whole env sequences: every sequence lands in exactly one minibatch per epoch."""
     cfg, learner, frag = on_policy(f"env.num_envs={envs}", "algo.epochs=2", f"algo.minibatches={minibatches}",
-                                   "algo.fragment_length=8")
+                                   "algo.fragment_length=8", "algo.reuse_values=false")   # with its value pass
     seen = []
     evaluate = learner.policy.evaluate
     learner.policy.evaluate = lambda obs, *a, **k: (seen.append(obs["flat"].shape[1]), evaluate(obs, *a, **k))[1]
