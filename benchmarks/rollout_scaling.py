@@ -178,14 +178,15 @@ def learning(args, configs) -> Table:
     first = next(iter(configs))
     what = args.learn_config or f"MLP, {args.envs} envs x {args.fragment} steps per fragment"
     table = Table(title=f"learning on: {what}, {args.learn_steps} env steps, {args.learn_rounds} rounds (medians)")
-    for c in ("mode", "env steps/s", "vs serial", "learner samples/s", "s per update outside update()",
+    for c in ("mode", "env steps/s", "vs serial", "per round", "learner samples/s", "s per update outside update()",
               "policy lag mean / max", "bytes / transition"):
         table.add_column(c, justify="right")
-    table.add_row(first, f"{med(first, 'sps'):.0f}", "1.00x", f"{med(first, 'learner'):.0f}",
+    table.add_row(first, f"{med(first, 'sps'):.0f}", "1.00x", "", f"{med(first, 'learner'):.0f}",
                   f"{med(first, 'outside'):.2f}", "0 / 0", "-")
     for name in list(configs)[1:]:
-        ratio = float(np.median([r["sps"] / b["sps"] for r, b in zip(runs[name], runs[first])]))
-        table.add_row(name, f"{med(name, 'sps'):.0f}", f"{ratio:.2f}x", f"{med(name, 'learner'):.0f}",
+        ratios = [r["sps"] / b["sps"] for r, b in zip(runs[name], runs[first])]
+        table.add_row(name, f"{med(name, 'sps'):.0f}", f"{float(np.median(ratios)):.2f}x",
+                      " ".join(f"{x:.2f}" for x in ratios), f"{med(name, 'learner'):.0f}",
                       f"{med(name, 'outside'):.2f}",
                       f"{med(name, 'lag_mean'):.2f} / {max(r['lag_max'] for r in runs[name]):.0f}",
                       f"{med(name, 'bytes'):.0f}")
