@@ -47,6 +47,7 @@ from learner.convnets import ConvLSTMCell, ConvLSTMPolicy, GridPolicy
 from learner.learner import Learner
 from learner.models import Policy
 from learner.sampler import Sampler
+from learner.sparse_conv import _scatter_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -60,15 +61,10 @@ def autograd_occupied_conv2d(x, weight, bias, padding, cells=None):
     b, c, h, w = x.shape
     out_ch, _, kh, kw = weight.shape
     oh, ow = h + 2 * padding - kh + 1, w + 2 * padding - kw + 1
-    bi, ri, ci = (x != 0).any(1).nonzero(as_tuple=True)
+    bi, (ri, ci), target = _scatter_plan(x, kh, kw, padding, oh, ow)   # the same cells and targets
     values = x[bi, :, ri, ci]
     z = (values if cells is None else cells(values)) @ weight.permute(1, 2, 3, 0).reshape(c, kh * kw * out_ch)
-    taps = torch.arange(kh * kw, device=x.device)
-    y = ri[:, None] + padding - taps // kw
-    col = ci[:, None] + padding - taps % kw
-    inside = (y >= 0) & (y < oh) & (col >= 0) & (col < ow)
     n = b * oh * ow
-    target = torch.where(inside, (bi[:, None] * oh + y) * ow + col, n)
     out = x.new_zeros(n + 1, out_ch).index_add_(0, target.flatten(), z.view(-1, out_ch))
     out = out[:n].view(b, oh, ow, out_ch).permute(0, 3, 1, 2).contiguous()
     return out if bias is None else out + bias[:, None, None]

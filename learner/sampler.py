@@ -36,6 +36,7 @@ from learner.envs import EnvSizes, grid_spec, make_env, model_spec, resolve_bodi
 from learner.fragments import Fragment
 from learner.models import Policy, build_model
 from learner.observations import compact, obs_to_torch, with_flat_size
+from learner.ppo import chunked
 
 
 class Sampler:
@@ -119,16 +120,16 @@ class Sampler:
         boot = np.zeros((t_len, n), np.float32)
         starts = np.empty((t_len, n), bool)
         body_ids = np.empty((t_len, n), np.int32)
-        start_state = {k: v.cpu().numpy().copy() for k, v in self.state.items()}
+        start_state = self._state_arrays()
         ep_body, ep_ret, ep_len = [], [], []
         record = self.record_values
         bptt = self.cfg.algo.bptt_length
-        chunk_at = bptt if record and self.policy.recurrent and 0 < bptt < t_len else 0
+        chunk_at = bptt if record and chunked(self.policy, bptt, t_len) else 0
         chunk_states: list[dict[str, np.ndarray]] = []
 
         for t in range(t_len):
             if chunk_at and t and t % chunk_at == 0:
-                chunk_states.append({k: v.cpu().numpy().copy() for k, v in self.state.items()})
+                chunk_states.append(self._state_arrays())
             mask = self.action_mask(self.body_ids)
             for k, v in self.obs.items():
                 obs_buf[k][t] = v
@@ -176,6 +177,10 @@ class Sampler:
                       "length": np.asarray(ep_len, np.int64)},
             body_names=self.body_names,
         )
+
+    def _state_arrays(self) -> dict[str, np.ndarray]:
+        """The recurrent state now, as numpy copies."""
+        return {k: v.cpu().numpy().copy() for k, v in self.state.items()}
 
     def _next_value(self) -> np.ndarray:
         """V(the observation after the fragment) with the state after its last step: what the update's value
