@@ -38,7 +38,14 @@ and its parallel regions then wait for that one (`learner_cpu_wait_share`). An e
 wait for a CPU 4-6% of the time against 0.5-1% with no Ray (benchmarks/learner_actor_speed.py). Embedded Ray
 therefore runs without its metrics collection and event stats (nothing reads them here: no dashboard, no
 Prometheus), and the alternating service's rollout actors wait blocked in `ray.get` rather than idle
-(service.driver). Each variable is only a default: set it to override.
+(service.driver). Each variable is only a default: set it to override. Measured and left out: longer
+periods for the raylet's and GCS's timers (`RAY_raylet_report_resources_period_milliseconds`, `..._check_gc_...`,
+`RAY_object_manager_timer_freq_ms`, `RAY_kill_idle_workers_interval_ms`, `RAY_local_fs_monitor_interval_ms`,
+`RAY_memory_monitor_refresh_ms` at 1 s, task and Ray events off) took the raylet from 175 to 107 wake-ups a
+second and left the learner's wait share where it was (3.3% vs 3.7%, within noise); an idle actor's main
+thread checks for signals every 10 ms (hard-coded in Ray's task loop), which costs the learner ~0.5 points of
+wait share per idle actor. OpenMP's passive wait policy halves the update; a 10x GOMP_SPINCOUNT changes nothing
+(the update already holds both cores, 1.98-1.99 CPUs).
 """
 
 from __future__ import annotations
