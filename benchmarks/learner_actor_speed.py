@@ -12,7 +12,8 @@ values they carry), packed as the rollout actors ship them; sampling is not time
    alternating service, and 1 idle validation-sized actor), the same in-process update on fragments that
    now come from the object store;
 3. actor: the same update in a `LearnerActor` (the preset's `train.threads`), its first update discarded
-   (warm-up). Ray is stopped at the end of each round. `--set algo.reuse_values=false`: every update
+   (warm-up). Ray is stopped at the end of each round. The candidates take turns in A B C, C B A order
+   (every other round reversed), so a machine slowing down or speeding up within a round hits them alike. `--set algo.reuse_values=false`: every update
    recomputes its values (the value pass).
 Reported, medians over rounds: samples/s inside `Learner.update()` (the `learner_samples_per_s` metric the
 service logs), per call from the caller's side (unpacking and the weights returned included), the share of
@@ -108,10 +109,25 @@ def main() -> None:
     lag0 = lambda: source.sample(local.weights(), local.learner.version)  # noqa: E731
     local.update(*lag0()[0])                        # warm-up
     rows: dict[str, list[tuple[float, float, float, float]]] = {c: [] for c in CANDIDATES}
-    actor_threads = steps = None
-    for _ in range(args.rounds):
+    actor_threads = None
+    steps = 0
+
+    def no_ray() -> None:
+        nonlocal steps
         packed, steps = lag0()
         rows[CANDIDATES[0]].append(timed(lambda: local.update(*packed)[0], steps))
+
+    def in_process() -> None:
+        refs = [ray.put(x) for x in lag0()[0]]
+        rows[CANDIDATES[1]].append(timed(lambda: local.update(*ray.get(refs))[0], steps))
+
+    def in_actor(actor) -> None:
+        refs = [ray.put(x) for x in source.sample(ray.get(actor.weights.remote()), 1)[0]]
+        rows[CANDIDATES[2]].append(timed(lambda: ray.get(list(actor.update.remote(*refs)))[0], steps))
+
+    for r in range(args.rounds):
+        if r % 2 == 0:
+            no_ray()
         connect_ray()
         try:
             bystanders = [Bystander.remote() for _ in range(3)]   # 2 rollout-sized (blocked) + 1 validation (idle)
@@ -121,14 +137,15 @@ def main() -> None:
                 b.wait_for.remote([release])
             actor = LearnerActor.options(num_cpus=0.5).remote(config, [], threads=threads)
             actor_threads = ray.get(actor.info.remote())["threads"]
-            refs = [ray.put(x) for x in lag0()[0]]
-            rows[CANDIDATES[1]].append(timed(lambda: local.update(*ray.get(refs))[0], steps))
             refs = [ray.put(x) for x in source.sample(ray.get(actor.weights.remote()), 0)[0]]
             ray.get(actor.update.remote(*refs)[0])  # warm-up
-            refs = [ray.put(x) for x in source.sample(ray.get(actor.weights.remote()), 1)[0]]
-            rows[CANDIDATES[2]].append(timed(lambda: ray.get(list(actor.update.remote(*refs)))[0], steps))
+            in_ray = [in_process, lambda: in_actor(actor)]
+            for measure in (in_ray if r % 2 == 0 else in_ray[::-1]):
+                measure()
         finally:
             ray.shutdown()
+        if r % 2 == 1:
+            no_ray()
     source.close()
     table = Table(title=f"{args.preset}: one update of {steps:,} samples ({args.workers} fragments), "
                         f"{args.rounds} rounds; torch threads {threads} here, {actor_threads} in the actor")
