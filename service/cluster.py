@@ -44,7 +44,8 @@ periods for the raylet's and GCS's timers (`RAY_raylet_report_resources_period_m
 `RAY_memory_monitor_refresh_ms` at 1 s, task and Ray events off) took the raylet from 175 to 107 wake-ups a
 second and left the learner's wait share where it was (3.3% vs 3.7%, within noise); an idle actor's main
 thread checks for signals every 10 ms (hard-coded in Ray's task loop), which costs the learner ~0.5 points of
-wait share per idle actor. OpenMP's passive wait policy halves the update; a 10x GOMP_SPINCOUNT changes nothing
+wait share per idle actor; Ray's helper processes (GCS, dashboard, agents, log monitor) reniced to 19 left
+the wait share at 4.2%. OpenMP's passive wait policy halves the update; a 10x GOMP_SPINCOUNT changes nothing
 (the update already holds both cores, 1.98-1.99 CPUs).
 """
 
