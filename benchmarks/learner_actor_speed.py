@@ -13,8 +13,8 @@ values they carry), packed as the rollout actors ship them; sampling is not time
    now come from the object store;
 3. actor: the same update in a `LearnerActor` (the preset's `train.threads`), its first update discarded
    (warm-up). Ray is stopped at the end of each round. The candidates take turns in A B C, C B A order
-   (every other round reversed), so a machine slowing down or speeding up within a round hits them alike. `--set algo.reuse_values=false`: every update
-   recomputes its values (the value pass).
+   (every other round reversed), so a machine slowing down or speeding up within a round hits them alike.
+   `--set algo.reuse_values=false`: every update recomputes its values (the value pass).
 Reported, medians over rounds: samples/s inside `Learner.update()` (the `learner_samples_per_s` metric the
 service logs), per call from the caller's side (unpacking and the weights returned included), the share of
 the learner threads' time spent waiting for a CPU (`learner_cpu_wait_share`: other processes' wake-ups
@@ -118,12 +118,14 @@ def main() -> None:
         rows[CANDIDATES[0]].append(timed(lambda: local.update(*packed)[0], steps))
 
     def in_process() -> None:
-        refs = [ray.put(x) for x in lag0()[0]]
-        rows[CANDIDATES[1]].append(timed(lambda: local.update(*ray.get(refs))[0], steps))
+        packed, n = lag0()
+        refs = [ray.put(x) for x in packed]
+        rows[CANDIDATES[1]].append(timed(lambda: local.update(*ray.get(refs))[0], n))
 
     def in_actor(actor) -> None:
-        refs = [ray.put(x) for x in source.sample(ray.get(actor.weights.remote()), 1)[0]]
-        rows[CANDIDATES[2]].append(timed(lambda: ray.get(list(actor.update.remote(*refs)))[0], steps))
+        packed, n = source.sample(ray.get(actor.weights.remote()), 1)
+        refs = [ray.put(x) for x in packed]
+        rows[CANDIDATES[2]].append(timed(lambda: ray.get(list(actor.update.remote(*refs)))[0], n))
 
     for r in range(args.rounds):
         if r % 2 == 0:

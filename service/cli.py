@@ -417,9 +417,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--serial", action="store_true", help="sample and learn in one process (no Ray)")
     p.add_argument("--resume", metavar="RUN_ID", help="continue this MLflow run from its last checkpoint")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. algo.lr=1e-4")
-    p.add_argument("--max-minutes", type=_minutes, default=0.0, help="stop training after this wall-clock time (0: no limit); without --serial "
-                        "the final evaluation of the champion follows (service.final_episodes; a stop during it "
-                        "keeps the episodes done and --resume finishes it)")
+    p.add_argument("--max-minutes", type=_minutes, default=0.0,
+                   help="stop training after this wall-clock time (0: no limit); without --serial the final "
+                        "evaluation of the champion follows (service.final_episodes; a stop during it keeps the "
+                        "episodes done and --resume finishes it)")
     p.set_defaults(run=_train)
 
     zoo_p = sub.add_parser("zoo", help="trained champions shipped with the package")
