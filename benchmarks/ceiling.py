@@ -1,0 +1,179 @@
+"""The solvability ceiling of Table 1: can the bodies no row solves be solved at all?
+
+A specialist is the canonical recipe (`configs/table1/canonical-mlp.yaml`: MLP 256-256-128-128 + LSTM 128, PPO
+10 x 4 over 8,192 samples, lr 3e-4 linear to zero at the budget) trained on one body alone, then evaluated as
+the rows are (100 episodes on the final terrain seeds, solved = mean return > 200). Each specialist is the
+same two commands a user would type:
+
+    jsonwalker train --config configs/table1/canonical-mlp.yaml --serial --set env.bodies=BODY.json \
+        env.num_envs=32 train.total_steps=STEPS ...
+    jsonwalker evaluate --model RUN_ID --bodies BODY.json --episodes 100 --out DIR/BODY.csv
+
+    python benchmarks/ceiling.py train [--bodies NAME ...] [--steps 2000000] [--max-minutes 55]
+    python benchmarks/ceiling.py report        # ceiling.md and solved_by_leg_position.png from what is there
+
+`train` skips bodies already in `results/table1/ceiling/specialists.csv`, so a study spread over sessions
+continues where it stopped; `report` reads that file and the rows' `results/table1/per_body.csv`. A
+body's leg position is the manifest's `hull_segment / (segments - 1)`: 0 at the hull's rear end, 1 at its
+front, 0.5 for a one-segment hull.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+OUT = ROOT / "results" / "table1" / "ceiling"
+DATASET = ROOT / "bodies" / "data" / "datasets" / "paper-bipedal"
+# three 2-segment train bodies and two other end-heavy bodies that no Table 1 row (6M) solves
+DEFAULT_BODIES = ("bipedal-s02-k0", "bipedal-s02-k4", "bipedal-s02-k6", "bipedal-s12-k2", "bipedal-s10-k1")
+FIELDS = ("body", "split", "segments", "leg_position", "mean", "std", "solved", "env_steps", "minutes",
+          "run_id", "commit")
+ROW_LABEL = {"mlp": "MLP (+LSTM)", "flatmlp": "FlatMLP", "convlstm": "ConvLSTM", "canonical-mlp": "Canonical MLP",
+             "transformer": "Transformer"}
+
+
+def manifest() -> dict[str, dict]:
+    return {r["name"]: r for r in json.loads((DATASET / "manifest.json").read_text())["bodies"]}
+
+
+def leg_position(record: dict) -> float:
+    s = int(record["segments"])
+    return 0.5 if s == 1 else int(record["hull_segment"]) / (s - 1)
+
+
+def _done() -> dict[str, dict]:
+    path = OUT / "specialists.csv"
+    return {r["body"]: r for r in csv.DictReader(path.open())} if path.exists() else {}
+
+
+def _commit() -> str:
+    return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+
+
+def train_one(name: str, steps: int, max_minutes: float) -> dict:
+    record = manifest()[name]
+    body = DATASET / record["file"]
+    exe = Path(sys.executable).with_name("jsonwalker")
+    cmd = [str(exe), "train", "--config", str(ROOT / "configs/table1/canonical-mlp.yaml"), "--serial",
+           "--max-minutes", str(max_minutes), "--set", f"env.bodies={body}", "env.num_envs=32",
+           f"train.total_steps={steps}", "train.checkpoint_every=1000000", "tracking.experiment=table1-ceiling",
+           f"tracking.run_name=specialist-{name}", 'tracking.register_as=""', "tracking.video_every_minutes=0"]
+    t0 = time.monotonic()
+    log = OUT / "logs" / f"{name}.log"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with log.open("w") as f:
+        proc = subprocess.run(cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, text=True)
+    text = log.read_text()
+    runs = re.findall(r"MLflow run ([0-9a-f]{32})", text)
+    if proc.returncode not in (0, 130) or not runs:
+        raise SystemExit(f"specialist {name}: training failed (exit {proc.returncode}), see {log}")
+    minutes = (time.monotonic() - t0) / 60
+    env_steps = int(re.findall(r"(\d+) env steps", text)[-1])
+    out = OUT / "evaluations" / f"{name}.csv"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    ev = subprocess.run([str(exe), "evaluate", "--model", runs[-1], "--bodies", str(body), "--episodes", "100",
+                         "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
+    if ev.returncode:
+        raise SystemExit(f"specialist {name}: evaluation failed: {ev.stderr.strip()[-400:]}")
+    result = next(csv.DictReader(out.open()))
+    return {"body": name, "split": record["split"], "segments": record["segments"],
+            "leg_position": f"{leg_position(record):.3f}", "mean": f"{float(result['mean']):.1f}",
+            "std": f"{float(result['std']):.1f}", "solved": str(float(result["mean"]) > 200),
+            "env_steps": env_steps, "minutes": f"{minutes:.1f}", "run_id": runs[-1], "commit": _commit()}
+
+
+def train(names: list[str], steps: int, max_minutes: float) -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    path = OUT / "specialists.csv"
+    for name in names:
+        if name in _done():
+            print(f"{name}: done before, skipped")
+            continue
+        row = train_one(name, steps, max_minutes)
+        new = not path.exists()
+        with path.open("a", newline="") as f:
+            w = csv.DictWriter(f, FIELDS)
+            if new:
+                w.writeheader()
+            w.writerow(row)
+        print(f"{name}: mean {row['mean']} over 100 episodes after {row['env_steps']} env steps "
+              f"({row['minutes']} min), solved {row['solved']}", flush=True)
+
+
+def report() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    records = manifest()
+    per_body = list(csv.DictReader((ROOT / "results/table1/per_body.csv").open()))
+    specialists = _done()
+    models = [m for m in ROW_LABEL if any(r["model"] == m for r in per_body)]
+    bins = [(0.0, 0.0001), (0.0001, 0.2), (0.2, 0.6001), (0.6001, 0.9999), (0.9999, 1.0)]
+    names = ["0 (rear end)", "(0, 0.2)", "[0.2, 0.6]", "(0.6, 1)", "1 (front end)"]
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    width = 0.8 / len(models)
+    for i, m in enumerate(models):
+        fr, counts = [], []
+        for lo, hi in bins:
+            rows = [r for r in per_body if r["model"] == m and lo <= leg_position(records[r["body"]]) <= hi
+                    and int(records[r["body"]]["segments"]) > 1]
+            fr.append(np.mean([r["solved"] == "True" for r in rows]) if rows else np.nan)
+            counts.append(len(rows))
+        ax.bar(np.arange(len(bins)) + (i - (len(models) - 1) / 2) * width, fr, width, label=ROW_LABEL[m])
+    for s in specialists.values():
+        x = next(j for j, (lo, hi) in enumerate(bins) if lo <= float(s["leg_position"]) <= hi)
+        ax.scatter(x, 1.04 if s["solved"] == "True" else -0.04, marker="*", s=140, color="black", zorder=5)
+    ax.scatter([], [], marker="*", s=140, color="black", label="specialist (top: solved, bottom: not)")
+    ax.set_xticks(range(len(bins)), names)
+    ax.set_xlabel("legs' position on the hull (hull_segment / (segments - 1)); hulls of 2+ segments")
+    ax.set_ylabel("fraction of bodies solved (train + test)")
+    ax.set_ylim(-0.1, 1.1)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title("Table 1 rows (6M env steps) against where the legs sit")
+    fig.tight_layout()
+    fig.savefig(OUT / "solved_by_leg_position.png", dpi=120)
+    lines = ["# The ceiling: specialists on bodies no row solves", "",
+             "Made by `python benchmarks/ceiling.py report` from `specialists.csv` (written by `ceiling.py train`)"
+             " and `../per_body.csv`.", "",
+             "| body | split | segments | leg position | specialist mean (100 ep.) | solved | env steps | minutes | "
+             + " | ".join(ROW_LABEL[m] for m in models) + " |",
+             "|" + "---|" * (8 + len(models))]
+    for s in specialists.values():
+        row_means = [next((f"{float(r['mean']):.0f}" for r in per_body if r["model"] == m and r["body"] == s["body"]),
+                          "") for m in models]
+        lines.append(f"| {s['body']} | {s['split']} | {s['segments']} | {float(s['leg_position']):.2f} | {s['mean']} | "
+                     f"{'yes' if s['solved'] == 'True' else 'no'} | {int(s['env_steps']):,} | {s['minutes']} | "
+                     + " | ".join(row_means) + " |")
+    (OUT / "ceiling.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {OUT / 'ceiling.md'} and {OUT / 'solved_by_leg_position.png'}")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train", help="train and evaluate the specialists not yet in specialists.csv")
+    t.add_argument("--bodies", nargs="+", default=list(DEFAULT_BODIES), metavar="NAME")
+    t.add_argument("--steps", type=int, default=2_000_000, help="env steps per specialist (the lr schedule's end)")
+    t.add_argument("--max-minutes", type=float, default=55.0, help="wall-clock bound per specialist's training")
+    sub.add_parser("report", help="ceiling.md and solved_by_leg_position.png")
+    args = p.parse_args()
+    if args.cmd == "train":
+        train(args.bodies, args.steps, args.max_minutes)
+    report()
+
+
+if __name__ == "__main__":
+    main()
