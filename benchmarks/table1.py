@@ -5,11 +5,15 @@ bodies with unseen hull segment counts), beside the paper's numbers.
     python benchmarks/table1.py --export mlp=RUN_ID
     # gather every committed row folder into results/table1/ (no MLflow needed)
     python benchmarks/table1.py
+    # a row trained over machines (`train --state-file` / `--resume FILE.pt`): commit each part's curves
+    # before its store is gone; the final --export joins the parts named by the run's lineage
+    python benchmarks/table1.py --export-part mlp=RUN_ID
 
 A row folder (`results/table1/rows/ROW/`) holds what the run's `results/` held (results.csv,
 per_body.csv: the champion over 100 episodes per body, on the final terrain seeds), `curves.csv` (training
 and validation return against env steps) and `meta.json` (run, champion, env steps, minutes the jobs ran,
-seed, commit, command). `--export` also ships the champion in the model zoo (`learner/data/zoo/table1-ROW.pt`, see
+seed, commit, command; `parts`, one entry per run of a row continued across stores, each part's curves in
+`parts/RUN_ID.json`). `--export` also ships the champion in the model zoo (`learner/data/zoo/table1-ROW.pt`, see
 learner.zoo). Gathering writes `table1.md`, `table1.csv` (fractions in 0..1 with 95% bootstrap intervals
 over bodies), `per_body.csv`, `figure3.png` (training and validation return against env steps, as the
 paper's Figure 3) and `by_segments.png` (solved fraction per hull segment count, test counts marked).
@@ -21,6 +25,7 @@ import argparse
 import csv
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -64,9 +69,66 @@ def active_minutes(client, run, idle_s: float = 300.0) -> float:
     history = client.get_metric_history(run.info.run_id, "system/cpu_utilization_percentage")
     stamps = sorted(m.timestamp for m in history)
     if len(stamps) < 2:
-        return (run.info.end_time - run.info.start_time) / 60000
+        return ((run.info.end_time or time.time() * 1000) - run.info.start_time) / 60000
     gaps = np.diff(stamps) / 1000.0
     return float(gaps[gaps < idle_s].sum()) / 60
+
+
+def _start_step(run) -> int:
+    """The env steps a run continued from (`jsonwalker.continued_from`: "FILE at N env steps"), 0 for a first run."""
+    text = run.data.tags.get("jsonwalker.continued_from", "")
+    return int(text.rsplit(" at ", 1)[1].split()[0]) if " at " in text else 0
+
+
+def part(client, run_id: str) -> dict:
+    """One run of a row: its curves, where it started and ended, the minutes its jobs ran, its commit."""
+    run = client.get_run(run_id)
+    curves = [[curve, int(m.step), float(m.value)] for key, curve in CURVES.items()
+              for m in sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)]
+    return {"run_id": run_id, "start_step": _start_step(run),
+            "end_step": max((s for c, s, _ in curves if c == "train"), default=0),
+            "minutes": round(active_minutes(client, run), 1), "status": run.info.status,
+            "commit": run.data.tags.get("mlflow.source.git.commit", ""), "curves": curves}
+
+
+def export_part(row: str, run_id: str, out_dir: Path = OUT) -> Path:
+    """Commit one part of a row trained across stores (`rows/ROW/parts/RUN_ID.json`), finished or not."""
+    import mlflow
+
+    from learner import tracking
+
+    tracking.setup()
+    path = out_dir / "rows" / row / "parts" / f"{run_id}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    record = part(mlflow.MlflowClient(), run_id)
+    path.write_text(json.dumps(record) + "\n")
+    print(f"part {run_id} of row '{row}': env steps {record['start_step']:,} to {record['end_step']:,}, "
+          f"{record['minutes']} minutes -> {path}")
+    return path
+
+
+def joined_parts(client, row: str, run, out_dir: Path) -> list[dict]:
+    """The parts of a row, oldest first, ending with `run`: the runs its `jsonwalker.lineage` tag names, each
+    from this store or its committed part file; each part's curves cut at the step its successor continued
+    from (what it logged after its last stored state was never trained on)."""
+    from mlflow.exceptions import MlflowException
+
+    lineage = [r for r in run.data.tags.get("jsonwalker.lineage", "").split(",") if r] or [run.info.run_id]
+    parts = []
+    for run_id in lineage:
+        file = out_dir / "rows" / row / "parts" / f"{run_id}.json"
+        try:
+            parts.append(part(client, run_id))
+        except MlflowException:
+            if not file.is_file():
+                raise SystemExit(f"row {row}: part {run_id} of the lineage is neither in this MLflow store nor in "
+                                 f"{file.relative_to(out_dir.parent.parent) if out_dir == OUT else file}: "
+                                 f"export it with --export-part {row}={run_id} where its store is") from None
+            parts.append(json.loads(file.read_text()))
+    for p, successor in zip(parts, parts[1:]):
+        p["curves"] = [c for c in p["curves"] if c[1] <= successor["start_step"]]
+        p["end_step"] = min(p["end_step"], successor["start_step"])
+    return parts
 
 
 def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, out_dir: Path = OUT,
@@ -85,21 +147,23 @@ def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, o
     for name in ("results.csv", "per_body.csv", "results.md"):
         local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=f"results/{name}")
         (out / name).write_bytes(Path(local).read_bytes())
+    parts = joined_parts(client, row, run, out_dir)
     with (out / "curves.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["curve", "env_steps", "value"])
-        for key, curve in CURVES.items():
-            for m in sorted(client.get_metric_history(run_id, key), key=lambda m: m.step):
-                w.writerow([curve, m.step, m.value])
+        for curve in CURVES.values():
+            w.writerows(c for p in parts for c in p["curves"] if c[0] == curve)
     params = run.data.params
     champion = run.data.tags.get("jsonwalker.champion_model_id", "")
-    env_steps = max((m.step for m in client.get_metric_history(run_id, "return_mean")), default=0)
+    env_steps = parts[-1]["end_step"]
     meta = {"row": row, "run_id": run_id, "experiment": client.get_experiment(run.info.experiment_id).name,
             "champion_model_id": champion, "env_steps": int(env_steps),
             "total_steps": int(params.get("train.total_steps", 0)),
-            "minutes": round(active_minutes(client, run), 1),
+            "minutes": round(sum(p["minutes"] for p in parts), 1),
             "seed": int(params.get("train.seed", 0)), "env_seed": int(params.get("env.seed", 0)),
             "commit": run.data.tags.get("mlflow.source.git.commit", commit), "command": command, "notes": notes}
+    if len(parts) > 1:
+        meta["parts"] = [{k: p[k] for k in ("run_id", "start_step", "end_step", "minutes", "commit")} for p in parts]
     if champion:
         ckpt = tracking.checkpoint_from_model_uri(f"models:/{champion}")
         meta["champion_step"] = int(ckpt["step"])
@@ -256,12 +320,21 @@ def by_segments(out: Path, per_body: list[dict], found: list[str]) -> None:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--export", nargs="*", default=[], metavar="ROW=RUN_ID", help=f"rows: {', '.join(ROWS)}")
+    p.add_argument("--export-part", nargs="*", default=[], metavar="ROW=RUN_ID",
+                   help="commit one part of a row trained across stores (its curves and minutes), finished or not")
     p.add_argument("--command", default="", help="the command that made the run (default: the row's preset)")
     p.add_argument("--commit", default="unknown", help="the commit that made the run, if the run has no git tag")
     p.add_argument("--no-zoo", action="store_true", help="do not ship the champion in the model zoo")
     p.add_argument("--notes", default="", help="how the run went (resumes, changes), kept in meta.json and the table")
     p.add_argument("--out", type=Path, default=OUT, help=f"results folder (default {OUT.relative_to(ROOT)})")
     args = p.parse_args(argv)
+    for item in args.export_part:
+        row, _, run_id = item.partition("=")
+        if row not in ROWS or not run_id:
+            raise SystemExit(f"--export-part {item}: use ROW=RUN_ID with ROW one of {', '.join(ROWS)}")
+        export_part(row, run_id, args.out)
+    if args.export_part and not args.export:
+        return 0
     for item in args.export:
         row, _, run_id = item.partition("=")
         if row not in ROWS or not run_id:

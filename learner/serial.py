@@ -11,7 +11,8 @@ Metrics per iteration (MLflow step = env steps; learner.tracking.RUN_METRICS and
 (episodes finished in the last 100), episode_length_mean, episodes, env_steps_per_s (whole loop),
 sample_steps_per_s, learner_samples_per_s, the losses, entropy, approx_kl, clip_fraction, grad_norm,
 explained_variance, lr, policy_lag_*.
-`resume` continues a run from its newest intact checkpoint: same step count, optimizer and normaliser state.
+`resume` continues a run from its newest intact checkpoint: same step count, optimizer and normaliser state;
+given a state file (`state_file` of an earlier job, learner.tracking) it continues that state in a new run.
 
 The run stays true: everything that can fail on the input (config, bodies, the checkpoint to resume and
 its fit) is checked before the MLflow run is created or reopened; a crash ends it FAILED; Ctrl-C (SIGTERM)
@@ -49,31 +50,36 @@ class TrainResult:
 
 
 def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max_seconds: float = 0.0,
-                 log: Callable[[str], None] = print) -> TrainResult:
+                 log: Callable[[str], None] = print, state_file: str | None = None) -> TrainResult:
     """Train `cfg` serially (see the module docstring). SIGTERM raises KeyboardInterrupt from the first line
     on, so a stop at any moment after the MLflow run exists ends it KILLED with a final checkpoint (a stop
     before it exists creates none)."""
     previous = _on_sigterm_interrupt()
     try:
-        return _train(cfg, resume, track, max_seconds, log)
+        return _train(cfg, resume, track, max_seconds, log, state_file)
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
 
 
 def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
-           log: Callable[[str], None]) -> TrainResult:
+           log: Callable[[str], None], state_file: str | None) -> TrainResult:
     if cfg.train.threads:
         torch.set_num_threads(cfg.train.threads)
-    ckpt = None
+    ckpt = predecessor = None
+    reopen = resume
     if track and resume:
-        from learner.tracking import open_for_resume
+        from learner.tracking import is_state_file, open_for_resume, open_state_file
 
-        ckpt, notes = open_for_resume(resume)
+        if is_state_file(resume):
+            ckpt, notes, predecessor = open_state_file(resume)
+            reopen = None
+        else:
+            ckpt, notes = open_for_resume(resume)
         learner = restored_learner(cfg, ckpt, resume)
         for note in notes:
             log(note)
-        log(f"resumed run {resume} at {learner.env_steps} env steps, iteration {learner.iteration}")
+        log(f"resumed {'run ' if reopen else ''}{resume} at {learner.env_steps} env steps, iteration {learner.iteration}")
     else:
         learner = Learner(cfg)
     eval_bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)
@@ -103,7 +109,8 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
         if track:
             from learner.tracking import Tracker
 
-            tracker = Tracker.start(cfg, resume_run_id=resume, log=log)
+            tracker = Tracker.start(cfg, resume_run_id=reopen, log=log, predecessor=predecessor,
+                                    state_file=state_file)
             log(f"MLflow run {tracker.run_id}")
         while learner.env_steps < cfg.train.total_steps:
             if max_seconds and time.perf_counter() - start > max_seconds:
@@ -161,7 +168,8 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
         finally:
             if tracker:
                 tracker.end(status)
-                log(f"continue with: jsonwalker train --serial --resume {tracker.run_id}")
+                log(f"continue with: jsonwalker train --serial --resume {tracker.run_id}"
+                    + (f" (or, in another store: --resume {state_file})" if state_file else ""))
     except BaseException:
         status = "FAILED"
         if tracker:

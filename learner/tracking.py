@@ -5,6 +5,7 @@
     model_id = tracker.log_checkpoint(ckpt, policy)     # artifact checkpoints/step-NNNNNNNNN.pt + a LoggedModel
     tracker.log_checkpoint(ckpt, resume_point=True)     # checkpoints/resume-step-NNNNNNNNN.pt only
     ckpt = latest_checkpoint(run_id)                    # what --resume RUN_ID continues from
+    ckpt, notes, predecessor = open_state_file("mlp.pt")  # what --resume FILE.pt continues, in a new run
     register_model("models:/<model id>", "canonical-mlp", alias="champion")
 
 Tracking URI: `MLFLOW_TRACKING_URI` when set, else `sqlite:///mlflow.db` in the working directory (refused inside
@@ -23,6 +24,15 @@ framework-neutral dict of learner.checkpoint, which resume reads) and as an MLfl
 A resume point (`checkpoints/resume-step-<env steps>.pt`, `train.resume_point_minutes`) is the same file
 without a LoggedModel: no model, never validated, there so that a hard kill between checkpoints loses
 minutes, not the interval; each stored state (checkpoint or resume point) deletes the older resume points.
+
+A run that outlives its store (days of training over machines that keep only the repository): with
+`Tracker.state_file` set (`train --state-file FILE.pt`) every stored state is also written, atomically, to
+that one file, with the run's id and lineage (`run_id`, `lineage`: the runs it continues, oldest first), so
+the file is always the newest state, a few MB to commit. `train --resume FILE.pt` continues it in a new
+run of whatever store is at hand: same step count, optimizer, normalisers and learning-rate schedule
+(`algo.lr_schedule` runs to `train.total_steps` from the env steps, so one budget gives one schedule), the
+new run tagged `jsonwalker.predecessor_run`, `jsonwalker.continued_from` and `jsonwalker.lineage`
+(benchmarks/table1.py joins the parts into one row).
 """
 
 from __future__ import annotations
@@ -45,6 +55,7 @@ from learner.config import Config, flatten, to_dict
 CHECKPOINT_DIR = "checkpoints"
 CHECKPOINT_FILE = "checkpoint.pt"
 RESUME_POINT = "resume-"          # prefix of a resume point's file name in CHECKPOINT_DIR
+LINEAGE_TAG = "jsonwalker.lineage"  # the runs a run continues (oldest first) and itself, comma-separated
 CHECKPOINT_NAME = re.compile(rf"(?:.*/)?({re.escape(RESUME_POINT)})?step-(\d+)\.pt")
 
 
@@ -244,13 +255,18 @@ class Tracker:
         self._backoff = 1.0
         self._outage: str | None = None
         self._can_delete = True
+        self.lineage: list[str] = [run_id]      # the runs this one continues (--resume FILE.pt), then itself
+        self.state_file: Path | None = None     # every stored state also written here (train --state-file)
         self._stop = threading.Event()
         self._beat = threading.Thread(target=self._heartbeat, name="mlflow-heartbeat", daemon=True)
         self._beat.start()
 
     @classmethod
     def start(cls, cfg: Config, resume_run_id: str | None = None,
-              log: Callable[[str], None] | None = None) -> "Tracker":
+              log: Callable[[str], None] | None = None, predecessor: dict[str, Any] | None = None,
+              state_file: str | Path | None = None) -> "Tracker":
+        """A new run, or `resume_run_id` reopened; `predecessor` (open_state_file's): the new run continues
+        that state's run and says so in its tags; `state_file`: see the module docstring."""
         setup()
         import mlflow
 
@@ -267,6 +283,12 @@ class Tracker:
             if experiment.tags.get(EXPERIMENT_KIND) != MODEL_DEVELOPMENT:  # open on its runs, not MLflow 3's GenAI page
                 mlflow.MlflowClient().set_experiment_tag(experiment.experiment_id, EXPERIMENT_KIND, MODEL_DEVELOPMENT)
             tags = {"mlflow.note.content": describe(cfg), **driver}
+            if predecessor:
+                tags.update({"jsonwalker.predecessor_run": predecessor["run"] or "unknown",
+                             "jsonwalker.continued_from": f"{Path(predecessor['file']).name} at "
+                                                          f"{predecessor['step']} env steps"})
+                tags["mlflow.note.content"] += (f"\n\nContinues run {predecessor['run'] or '(unknown)'} from "
+                                                f"{predecessor['file']} at {predecessor['step']:,} env steps.")
             commit, dirty = git_commit()
             if commit:
                 tags.update({"mlflow.source.git.commit": commit, "jsonwalker.git_dirty": str(dirty).lower()})
@@ -280,7 +302,15 @@ class Tracker:
 
             retry(lambda: mlflow.log_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), "config.yaml"),
                   "logging config.yaml", log=log)
-        return cls(run.info.run_id, run.info.experiment_id, log)
+        tracker = cls(run.info.run_id, run.info.experiment_id, log)
+        if resume_run_id:
+            lineage = run.data.tags.get(LINEAGE_TAG, "")
+            tracker.lineage = lineage.split(",") if lineage else [tracker.run_id]
+        else:
+            tracker.lineage = [*(predecessor or {}).get("lineage", []), tracker.run_id]
+            retry(lambda: mlflow.set_tag(LINEAGE_TAG, ",".join(tracker.lineage)), "tagging the run", log=log)
+        tracker.state_file = Path(state_file) if state_file else None
+        return tracker
 
     def _heartbeat(self) -> None:
         import mlflow
@@ -350,6 +380,8 @@ class Tracker:
 
             retry(upload, f"uploading checkpoint {name}", log=self.log)
             self._drop_resume_points(keep=f"{CHECKPOINT_DIR}/{name}")
+            if self.state_file is not None:
+                save_checkpoint({**ckpt, "run_id": self.run_id, "lineage": list(self.lineage)}, self.state_file)
             if policy is None or resume_point:
                 return None
             file = Path(shutil.copyfile(path, Path(tmp) / CHECKPOINT_FILE))
@@ -484,6 +516,26 @@ def open_for_resume(run_id: str) -> tuple[dict[str, Any], list[str]]:
     assert_not_live(run_id)
     ckpt, source, skipped = resume_checkpoint(run_id)
     return ckpt, [f"skipped checkpoint {s}: not intact" for s in skipped] + [f"resuming from {source}"]
+
+
+def open_state_file(path: str | Path) -> tuple[dict[str, Any], list[str], dict[str, Any]]:
+    """What `--resume FILE.pt` continues from: (checkpoint, lines to log, the predecessor for Tracker.start).
+    ValueError naming the file if it holds no training state (a zoo model or a LoggedModel's file has no
+    optimizer state: it can be evaluated, not continued)."""
+    ckpt = load_checkpoint(path)
+    if not ckpt.get("optimizer"):
+        raise ValueError(f"{path}: a model without its training state (no optimizer state): --resume FILE needs "
+                         "a file written by `train --state-file` or a run's checkpoints/step-*.pt")
+    run = str(ckpt.get("run_id") or "")
+    lineage = [str(r) for r in ckpt.get("lineage") or ([run] if run else [])]
+    predecessor = {"run": run, "lineage": lineage, "file": str(path), "step": int(ckpt["step"])}
+    return ckpt, [f"continuing {'run ' + run if run else 'a run'} from {path} at {int(ckpt['step'])} env steps, "
+                  "in a new run"], predecessor
+
+
+def is_state_file(source: str) -> bool:
+    """`--resume SOURCE` names a file (continued in a new run), not a run id (reopened)."""
+    return Path(source).is_file()
 
 
 def resume_checkpoint(run_id: str) -> tuple[dict[str, Any], str, list[str]]:

@@ -15,6 +15,7 @@
                                                 an episode of a trained policy (MODEL: see evaluate)
     jsonwalker train --config configs/X.yaml [--serial] [--resume RUN_ID] [--set KEY=VALUE ...]
     jsonwalker train --resume RUN_ID [--serial] [--set KEY=VALUE ...]   # the run's own config
+    jsonwalker train --config X --state-file S.pt; later, in any store: jsonwalker train --resume S.pt
                                                 PPO/A2C training, logged to MLflow: on Ray (rollout actors,
                                                 central learner, validation pool), or --serial in one process
     jsonwalker evaluate --model MODEL --bodies DATASET:SPLIT [--episodes 100] [--out results.csv]
@@ -204,10 +205,14 @@ def _train(args: argparse.Namespace) -> int:
     if args.config is not None:
         cfg = load_config(args.config, args.set)
     elif args.resume:  # the run's own config, from its newest checkpoint, with the --set overrides on top
-        from learner.tracking import resume_checkpoint
+        from learner.tracking import is_state_file, open_state_file, resume_checkpoint
 
-        cfg = load_config(None, args.set, base=resume_checkpoint(args.resume)[0]["config"],
-                          base_source=f"run {args.resume}'s config")
+        if is_state_file(args.resume):
+            cfg = load_config(None, args.set, base=open_state_file(args.resume)[0]["config"],
+                              base_source=f"{args.resume}'s config")
+        else:
+            cfg = load_config(None, args.set, base=resume_checkpoint(args.resume)[0]["config"],
+                              base_source=f"run {args.resume}'s config")
     else:
         raise ValueError("train needs --config PRESET (or --resume RUN_ID: a run goes on with its own config)")
     if cfg.train.device != "auto" and (args.serial or not os.environ.get("RAY_ADDRESS")):
@@ -218,7 +223,7 @@ def _train(args: argparse.Namespace) -> int:
         return _train_service(args, cfg)
     from learner.serial import train_serial
 
-    result = train_serial(cfg, resume=args.resume, max_seconds=args.max_minutes * 60)
+    result = train_serial(cfg, resume=args.resume, max_seconds=args.max_minutes * 60, state_file=args.state_file)
     print(f"{'done' if result.status == 'FINISHED' else result.status.lower()}: {result.env_steps} env steps, "
           f"{result.iterations} iterations, {result.seconds:.0f} s, return (last 100 episodes) "
           f"{result.return_mean:.1f}; MLflow run {result.run_id}, model models:/{result.final_model_id}")
@@ -230,7 +235,7 @@ def _train_service(args: argparse.Namespace, cfg) -> int:
     embedded Ray sized to the machine; live progress; Ctrl-C stops with a final checkpoint."""
     from service.driver import train
 
-    result = train(cfg, resume=args.resume, max_seconds=args.max_minutes * 60)
+    result = train(cfg, resume=args.resume, max_seconds=args.max_minutes * 60, state_file=args.state_file)
     champion = result.champion
     print(f"{result.status.lower()}: {result.env_steps} env steps, {result.iterations} iterations, "
           f"{result.seconds:.0f} s; MLflow run {result.run_id}"
@@ -415,7 +420,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", help="YAML preset, e.g. configs/canonical-mlp.yaml (with --resume: the run's own "
                                     "config when left out)")
     p.add_argument("--serial", action="store_true", help="sample and learn in one process (no Ray)")
-    p.add_argument("--resume", metavar="RUN_ID", help="continue this MLflow run from its last checkpoint")
+    p.add_argument("--resume", metavar="RUN_ID|FILE",
+                   help="continue this MLflow run from its last checkpoint; or a --state-file's state, in a new run "
+                        "(of this store) that names its predecessor")
+    p.add_argument("--state-file", metavar="FILE",
+                   help="also write every checkpoint and resume point's full training state to this one file "
+                        "(atomically; the newest replaces the last): what a run needs to go on elsewhere")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. algo.lr=1e-4")
     p.add_argument("--max-minutes", type=_minutes, default=0.0,
                    help="stop training after this wall-clock time (0: no limit); without --serial the final "

@@ -59,7 +59,9 @@ Ctrl-C (or SIGTERM, as `ray job stop` sends) stops the job cleanly: the running 
 final checkpoint is logged and the run ends as KILLED. `Driver(resume=RUN_ID)`
 continues a run from its last checkpoint (weights, optimizer, normaliser, step counts), re-validates
 checkpoints the killed job logged but never validated, and keeps the champion it had; a job stopped
-during its final evaluation resumes it where it stopped.
+during its final evaluation resumes it where it stopped. `Driver(resume=FILE.pt, state_file=...)`: a state
+file (`train --state-file`, learner.tracking) continues in a new run that names its predecessor, so a long
+run crosses machines without its MLflow store.
 """
 
 from __future__ import annotations
@@ -132,10 +134,15 @@ class Driver:
     def __init__(self, cfg: Config | None = None, resume: str | None = None, progress: bool = True,
                  on_update: Callable[["Driver", dict[str, float]], None] | None = None,
                  log: Callable[[str], None] | None = None, max_seconds: float = 0.0,
-                 on_evaluation: Callable[["Driver", int, int], None] | None = None):
+                 on_evaluation: Callable[["Driver", int, int], None] | None = None,
+                 state_file: str | None = None):
         if cfg is None and resume is None:
             raise ValueError("Driver needs a config or a run id to resume")
         self.cfg, self.resume, self.max_seconds = cfg, resume, max_seconds
+        # `resume`: a run id reopens that run; a state file (learner.tracking) continues it in a new run
+        self.reopen = None if resume and tracking.is_state_file(resume) else resume
+        self.predecessor: dict[str, Any] | None = None
+        self.state_file = state_file
         self.show_progress, self.on_update, self.on_evaluation, self._log = progress, on_update, on_evaluation, log
         self.training_done = False
         self.t0 = time.perf_counter()
@@ -160,7 +167,10 @@ class Driver:
 
         ckpt, notes = None, []
         if self.resume:
-            ckpt, notes = tracking.open_for_resume(self.resume)
+            if self.reopen:
+                ckpt, notes = tracking.open_for_resume(self.resume)
+            else:
+                ckpt, notes, self.predecessor = tracking.open_state_file(self.resume)
             saved = config_from_dict(ckpt["config"], f"run {self.resume}")
             if self.cfg is None:
                 self.cfg = saved
@@ -191,7 +201,8 @@ class Driver:
         cfg = self.cfg
         torch.set_num_threads(1)
         prepare_experiment(cfg.tracking.experiment)
-        self.tracker = tracking.Tracker.start(cfg, resume_run_id=self.resume, log=self.log)
+        self.tracker = tracking.Tracker.start(cfg, resume_run_id=self.reopen, log=self.log,
+                                              predecessor=self.predecessor, state_file=self.state_file)
         self.run_id = self.tracker.run_id
         self.progress = Progress(cfg.train.total_steps, enabled=self.show_progress)
 
@@ -222,7 +233,7 @@ class Driver:
         self.checkpoints: list[dict[str, Any]] = []
         self.selection = ModelSelection(self.tracker, cfg.tracking.register_as or cfg.tracking.experiment,
                                         sv.champion_alias)
-        self.last_ckpt_version = self.version if self.resume else -1
+        self.last_ckpt_version = self.version if self.reopen else -1
         returns, lengths = episodes_of(ckpt)          # a resumed run's curve goes on from its window
         self.recent: deque = deque(returns, maxlen=100)
         self.recent_lengths: deque = deque(lengths, maxlen=100)
@@ -235,7 +246,7 @@ class Driver:
             self.media.sheet(*self.train_spec.rsplit(":", 1))
         self.tracker.set_tags({"jsonwalker.mode": "service", "jsonwalker.rollout_workers": str(p.rollout_workers),
                                "jsonwalker.learner_device": info["device"]})
-        if self.resume:  # champion so far; checkpoints the killed job never validated are validated now
+        if self.reopen:  # champion so far; checkpoints the killed job never validated are validated now
             from learner.tracking import checkpoint_from_model_uri
 
             self.checkpoints, todo = self.selection.restore(self.run_id)
@@ -252,7 +263,8 @@ class Driver:
         how = "" if store.startswith(("http://", "https://")) else f" (after `mlflow ui --backend-store-uri {store}`)"
         self.log(f"MLflow UI: {tracking.ui_url(self.tracker.experiment_id, self.run_id)}{how}")
         if self.resume:
-            self.log(f"resumed at {self.env_steps} env steps, iteration {self.iteration}")
+            self.log(f"resumed at {self.env_steps} env steps, iteration {self.iteration}"
+                     + ("" if self.reopen else f" (from {self.resume}, in a new run)"))
         for note in notes:
             self.log(note)
 

@@ -27,3 +27,40 @@ def test_a_rows_minutes_count_its_jobs_not_the_hours_between_resumes(mlflow_stor
     run = client.get_run(run.info.run_id)
     assert table1.active_minutes(client, run) == pytest.approx(75.0)
     assert (run.info.end_time - run.info.start_time) / 60000 == pytest.approx(6 * 60 + 45)
+
+
+def test_a_row_trained_across_stores_joins_its_parts_into_one_curve(tmp_path, monkeypatch, new_store):
+    """A row continued on a fresh machine (`--resume FILE.pt`): the first store's part is committed with
+    --export-part, the second run's lineage names it, and the row's curve and minutes join both, the first
+    cut at the step the second continued from."""
+    out = tmp_path / "results"
+
+    def store(name: str) -> mlflow.MlflowClient:
+        (tmp_path / name).mkdir()
+        uri = new_store(tmp_path / name)
+        monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+        mlflow.set_tracking_uri(uri)
+        return mlflow.MlflowClient()
+
+    client = store("machine1")
+    first = client.create_run(client.create_experiment("table1")).info.run_id
+    for step in (100, 200, 300):          # 300: logged after the last stored state (200), lost with the machine
+        client.log_metric(first, "return_mean", step / 10, step=step)
+    client.log_metric(first, "valid/return_mean", -50.0, step=200)
+    client.set_tag(first, "jsonwalker.lineage", first)
+    table1.export_part("mlp", first, out)
+
+    client = store("machine2")
+    second = client.create_run(client.create_experiment("table1"), tags={
+        "jsonwalker.lineage": f"{first},x", "jsonwalker.continued_from": "mlp.pt at 200 env steps"}).info.run_id
+    client.set_tag(second, "jsonwalker.lineage", f"{first},{second}")
+    for step in (300, 400):
+        client.log_metric(second, "return_mean", step / 5, step=step)
+    parts = table1.joined_parts(client, "mlp", client.get_run(second), out)
+    assert [p["run_id"] for p in parts] == [first, second]
+    train = [(s, v) for p in parts for c, s, v in p["curves"] if c == "train"]
+    assert train == [(100, 10.0), (200, 20.0), (300, 60.0), (400, 80.0)]      # one curve, 300 from the second
+    assert [(p["start_step"], p["end_step"]) for p in parts] == [(0, 200), (200, 400)]
+    (out / "rows" / "mlp" / "parts" / f"{first}.json").unlink()
+    with pytest.raises(SystemExit, match=f"--export-part mlp={first}"):
+        table1.joined_parts(client, "mlp", client.get_run(second), out)

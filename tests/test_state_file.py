@@ -1,0 +1,73 @@
+"""A run that outlives its MLflow store: `train --state-file`, then `train --resume FILE.pt` in another store."""
+
+from pathlib import Path
+
+import mlflow
+import pytest
+import torch
+
+from learner.checkpoint import load_checkpoint
+from learner.tracking import LINEAGE_TAG, latest_checkpoint, setup
+from service.cli import main
+
+torch.set_num_threads(1)
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+TINY = ["env.num_envs=2", "algo.fragment_length=16", "model.hidden=[16]", "model.lstm=8", "algo.epochs=1",
+        "env.max_episode_steps=20", "train.checkpoint_every=2", "tracking.experiment=tiny", "tracking.register_as=tiny"]
+
+
+def _use_store(monkeypatch, new_store, folder: Path) -> str:
+    folder.mkdir(parents=True, exist_ok=True)
+    uri = new_store(folder)
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", uri)
+    mlflow.set_tracking_uri(uri)
+    return uri
+
+
+def test_a_state_file_continues_the_run_in_a_new_store(tmp_path, monkeypatch, new_store):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MLFLOW_DISABLE_TELEMETRY", "true")
+    state = tmp_path / "repo" / "state.pt"
+    _use_store(monkeypatch, new_store, tmp_path / "machine1")
+    assert main(["train", "--serial", "--config", str(CONFIGS / "canonical-mlp.yaml"), "--state-file", str(state),
+                 "--set", *TINY, "train.total_steps=64"]) == 0
+    first = load_checkpoint(state)
+    run1 = first["run_id"]
+    assert (first["step"], first["iteration"], first["lineage"]) == (64, 2, [run1])
+    stored = latest_checkpoint(run1)              # the file is the run's newest state, bit for bit
+    for key, value in stored["model"].items():
+        assert torch.equal(first["model"][key], value), key
+
+    _use_store(monkeypatch, new_store, tmp_path / "machine2")     # a fresh machine: only the file came along
+    with pytest.raises(Exception):
+        mlflow.MlflowClient().get_run(run1)
+    assert main(["train", "--serial", "--resume", str(state), "--state-file", str(state),
+                 "--set", "train.total_steps=96"]) == 0
+    second = load_checkpoint(state)
+    run2 = second["run_id"]
+    assert run2 != run1 and second["lineage"] == [run1, run2]
+    assert (second["step"], second["iteration"], second["version"]) == (96, 3, 3)
+    per_update = int(first["optimizer"]["state"][0]["step"]) // 2
+    assert int(second["optimizer"]["state"][0]["step"]) == 3 * per_update      # Adam went on, not restarted
+    assert second["config"]["model"]["lstm"] == 8                              # the state's own config
+    setup()
+    client = mlflow.MlflowClient()
+    run = client.get_run(run2)
+    assert run.data.tags["jsonwalker.predecessor_run"] == run1
+    assert run.data.tags[LINEAGE_TAG] == f"{run1},{run2}"
+    assert run.data.tags["jsonwalker.continued_from"] == "state.pt at 64 env steps"
+    assert run1 in run.data.tags["mlflow.note.content"]
+    assert [m.step for m in client.get_metric_history(run2, "policy_loss")] == [96]   # the new run's part only
+    assert first["episodes"]["returns"] == second["episodes"]["returns"][:len(first["episodes"]["returns"])]
+
+
+def test_a_model_without_training_state_is_refused_as_a_state_file(tmp_path, monkeypatch, new_store, capsys):
+    monkeypatch.chdir(tmp_path)
+    _use_store(monkeypatch, new_store, tmp_path / "store")
+    from learner import zoo
+
+    path = zoo.ZOO_DIR / "table1-mlp.pt"
+    assert main(["train", "--serial", "--resume", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "table1-mlp.pt: a model without its training state (no optimizer state)" in err
+    assert mlflow.search_runs(search_all_experiments=True).empty       # refused before any run was created
