@@ -6,14 +6,18 @@ the rows are (100 episodes on the final terrain seeds, solved = mean return > 20
 same two commands a user would type:
 
     jsonwalker train --config configs/table1/canonical-mlp.yaml --serial --set env.bodies=BODY.json \
-        env.num_envs=32 train.total_steps=STEPS ...
-    jsonwalker evaluate --model RUN_ID --bodies BODY.json --episodes 100 --out DIR/BODY.csv
+        env.num_envs=32 train.total_steps=STEPS ... --state-file state/BODY.pt --max-minutes M
+    jsonwalker train --serial --resume state/BODY.pt --state-file state/BODY.pt --max-minutes M   # until STEPS
+    jsonwalker evaluate --model state/BODY.pt --bodies BODY.json --episodes 100 --out evaluations/BODY.csv
 
-    python benchmarks/ceiling.py train [--bodies NAME ...] [--steps 2000000] [--max-minutes 55]
-    python benchmarks/ceiling.py report        # ceiling.md and solved_by_leg_position.png from what is there
+    python benchmarks/ceiling.py train [--bodies NAME ...] [--steps 2000000] [--minutes 150]
+    python benchmarks/ceiling.py report       # ceiling.md and solved_by_leg_position.png from what is there
 
-`train` skips bodies already in `results/table1/ceiling/specialists.csv`, so a study spread over sessions
-continues where it stopped; `report` reads that file and the rows' `results/table1/per_body.csv`. A
+`train` works through the bodies in order for at most `--minutes`: a specialist stopped by the clock keeps
+its state in `results/table1/ceiling/state/BODY.pt` (commit it) and goes on from there next time, so the
+result is that of its env-step budget, however loaded or short the sessions were; a finished one is
+evaluated, written to `specialists.csv` and its state dropped. `report` reads that file and the rows'
+`results/table1/per_body.csv`. A
 body's leg position is the manifest's `hull_segment / (segments - 1)`: 0 at the hull's rear end, 1 at its
 front, 0.5 for a one-segment hull.
 """
@@ -23,7 +27,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import re
 import subprocess
 import sys
 import time
@@ -36,8 +39,7 @@ OUT = ROOT / "results" / "table1" / "ceiling"
 DATASET = ROOT / "bodies" / "data" / "datasets" / "paper-bipedal"
 # three 2-segment train bodies and two other end-heavy bodies that no Table 1 row (6M) solves
 DEFAULT_BODIES = ("bipedal-s02-k0", "bipedal-s02-k4", "bipedal-s02-k6", "bipedal-s12-k2", "bipedal-s10-k1")
-FIELDS = ("body", "split", "segments", "leg_position", "mean", "std", "solved", "env_steps", "minutes",
-          "run_id", "commit")
+FIELDS = ("body", "split", "segments", "leg_position", "mean", "std", "solved", "env_steps", "runs", "commit")
 ROW_LABEL = {"mlp": "MLP (+LSTM)", "flatmlp": "FlatMLP", "convlstm": "ConvLSTM", "canonical-mlp": "Canonical MLP",
              "transformer": "Transformer"}
 
@@ -60,54 +62,73 @@ def _commit() -> str:
     return subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
 
 
-def train_one(name: str, steps: int, max_minutes: float) -> dict:
+def _jsonwalker(*args: str, log: Path) -> int:
+    with log.open("a") as f:
+        return subprocess.run([str(Path(sys.executable).with_name("jsonwalker")), *args], cwd=ROOT, stdout=f,
+                              stderr=subprocess.STDOUT, text=True).returncode
+
+
+def train_one(name: str, steps: int, minutes: float) -> dict | None:
+    """Train the specialist for at most `minutes` (from its state file when there is one); its row once it has
+    `steps` env steps and is evaluated, else None (the state file holds where it is)."""
+    from learner.checkpoint import load_checkpoint
+
     record = manifest()[name]
     body = DATASET / record["file"]
-    exe = Path(sys.executable).with_name("jsonwalker")
-    cmd = [str(exe), "train", "--config", str(ROOT / "configs/table1/canonical-mlp.yaml"), "--serial",
-           "--max-minutes", str(max_minutes), "--set", f"env.bodies={body}", "env.num_envs=32",
-           f"train.total_steps={steps}", "train.checkpoint_every=1000000", "tracking.experiment=table1-ceiling",
-           f"tracking.run_name=specialist-{name}", 'tracking.register_as=""', "tracking.video_every_minutes=0"]
-    t0 = time.monotonic()
+    state = OUT / "state" / f"{name}.pt"
     log = OUT / "logs" / f"{name}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
-    with log.open("w") as f:
-        proc = subprocess.run(cmd, cwd=ROOT, stdout=f, stderr=subprocess.STDOUT, text=True)
-    text = log.read_text()
-    runs = re.findall(r"MLflow run ([0-9a-f]{32})", text)
-    if proc.returncode not in (0, 130) or not runs:
-        raise SystemExit(f"specialist {name}: training failed (exit {proc.returncode}), see {log}")
-    minutes = (time.monotonic() - t0) / 60
-    env_steps = int(re.findall(r"(\d+) env steps", text)[-1])
+    common = ["--serial", "--state-file", str(state), "--max-minutes", f"{minutes:.1f}"]
+    if state.exists():
+        code = _jsonwalker("train", "--resume", str(state), *common, log=log)
+    else:
+        code = _jsonwalker("train", "--config", str(ROOT / "configs/table1/canonical-mlp.yaml"), *common, "--set",
+                           f"env.bodies={body.relative_to(ROOT)}", "env.num_envs=32", f"train.total_steps={steps}",
+                           "train.checkpoint_every=1000000", "tracking.experiment=table1-ceiling",
+                           f"tracking.run_name=specialist-{name}", 'tracking.register_as=""', log=log)
+    if code not in (0, 130) or not state.exists():
+        raise SystemExit(f"specialist {name}: training failed (exit {code}), see {log}")
+    ckpt = load_checkpoint(state)
+    if int(ckpt["step"]) < int(ckpt["config"]["train"]["total_steps"]):
+        print(f"{name}: {int(ckpt['step']):,} of {int(ckpt['config']['train']['total_steps']):,} env steps; "
+              f"goes on from {state.relative_to(ROOT)} next time", flush=True)
+        return None
     out = OUT / "evaluations" / f"{name}.csv"
     out.parent.mkdir(parents=True, exist_ok=True)
-    ev = subprocess.run([str(exe), "evaluate", "--model", runs[-1], "--bodies", str(body), "--episodes", "100",
-                         "--out", str(out)], cwd=ROOT, capture_output=True, text=True)
-    if ev.returncode:
-        raise SystemExit(f"specialist {name}: evaluation failed: {ev.stderr.strip()[-400:]}")
+    if _jsonwalker("evaluate", "--model", str(state), "--bodies", str(body), "--episodes", "100", "--out", str(out),
+                   log=log):
+        raise SystemExit(f"specialist {name}: evaluation failed, see {log}")
     result = next(csv.DictReader(out.open()))
-    return {"body": name, "split": record["split"], "segments": record["segments"],
-            "leg_position": f"{leg_position(record):.3f}", "mean": f"{float(result['mean']):.1f}",
-            "std": f"{float(result['std']):.1f}", "solved": str(float(result["mean"]) > 200),
-            "env_steps": env_steps, "minutes": f"{minutes:.1f}", "run_id": runs[-1], "commit": _commit()}
+    row = {"body": name, "split": record["split"], "segments": record["segments"],
+           "leg_position": f"{leg_position(record):.3f}", "mean": f"{float(result['mean']):.1f}",
+           "std": f"{float(result['std']):.1f}", "solved": str(float(result["mean"]) > 200),
+           "env_steps": int(ckpt["step"]), "runs": " ".join(ckpt.get("lineage", [])), "commit": _commit()}
+    state.unlink()
+    return row
 
 
-def train(names: list[str], steps: int, max_minutes: float) -> None:
+def train(names: list[str], steps: int, minutes: float) -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / "specialists.csv"
+    deadline = time.monotonic() + 60 * minutes
     for name in names:
         if name in _done():
-            print(f"{name}: done before, skipped")
             continue
-        row = train_one(name, steps, max_minutes)
+        left = (deadline - time.monotonic()) / 60
+        if left < 2:
+            print(f"time's up: {name} and those after it go on next time")
+            return
+        row = train_one(name, steps, left)
+        if row is None:
+            return
         new = not path.exists()
         with path.open("a", newline="") as f:
             w = csv.DictWriter(f, FIELDS)
             if new:
                 w.writeheader()
             w.writerow(row)
-        print(f"{name}: mean {row['mean']} over 100 episodes after {row['env_steps']} env steps "
-              f"({row['minutes']} min), solved {row['solved']}", flush=True)
+        print(f"{name}: mean {row['mean']} over 100 episodes after {row['env_steps']:,} env steps, "
+              f"solved {row['solved']}", flush=True)
 
 
 def report() -> None:
@@ -148,14 +169,14 @@ def report() -> None:
     lines = ["# The ceiling: specialists on bodies no row solves", "",
              "Made by `python benchmarks/ceiling.py report` from `specialists.csv` (written by `ceiling.py train`)"
              " and `../per_body.csv`.", "",
-             "| body | split | segments | leg position | specialist mean (100 ep.) | solved | env steps | minutes | "
+             "| body | split | segments | leg position | specialist mean (100 ep.) | solved | env steps | "
              + " | ".join(ROW_LABEL[m] for m in models) + " |",
-             "|" + "---|" * (8 + len(models))]
+             "|" + "---|" * (7 + len(models))]
     for s in specialists.values():
         row_means = [next((f"{float(r['mean']):.0f}" for r in per_body if r["model"] == m and r["body"] == s["body"]),
                           "") for m in models]
         lines.append(f"| {s['body']} | {s['split']} | {s['segments']} | {float(s['leg_position']):.2f} | {s['mean']} | "
-                     f"{'yes' if s['solved'] == 'True' else 'no'} | {int(s['env_steps']):,} | {s['minutes']} | "
+                     f"{'yes' if s['solved'] == 'True' else 'no'} | {int(s['env_steps']):,} | "
                      + " | ".join(row_means) + " |")
     (OUT / "ceiling.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT / 'ceiling.md'} and {OUT / 'solved_by_leg_position.png'}")
@@ -167,11 +188,11 @@ def main() -> None:
     t = sub.add_parser("train", help="train and evaluate the specialists not yet in specialists.csv")
     t.add_argument("--bodies", nargs="+", default=list(DEFAULT_BODIES), metavar="NAME")
     t.add_argument("--steps", type=int, default=2_000_000, help="env steps per specialist (the lr schedule's end)")
-    t.add_argument("--max-minutes", type=float, default=55.0, help="wall-clock bound per specialist's training")
+    t.add_argument("--minutes", type=float, default=150.0, help="wall-clock bound of this call (the states stay)")
     sub.add_parser("report", help="ceiling.md and solved_by_leg_position.png")
     args = p.parse_args()
     if args.cmd == "train":
-        train(args.bodies, args.steps, args.max_minutes)
+        train(args.bodies, args.steps, args.minutes)
     report()
 
 
