@@ -39,9 +39,12 @@ ground; a Hull, head, neck, arm or body segment touching it ends the episode.
 
 from __future__ import annotations
 
+import json
+from functools import lru_cache
 from pathlib import Path
 
 DATA_DIR = Path(__file__).parent / "data"
+DATASETS_DIR = DATA_DIR / "datasets"
 
 
 def list_bodies() -> list[str]:
@@ -50,6 +53,34 @@ def list_bodies() -> list[str]:
 
 
 def bundled_path(name: str) -> Path | None:
-    """The file of a bundled body, or None if `name` is not one."""
+    """The file of a bundled body, or None if `name` is not one: a bundled body's name (`dog`), the name of a
+    body of a bundled dataset as the tools print it (`bipedal-s11-k1`), or `DATASET:NAME` (needed only when two
+    datasets have a body of that name: a ValueError says so)."""
+    if "/" in name or "\\" in name:
+        return None
     path = DATA_DIR / f"{name}.json"
-    return path if "/" not in name and "\\" not in name and path.is_file() else None
+    if path.is_file():
+        return path
+    dataset, _, body = name.rpartition(":")
+    found = [(d, f) for d, f in _dataset_bodies().get(body, []) if not dataset or d == dataset]
+    if len(found) > 1:
+        raise ValueError(f"body '{name}' is in the datasets {' and '.join(d for d, _ in found)}: name it as "
+                         + " or ".join(f"{d}:{body}" for d, _ in found))
+    return found[0][1] if found else None
+
+
+@lru_cache(maxsize=1)
+def _dataset_bodies() -> dict[str, list[tuple[str, Path]]]:
+    """Body name -> [(bundled dataset, file)], from the bundled datasets' manifests (a manifest that cannot be
+    read adds nothing here; loading that dataset reports it)."""
+    out: dict[str, list[tuple[str, Path]]] = {}
+    for manifest in sorted(DATASETS_DIR.glob("*/manifest.json")):
+        try:
+            records = json.loads(manifest.read_text(encoding="utf-8"))["bodies"]
+            for r in records:
+                file = (manifest.parent / r["file"]).resolve()
+                if file.is_relative_to(manifest.parent.resolve()) and file.is_file():
+                    out.setdefault(str(r["name"]), []).append((manifest.parent.name, file))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    return out

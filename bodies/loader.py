@@ -427,14 +427,19 @@ def load_body(source: "str | os.PathLike[str] | Mapping[str, Any] | Body") -> Bo
     if not isinstance(source, (str, os.PathLike)):
         raise BodyError(f"<{type(source).__name__}>", "a body is a bundled name, a JSON file path, a dict or a Body, "
                                                     f"not {type(source).__name__} {source!r:.60}")
-    path = bundled_path(str(source)) or Path(source)
     label = str(source)
+    try:
+        path = bundled_path(str(source)) or Path(source)
+    except ValueError as exc:  # a name two bundled datasets share
+        raise BodyError(label, str(exc)) from None
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         from bodies.catalog import list_bodies
 
-        raise BodyError(label, f"no such file, and not a bundled body ({', '.join(list_bodies())})") from None
+        raise BodyError(label, f"no such file, not a bundled body ({', '.join(list_bodies())}) and not a body of a "
+                               "bundled dataset (names as `jsonwalker bodies sheet DATASET` shows them, e.g. "
+                               "bipedal-s01-k0)") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise BodyError(label, f"cannot read: {exc}") from None
     try:

@@ -53,7 +53,7 @@ def resolve_bodies(spec: str | Sequence[str | Body]) -> list[Body]:
         name, split = spec.rsplit(":", 1)
         ds = bodies_pkg.load_dataset(name)
         out = ds.train + ds.valid + ds.test if split == "all" else list(getattr(ds, split))
-    elif ":" in spec and not Path(spec).exists() and _is_dataset(spec.rsplit(":", 1)[0]):
+    elif ":" in spec and not Path(spec).exists() and _is_dataset(spec.rsplit(":", 1)[0]) and not _dataset_body(spec):
         raise ValueError(f"{spec}: unknown split '{spec.rsplit(':', 1)[1]}' of dataset "
                          f"'{spec.rsplit(':', 1)[0]}' (splits: {', '.join(SPEC_SPLITS)})")
     else:
@@ -61,6 +61,16 @@ def resolve_bodies(spec: str | Sequence[str | Body]) -> list[Body]:
     if not out:
         raise ValueError(f"no bodies in '{spec}'")
     return out
+
+
+def _dataset_body(spec: str) -> bool:
+    """`DATASET:NAME` names one body of a bundled dataset (bodies.catalog.bundled_path)."""
+    from bodies.catalog import bundled_path
+
+    try:
+        return bundled_path(spec) is not None
+    except ValueError:
+        return False
 
 
 @dataclass(frozen=True)

@@ -147,16 +147,17 @@ def _bodies_show(args: argparse.Namespace) -> int:
 def _render(args: argparse.Namespace) -> int:
     if args.model:
         return _render_model(args)
-    args.body = args.body or "bipedal"
     import gymnasium as gym
     import numpy as np
 
     import bodies  # noqa: F401  (registers JSONWalker-v0)
     from bodies.video import save_video
+    from learner.envs import resolve_bodies
 
     if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
         raise ValueError(f"--out {args.out}: use a .gif or .mp4 file name")
-    env = gym.make("bodies:JSONWalker-v0", body=args.body, hardcore=args.hardcore, render_mode="rgb_array",
+    body = _one_body(args.body or "bipedal", resolve_bodies(args.body or "bipedal"))
+    env = gym.make("bodies:JSONWalker-v0", body=body, hardcore=args.hardcore, render_mode="rgb_array",
                    max_episode_steps=args.steps, render_grid=args.grid_overlay)
     obs, _ = env.reset(seed=args.seed)
     if args.policy == "heuristic":
@@ -180,6 +181,13 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _one_body(spec: str, found: list) -> "object":
+    """The body an episode is rendered with: the first of `found`, named on stdout when `spec` gave several."""
+    if len(found) > 1:
+        print(f"body {found[0].name} (the first of {len(found)} in {spec})")
+    return found[0]
+
+
 def _render_model(args: argparse.Namespace) -> int:
     from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
 
@@ -191,7 +199,7 @@ def _render_model(args: argparse.Namespace) -> int:
     from learner.render import record_episode
 
     policy, cfg = policy_from_checkpoint(ckpt)
-    body = bodies_for(args.body, ckpt)[0]
+    body = _one_body(args.body or "the model's training bodies", bodies_for(args.body, ckpt))
     frames, ret = record_episode(policy, body, seed=args.seed, max_episode_steps=args.steps,
                                  hardcore=args.hardcore, obs_mode=cfg.env.obs_mode, grid_overlay=args.grid_overlay)
     save_video(frames, args.out)
@@ -370,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("paths", nargs="+", metavar="PATH")
     p.set_defaults(run=_bodies_validate)
     p = bsub.add_parser("show", help="draw a body at rest")
-    p.add_argument("body", metavar="BODY", help="bundled name or JSON file")
+    p.add_argument("body", metavar="BODY", help="a body: bundled name (dog), bundled dataset body (bipedal-s11-k1) or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.set_defaults(run=_bodies_show)
     p = bsub.add_parser("generate", help="write a dataset of randomized bodies, split by segment count",
@@ -397,14 +405,14 @@ def build_parser() -> argparse.ArgumentParser:
     grid_p = sub.add_parser("grid", help="the body-space and motor-space grids")
     gsub = grid_p.add_subparsers(dest="grid_command", required=True)
     p = gsub.add_parser("show", help="draw a body with its grid, the grid's channels and the motor cells")
-    p.add_argument("body", metavar="BODY", help="bundled name or JSON file")
+    p.add_argument("body", metavar="BODY", help="a body: bundled name (dog), bundled dataset body (bipedal-s11-k1) or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.add_argument("--steps", type=_count(0), default=0, help="random steps before the picture (default 0: at rest)")
     p.add_argument("--seed", type=int, default=0, help="terrain and action seed when --steps > 0")
     p.set_defaults(run=_grid_show)
 
     p = sub.add_parser("render", help="render one episode to a .gif or .mp4")
-    p.add_argument("--body", help="bundled name or JSON file (default: bipedal; with --model, the first body it "
+    p.add_argument("--body", help="a body (dog, bipedal-s11-k1, a JSON file) or DATASET:SPLIT, whose first body is taken (default: bipedal; with --model, the first body it "
                                    "was trained on)")
     p.add_argument("--out", required=True, help="video file to write (.gif or .mp4)")
     p.add_argument("--policy", choices=["random", "zero", "heuristic"], default="random",

@@ -164,7 +164,7 @@
 
 - id: bodies-unknown-body
   argv: [bodies, show, robot, --out, robot.png]
-  expect: ["robot: no such file, and not a bundled body", "bipedal"]
+  expect: ["robot: no such file, not a bundled body", "bipedal", "not a body of a bundled dataset"]
 
 - id: bodies-invalid-json
   argv: [bodies, show, robot.json, --out, robot.png]
