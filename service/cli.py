@@ -412,8 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_grid_show)
 
     p = sub.add_parser("render", help="render one episode to a .gif or .mp4")
-    p.add_argument("--body", help="a body (dog, bipedal-s11-k1, a JSON file) or DATASET:SPLIT, whose first body is taken (default: bipedal; with --model, the first body it "
-                                   "was trained on)")
+    p.add_argument("--body", help="a body (dog, bipedal-s11-k1, a JSON file) or DATASET:SPLIT, whose first body is "
+                                   "taken (default: bipedal; with --model, the first body it was trained on)")
     p.add_argument("--out", required=True, help="video file to write (.gif or .mp4)")
     p.add_argument("--policy", choices=["random", "zero", "heuristic"], default="random",
                    help="who acts; 'heuristic' is Gymnasium's BipedalWalker controller (bipedal body only)")
