@@ -79,7 +79,8 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
         learner = restored_learner(cfg, ckpt, resume)
         for note in notes:
             log(note)
-        log(f"resumed {'run ' if reopen else ''}{resume} at {learner.env_steps} env steps, iteration {learner.iteration}")
+        log(f"resumed {'run ' if reopen else ''}{resume} at {learner.env_steps} env steps, "
+            f"iteration {learner.iteration}")
     else:
         learner = Learner(cfg)
     eval_bodies = resolve_bodies(cfg.eval.bodies or cfg.env.bodies)

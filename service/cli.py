@@ -378,7 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("paths", nargs="+", metavar="PATH")
     p.set_defaults(run=_bodies_validate)
     p = bsub.add_parser("show", help="draw a body at rest")
-    p.add_argument("body", metavar="BODY", help="a body: bundled name (dog), bundled dataset body (bipedal-s11-k1) or JSON file")
+    p.add_argument("body", metavar="BODY", help="a body: bundled name (dog), bundled dataset's body (bipedal-s11-k1) "
+                                               "or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.set_defaults(run=_bodies_show)
     p = bsub.add_parser("generate", help="write a dataset of randomized bodies, split by segment count",
@@ -405,7 +406,8 @@ def build_parser() -> argparse.ArgumentParser:
     grid_p = sub.add_parser("grid", help="the body-space and motor-space grids")
     gsub = grid_p.add_subparsers(dest="grid_command", required=True)
     p = gsub.add_parser("show", help="draw a body with its grid, the grid's channels and the motor cells")
-    p.add_argument("body", metavar="BODY", help="a body: bundled name (dog), bundled dataset body (bipedal-s11-k1) or JSON file")
+    p.add_argument("body", metavar="BODY", help="a body: bundled name (dog), bundled dataset's body (bipedal-s11-k1) "
+                                               "or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.add_argument("--steps", type=_count(0), default=0, help="random steps before the picture (default 0: at rest)")
     p.add_argument("--seed", type=int, default=0, help="terrain and action seed when --steps > 0")

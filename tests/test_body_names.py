@@ -25,7 +25,8 @@ def test_a_bundled_datasets_body_loads_by_its_name():
 
 def test_a_name_two_datasets_share_must_be_qualified(tmp_path, monkeypatch):
     source = catalog.DATASETS_DIR / "paper-bipedal"
-    record = next(r for r in json.loads((source / "manifest.json").read_text())["bodies"] if r["name"] == "bipedal-s02-k0")
+    records = json.loads((source / "manifest.json").read_text())["bodies"]
+    record = next(r for r in records if r["name"] == "bipedal-s02-k0")
     for name in ("set-a", "set-b"):
         (tmp_path / name / "train").mkdir(parents=True)
         shutil.copy(source / record["file"], tmp_path / name / record["file"])
