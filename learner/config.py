@@ -38,6 +38,9 @@ class EnvConfig:
     pad_obs: int = 0                   # 0: the largest body's size (flat observation)
     pad_action: int = 0                # 0: the largest body's number of motors
     seed: int = 0                      # seeds the body/terrain stream of the sampler
+    body_sampling: str = "uniform"     # uniform | prioritized (toward bodies with low returns: learner.body_sampling)
+    body_priority_mix: float = 0.5     # prioritized: the share of episodes drawn by priority (the rest uniform)
+    body_priority_beta: float = 0.3    # prioritized: rank temperature (smaller: more on the lowest-ranked bodies)
 
 
 @dataclass
@@ -376,6 +379,12 @@ def validate(cfg: Config, source: str = "config") -> None:
          f"train.sampler_workers must be an integer from 1 to env.num_envs ({cfg.env.num_envs}), "
          f"not {cfg.train.sampler_workers!r}")
     need(cfg.env.grid_cells == 24 or cfg.env.obs_mode != "flat", "env.grid_cells needs a grid env.obs_mode")
+    need(cfg.env.body_sampling in ("uniform", "prioritized"),
+         f"env.body_sampling must be uniform or prioritized, not {str(cfg.env.body_sampling)[:40]!r}")
+    need(isinstance(cfg.env.body_priority_mix, (int, float)) and 0 <= cfg.env.body_priority_mix <= 1,
+         "env.body_priority_mix must be a number in [0, 1]")
+    need(isinstance(cfg.env.body_priority_beta, (int, float)) and cfg.env.body_priority_beta > 0,
+         "env.body_priority_beta must be a number > 0")
     need(cfg.algo.lr_schedule in ("constant", "linear"), f"unknown algo.lr_schedule '{cfg.algo.lr_schedule}'")
     need(cfg.model.gate_init in ("torch", "orthogonal"),
          f"unknown model.gate_init '{cfg.model.gate_init}' (torch or orthogonal)")

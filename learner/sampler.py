@@ -5,7 +5,8 @@
     frag = sampler.sample()                     # T = cfg.algo.fragment_length steps of every env
 
 Each episode's body is drawn from the config's body list by a seeded stream (`numpy.random.Generator`
-seeded with `seed`), together with the terrain seed of that episode, and set with
+seeded with `seed`; uniform, or prioritised toward bodies with low returns: `env.body_sampling`,
+learner.body_sampling), together with the terrain seed of that episode, and set with
 `env.reset(seed=..., options={"body": ...})`; so a sampler with the same seed, weights and body list
 produces the same fragments. Envs keep running across `sample()` calls (fragments cut episodes anywhere):
 each fragment records the recurrent state at its start, where episodes start, the behaviour log-probs and
@@ -31,6 +32,7 @@ import numpy as np
 import torch
 
 from bodies.grid_observations import GridObservations
+from learner.body_sampling import BodyChooser
 from learner.config import Config
 from learner.envs import EnvSizes, grid_spec, make_env, model_spec, resolve_bodies
 from learner.fragments import Fragment
@@ -53,6 +55,9 @@ class Sampler:
         self.version = 0
         self.record_values = cfg.algo.reuse_values   # next_value and chunk states in each fragment (see sample)
         self.rng = np.random.default_rng(cfg.env.seed if seed is None else seed)
+        e = cfg.env
+        self.chooser = BodyChooser(len(self.bodies), self.rng, e.body_sampling, e.body_priority_mix,
+                                   e.body_priority_beta)
         n = cfg.env.num_envs
         self.envs = [make_env(cfg.env, self.bodies[0], self.sizes, flat=True) for _ in range(n)]
         self._motors = np.array([b.action_size for b in self.bodies])
@@ -84,7 +89,7 @@ class Sampler:
     # -- episodes -----------------------------------------------------------------------------------------
 
     def _reset(self, i: int) -> np.ndarray:
-        k = int(self.rng.integers(len(self.bodies)))
+        k = self.chooser.draw()
         seed = int(self.rng.integers(2**31 - 1))
         self.body_ids[i] = k
         opts = {"body": self.bodies[k]} if len(self.bodies) > 1 else None
@@ -153,6 +158,7 @@ class Sampler:
                         cut.append((i, self._final_obs(i, o), int(self.body_ids[i])))
                     ep_body.append(self.body_ids[i])
                     ep_ret.append(self.ep_return[i])
+                    self.chooser.record(int(self.body_ids[i]), float(self.ep_return[i]))
                     ep_len.append(self.ep_length[i])
                     self.ep_return[i], self.ep_length[i] = 0.0, 0
                     o = self._reset(i)
