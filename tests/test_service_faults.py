@@ -18,6 +18,7 @@ import pytest
 import ray
 import torch
 
+from learner.checkpoint import load_checkpoint
 from learner.config import load_config
 from service.driver import Driver
 from service.selection import logged_models, model_metrics
@@ -152,7 +153,8 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     assert carried and len(ckpt["episodes"]["lengths"]) == len(carried)
     cfg = load_config(CONFIG, overrides)
     first, window = [], []
-    result = Driver(cfg, resume=run_id, progress=False,
+    state = tmp_path / "state.pt"
+    result = Driver(cfg, resume=run_id, progress=False, state_file=str(state),
                     on_update=lambda d, m: (first.append(dict(m)), window.append(list(d.recent))) if not first
                     else None).run()
     assert window[0][:len(carried)] == carried and first[0]["return_mean"] == pytest.approx(np.mean(window[0]))
@@ -172,6 +174,15 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     assert {f.path for f in client.list_artifacts(run_id, "results")} >= {"results/results.md", "results/results.csv"}
     stored = {f.path for f in client.list_artifacts(run_id, "checkpoints")}
     assert stored == {f"checkpoints/step-{int(m.params['env_steps']):09d}.pt" for m in models}, stored
+
+    # the state file (--state-file) holds the run's last state; --resume FILE continues it in a new run
+    saved = load_checkpoint(state)
+    assert (saved["step"], saved["run_id"], saved["lineage"]) == (result.env_steps, run_id, [run_id])
+    more = load_config(CONFIG, overrides[:-3] + [f"train.total_steps={result.env_steps + 256}"])
+    cont = Driver(more, resume=str(state), progress=False).run()
+    assert cont.run_id != run_id and cont.status == "FINISHED" and cont.env_steps == result.env_steps + 256
+    tags = client.get_run(cont.run_id).data.tags
+    assert tags["jsonwalker.predecessor_run"] == run_id and tags["jsonwalker.lineage"] == f"{run_id},{cont.run_id}"
 
 
 def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ray(mlflow_store, tiny_job, tmp_path):
