@@ -158,7 +158,7 @@ def report() -> None:
         x = next(j for j, (lo, hi) in enumerate(bins) if lo <= float(s["leg_position"]) <= hi)
         ax.scatter(x, 1.04 if s["solved"] == "True" else -0.04, marker="*", s=140, color="black", zorder=5)
     ax.scatter([], [], marker="*", s=140, color="black", label="specialist (top: solved, bottom: not)")
-    ax.set_xticks(range(len(bins)), names)
+    ax.set_xticks(range(len(bins)), [f"{n}\n{c} bodies" for n, c in zip(names, counts)])
     ax.set_xlabel("legs' position on the hull (hull_segment / (segments - 1)); hulls of 2+ segments")
     ax.set_ylabel("fraction of bodies solved (train + test)")
     ax.set_ylim(-0.1, 1.1)
