@@ -1,0 +1,100 @@
+"""Speed of the final evaluation: episodes and env steps per second of `learner.evaluate.evaluate`, the
+function the validation pool runs (deterministic episodes to the step limit, `--envs` stepped together).
+
+    python benchmarks/evaluation_speed.py                              # zoo MLP and ConvLSTM, this tree
+    python benchmarks/evaluation_speed.py --against 9e6ed53 --rounds 4  # this tree beside that commit's code
+
+The same zoo models, bodies, terrain seeds and episodes for every candidate (a commit's own zoo file can
+differ: each candidate loads the zoo entry of its own tree, so compare the code, not the weights, only where
+the zoo entry is unchanged between them). With `--against COMMIT` the commit is checked out into a temporary
+git worktree and measured by the same worker program with that tree first on `sys.path`; the candidates take
+turns round by round in A B, B A order, so a machine getting faster or slower favours neither. Reported:
+medians over rounds of episodes/s and env steps/s (wall clock, one process, `--threads` torch threads) and
+each candidate's ratio to the first. Returns are printed too: the same code gives the same returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+WORKER = r"""
+import json, sys, time, torch
+args = json.loads(sys.argv[1])
+torch.set_num_threads(args["threads"])
+from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
+from learner.envs import resolve_bodies
+from learner.evaluate import evaluate, evaluation_pairs
+policy, cfg = policy_from_checkpoint(resolve_checkpoint("zoo:" + args["model"]))
+bodies = resolve_bodies(args["bodies"])
+pairs = evaluation_pairs(bodies, args["episodes"], args["seed"])
+t0 = time.perf_counter()
+r = evaluate(policy, bodies, pairs, args["steps"], num_envs=args["envs"], obs_mode=cfg.env.obs_mode)
+seconds = time.perf_counter() - t0
+print(json.dumps({"seconds": seconds, "episodes": len(pairs), "env_steps": sum(r.lengths),
+                  "mean_return": r.mean}))
+"""
+
+
+def run_worker(tree: Path, args: dict) -> dict:
+    out = subprocess.run([sys.executable, "-c", WORKER, json.dumps(args)], cwd=tree, capture_output=True, text=True)
+    if out.returncode:
+        raise SystemExit(f"worker in {tree} failed: {out.stderr.strip()[-800:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--models", nargs="+", default=["table1-mlp", "table1-convlstm"], help="zoo names")
+    p.add_argument("--bodies", default="bipedal-s01-k0,bipedal-s06-k3,bipedal-s04-k3,bipedal-s11-k2",
+                   help="bodies evaluated, comma-separated (bundled names or files)")
+    p.add_argument("--episodes", type=int, default=4, help="episodes per body")
+    p.add_argument("--steps", type=int, default=1600, help="episode step limit")
+    p.add_argument("--envs", type=int, default=16)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--seed", type=int, default=2_000_000, help="terrain seed of each body's first episode")
+    p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--against", metavar="COMMIT", help="also measure this commit's code (a temporary worktree)")
+    a = p.parse_args()
+    trees = {"this tree": ROOT}
+    tmp = None
+    if a.against:
+        tmp = Path(tempfile.mkdtemp(prefix="jw-against-"))
+        subprocess.run(["git", "worktree", "add", "--detach", str(tmp / "tree"), a.against], cwd=ROOT, check=True,
+                       capture_output=True)
+        trees = {a.against: tmp / "tree", "this tree": ROOT}
+    sys.path.insert(0, str(ROOT))
+    from bodies.catalog import bundled_path
+
+    files = ",".join(str(bundled_path(b.strip()) or b.strip()) for b in a.bodies.split(","))  # any tree reads files
+    try:
+        for model in a.models:
+            job = {"model": model, "bodies": files, "episodes": a.episodes, "steps": a.steps, "envs": a.envs,
+                   "threads": a.threads, "seed": a.seed}
+            runs: dict[str, list[dict]] = {name: [] for name in trees}
+            for r in range(a.rounds):
+                for name in list(trees)[::-1 if r % 2 else 1]:
+                    runs[name].append(run_worker(trees[name], job))
+            base = None
+            for name, rs in runs.items():
+                each = ", ".join(f"{x['episodes'] / x['seconds']:.3f}" for x in rs)
+                eps = statistics.median(x["episodes"] / x["seconds"] for x in rs)
+                sps = statistics.median(x["env_steps"] / x["seconds"] for x in rs)
+                base = base or (eps, sps)
+                print(f"{model:18s} {name:12s} {eps:7.3f} episodes/s {sps:8.0f} env steps/s "
+                      f"({eps / base[0]:.2f}x)  return {rs[0]['mean_return']:.2f}  "
+                      f"[{each}]", flush=True)
+    finally:
+        if tmp is not None:
+            subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "tree")], cwd=ROOT, capture_output=True)
+
+
+if __name__ == "__main__":
+    main()
