@@ -21,7 +21,7 @@
 # submit` from here sends it. Keep it so (no `auth_mode: disabled` here, no RAY_AUTH_MODE=disabled), and
 # keep the ports off the network anyway: the dashboard and MLflow bind 127.0.0.1 on the head, and the
 # nodes talk on their private addresses inside the security group Ray creates for the cluster (only SSH
-# is open). MLflow has no login of its own (see README, "Security").
+# is open). MLflow has no login of its own (see docs/security.md).
 # Reach the dashboard and MLflow through SSH port forwarding:
 #   ray exec cluster.yaml 'mlflow server --backend-store-uri sqlite:////data/mlflow.db \
 #       --artifacts-destination /data/artifacts --host 127.0.0.1 --port 5000' --tmux   # MLflow beside Ray
