@@ -42,6 +42,17 @@ def test_readme_shows_a_trained_walker_early():
     assert "render --model zoo:" in head
 
 
+def test_readme_table1_is_the_committed_one():
+    """README's Table 1 is results/table1/table1.md's first table, row for row (a re-export updates both)."""
+    table, lines = [], (ROOT / "results" / "table1" / "table1.md").read_text(encoding="utf-8").splitlines()
+    for line in lines:
+        if line.startswith("|"):
+            table.append(line)
+        elif table:
+            break
+    assert table and "\n".join(table) in README.read_text(encoding="utf-8")
+
+
 @pytest.mark.skipif(importlib.util.find_spec("mkdocs") is None, reason="mkdocs is not installed (pip install -e '.[docs]')")
 def test_docs_build_strict(tmp_path):
     site = tmp_path / "site"
