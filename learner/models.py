@@ -168,7 +168,9 @@ class LSTMStack(nn.Module):
 
     The T axis is cut at every step where some env starts an episode; each piece runs through the fused
     `nn.LSTM` with the state zeroed for the envs that start there (exactly the step-by-step cell with
-    resets, several times faster on a CPU than a Python loop over `nn.LSTMCell`).
+    resets, several times faster on a CPU than a Python loop over `nn.LSTMCell`). A single step (`act`) runs
+    the fused cell (`torch._VF.lstm_cell`, the same weights): on a CPU nn.LSTM's set-up of a one-step
+    sequence costs more than the step (act 1.6x faster for 16 envs; the same function within float rounding).
     """
 
     def __init__(self, inputs: int, size: int):
@@ -177,6 +179,9 @@ class LSTMStack(nn.Module):
         self.size = size
 
     def forward(self, x: torch.Tensor, state: State, starts: torch.Tensor) -> tuple[torch.Tensor, State]:
+        if x.shape[0] == 1:  # one step (act): the fused cell, without nn.LSTM's per-call sequence set-up
+            h, c = self._cell(x[0], state, starts[0])
+            return h.unsqueeze(0), {"h": h, "c": c}
         h, c = state["h"].unsqueeze(0), state["c"].unsqueeze(0)
         keep = (1.0 - starts.to(x.dtype)).unsqueeze(-1)  # T x N x 1
         t_len = x.shape[0]
@@ -187,14 +192,20 @@ class LSTMStack(nn.Module):
             outs.append(out)
         return torch.cat(outs) if len(outs) > 1 else outs[0], {"h": h[0], "c": c[0]}
 
+    def _cell(self, x: torch.Tensor, state: State, starts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step of the layer for N envs (x N x inputs, starts N): the state zeroed where an episode starts."""
+        keep = (1.0 - starts.to(x.dtype)).unsqueeze(-1)
+        m = self.lstm
+        return torch._VF.lstm_cell(x, (state["h"] * keep, state["c"] * keep), m.weight_ih_l0, m.weight_hh_l0,
+                                   m.bias_ih_l0, m.bias_hh_l0)
+
     def step_states(self, x: torch.Tensor, state: State, starts: torch.Tensor) -> list[State]:
         """The state before each step (before its reset), without the outputs."""
-        h, c = state["h"].unsqueeze(0), state["c"].unsqueeze(0)
-        keep = (1.0 - starts.to(x.dtype)).unsqueeze(-1)
         out = []
         for t in range(x.shape[0]):
-            out.append({"h": h[0], "c": c[0]})
-            _, (h, c) = self.lstm(x[t:t + 1], (h * keep[t], c * keep[t]))
+            out.append(state)
+            h, c = self._cell(x[t], state, starts[t])
+            state = {"h": h, "c": c}
         return out
 
 
