@@ -1,6 +1,7 @@
 """Throughput of the learner package: sampler env steps/s, learner samples/s, the serial loop's env steps/s.
 
     python benchmarks/learner_speed.py [--presets canonical-mlp paper-convlstm-cpu] [--threads 2] [--rounds 2]
+    python benchmarks/learner_speed.py --presets table1/mlp table1/convlstm table1/transformer   # Table 1 rows
     python benchmarks/learner_speed.py --presets table1/convlstm --variants dense occupied    # first layer
     python benchmarks/learner_speed.py --presets table1/convlstm --variants two-pass occupied  # PPO's value pass
     python benchmarks/learner_speed.py --presets table1/convlstm --variants unfused occupied   # gate convolutions
@@ -129,7 +130,8 @@ def measure(preset: str, rounds: int, overrides: list[str], variants: tuple[str,
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--presets", nargs="+", default=["canonical-mlp", "paper-mlp", "paper-convlstm-cpu"])
+    parser.add_argument("--presets", nargs="+",
+                        default=["canonical-mlp", "paper-mlp", "paper-convlstm-cpu", "table1/transformer"])
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")

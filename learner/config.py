@@ -31,7 +31,7 @@ class EnvConfig:
     hardcore: bool = False
     max_episode_steps: int = 1600
     num_envs: int = 16                 # envs stepped together by one sampler (batched inference)
-    obs_mode: str = "flat"             # "flat", or "grid" / "flat+grid" for the grid models
+    obs_mode: str = "flat"             # "flat", "grid" / "flat+grid" for the grid models, "tokens" (transformer)
     grid_lidar: bool = False           # grid modes: the body grid's lidar channel (21 channels; bodies.grid)
     grid_cells: int = 24               # grid modes: cells per side, each 0.453 m as the paper's (12: the centre
                                        # 5.4 m, where every paper-bipedal body moves; a quarter of the compute)
@@ -44,9 +44,10 @@ class EnvConfig:
 class ModelConfig:
     """One dataclass for all families; each family reads the fields named in its docstring (learner.models)."""
 
-    name: str = "mlp"                  # mlp | flatmlp | cnn | resnet | convlstm
+    name: str = "mlp"                  # mlp | flatmlp | cnn | resnet | convlstm | transformer
     hidden: list[int] = field(default_factory=lambda: [256, 256, 128, 128])  # mlp, flatmlp
-    lstm: int = 128                    # mlp, flatmlp: LSTM cell size after the MLP (0: feed-forward)
+    lstm: int = 128                    # mlp, flatmlp, transformer: LSTM cell size after the MLP / the attention
+                                       # blocks (0: feed-forward)
     channels: list[int] = field(default_factory=lambda: [32, 64, 128, 128])  # cnn, resnet, convlstm
     first_kernel: int = 4              # grid models: first convolution's kernel (24 -> 23 with padding 1)
     kernel: int = 3                    # grid models: the other kernels
@@ -58,6 +59,10 @@ class ModelConfig:
     log_std_max: float = 2.0
     gate_init: str = "torch"           # convlstm: torch (PyTorch's conv default) | orthogonal (each gate's weights
                                        # orthogonal, gain 2; forget-gate bias 1): see learner.convnets
+    d_model: int = 64                  # transformer: token width (learner.transformer)
+    layers: int = 2                    # transformer: self-attention blocks
+    heads: int = 2                     # transformer: attention heads (d_model a multiple of it)
+    ff: int = 128                      # transformer: feed-forward width of each block
 
 
 @dataclass
@@ -366,16 +371,25 @@ def validate(cfg: Config, source: str = "config") -> None:
         if not ok:
             raise ConfigError(f"{source}: {msg}")
 
-    need(cfg.model.name in ("mlp", "flatmlp", "cnn", "resnet", "convlstm"), f"unknown model.name '{cfg.model.name}'")
+    need(cfg.model.name in ("mlp", "flatmlp", "cnn", "resnet", "convlstm", "transformer"),
+         f"unknown model.name '{cfg.model.name}'")
     need(cfg.algo.name in ("ppo", "a2c"), f"unknown algo.name '{cfg.algo.name}' (ppo or a2c)")
-    need(cfg.env.obs_mode in ("flat", "grid", "flat+grid"), f"unknown env.obs_mode '{cfg.env.obs_mode}'")
-    need(not cfg.env.grid_lidar or cfg.env.obs_mode != "flat", "env.grid_lidar needs a grid env.obs_mode")
+    need(cfg.env.obs_mode in ("flat", "grid", "flat+grid", "tokens"), f"unknown env.obs_mode '{cfg.env.obs_mode}'")
+    need((cfg.model.name == "transformer") == (cfg.env.obs_mode == "tokens"),
+         "model.name transformer and env.obs_mode tokens go together (the transformer reads limb tokens, no other "
+         "model does)")
+    m = cfg.model
+    need(min(m.d_model, m.layers, m.heads, m.ff) >= 1 and m.d_model % m.heads == 0,
+         f"model.d_model, layers, heads and ff must be >= 1 and d_model a multiple of heads, not {m.d_model}, "
+         f"{m.layers}, {m.heads}, {m.ff}")
+    grid_mode = cfg.env.obs_mode in ("grid", "flat+grid")
+    need(not cfg.env.grid_lidar or grid_mode, "env.grid_lidar needs a grid env.obs_mode")
     need(isinstance(cfg.env.grid_cells, int) and not isinstance(cfg.env.grid_cells, bool) and cfg.env.grid_cells >= 4,
          f"env.grid_cells must be an integer >= 4, not {cfg.env.grid_cells!r}")
     need(isinstance(cfg.train.sampler_workers, int) and 1 <= cfg.train.sampler_workers <= cfg.env.num_envs,
          f"train.sampler_workers must be an integer from 1 to env.num_envs ({cfg.env.num_envs}), "
          f"not {cfg.train.sampler_workers!r}")
-    need(cfg.env.grid_cells == 24 or cfg.env.obs_mode != "flat", "env.grid_cells needs a grid env.obs_mode")
+    need(cfg.env.grid_cells == 24 or grid_mode, "env.grid_cells needs a grid env.obs_mode")
     need(cfg.algo.lr_schedule in ("constant", "linear"), f"unknown algo.lr_schedule '{cfg.algo.lr_schedule}'")
     need(cfg.model.gate_init in ("torch", "orthogonal"),
          f"unknown model.gate_init '{cfg.model.gate_init}' (torch or orthogonal)")

@@ -101,7 +101,7 @@ def policy_env_config(spec: "ModelSpec", **kw: Any) -> EnvConfig:
 
 def env_kwargs(cfg: EnvConfig, sizes: EnvSizes) -> dict[str, Any]:
     kw: dict[str, Any] = dict(hardcore=cfg.hardcore, pad_obs=sizes.obs, pad_action=sizes.action)
-    if cfg.obs_mode != "flat":
+    if cfg.obs_mode in ("grid", "flat+grid"):  # "tokens": the envs run flat (bodies.tokens encodes them)
         kw["obs_mode"] = cfg.obs_mode
     if cfg.grid_lidar or cfg.grid_cells != PAPER_GRID.width:
         kw["grid"] = grid_spec(cfg)
@@ -124,8 +124,8 @@ def make_env(cfg: EnvConfig, body: Body, sizes: EnvSizes, render_mode: str | Non
 def model_spec(cfg: EnvConfig, sizes: EnvSizes) -> ModelSpec:
     from learner.models import ModelSpec  # here, so resolving bodies does not import torch
 
-    if cfg.obs_mode == "flat":
-        return ModelSpec(obs_dim=sizes.obs, action_dim=sizes.action)
+    if cfg.obs_mode in ("flat", "tokens"):
+        return ModelSpec(obs_dim=sizes.obs, action_dim=sizes.action, tokens=cfg.obs_mode == "tokens")
     from learner import observations
 
     return observations.grid_model_spec(cfg, sizes)

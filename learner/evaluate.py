@@ -26,6 +26,7 @@ import torch
 
 from bodies import Body
 from bodies.grid_observations import GridObservations
+from bodies.tokens import TokenObservations, tokens_bound
 from learner.envs import EnvSizes, grid_spec, make_env, policy_env_config
 from learner.models import Policy
 from learner.observations import obs_to_torch, with_flat_size
@@ -91,8 +92,20 @@ class EvalResult:
         return path
 
 
+def policy_sizes(spec: Any, bodies: Sequence[Body]) -> EnvSizes:
+    """The padded sizes of envs a policy of `spec` drives `bodies` in: the spec's, or for a token policy
+    (no weight depends on the sizes) at least the bodies' own, so it drives bodies larger than it trained on."""
+    if not getattr(spec, "tokens", False):
+        return EnvSizes(spec.obs_dim, spec.action_dim)
+    return EnvSizes(max([spec.obs_dim] + [b.obs_size for b in bodies]),
+                    max([spec.action_dim] + [b.action_size for b in bodies]))
+
+
 def check_fits(spec: Any, bodies: Sequence[Body], what: str = "") -> None:
-    """ValueError naming the first body of `bodies` that a policy of `spec` (a ModelSpec) cannot drive."""
+    """ValueError naming the first body of `bodies` that a policy of `spec` (a ModelSpec) cannot drive (a token
+    policy drives any)."""
+    if getattr(spec, "tokens", False):
+        return
     for b in bodies:
         if b.obs_size > spec.obs_dim or b.action_size > spec.action_dim:
             raise ValueError(f"{what + ': ' if what else ''}body '{b.name}' ({b.obs_size} obs, {b.action_size} motors) "
@@ -111,13 +124,14 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     policy.eval()
     device = torch.device(device)
     spec = policy.spec
-    sizes = EnvSizes(spec.obs_dim, spec.action_dim)
+    sizes = policy_sizes(spec, bodies)
     check_fits(spec, bodies)
     env_cfg = policy_env_config(spec, hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode)
     n = max(1, min(num_envs, len(pairs)))
     envs = [make_env(env_cfg, bodies[0], sizes, flat=True) for _ in range(n)]
     grids = None  # grid modes: all envs' grids encoded in one batch, as the sampler does (the same grids)
-    if obs_mode != "flat":
+    tokens = TokenObservations([e.unwrapped for e in envs], tokens_bound(bodies)) if obs_mode == "tokens" else None
+    if obs_mode in ("grid", "flat+grid"):
         from bodies.grid_layout import entries_bound
 
         grids = GridObservations([e.unwrapped for e in envs], obs_mode, entries_bound(bodies, grid_spec(env_cfg)))
@@ -146,7 +160,10 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     state = policy.initial_state(n, device)
     starts = np.ones(n, bool)
     while any(j >= 0 for j in job):
-        batch = with_flat_size({"flat": flat.copy()} if grids is None else grids.observe(flat), obs_sizes)
+        if tokens is not None:
+            batch = tokens.observe(flat)
+        else:
+            batch = with_flat_size({"flat": flat.copy()} if grids is None else grids.observe(flat), obs_sizes)
         obs_t = obs_to_torch(batch, device, None if grids is None else grids.grid_shape)
         mask = torch.as_tensor(np.arange(sizes.action)[None] < motors[:, None], device=device)
         step = policy.act(obs_t, state, torch.as_tensor(starts, device=device), mask, deterministic=True)

@@ -30,6 +30,8 @@ Families (the fields of `ModelConfig` each reads):
 - `cnn`, `resnet`, `convlstm`: convolutions over the body grid with value / mean / std grids read through the
   motor-space index maps (learner.convnets); `std_grid: false` swaps the std grid for a learned log std per
   motor cell (state-independent, as the MLP's).
+- `transformer`: self-attention over limb tokens (`bodies.tokens`, env.obs_mode "tokens"), an LSTM on the
+  hull token, the mean and value read from the motors' tokens (learner.transformer).
 """
 
 from __future__ import annotations
@@ -56,6 +58,7 @@ class ModelSpec:
     motor_shape: tuple[int, int, int] = (0, 0, 0)     # Q, H', W' of the motor grid (grid models)
     occupancy_channels: tuple[int, ...] = field(default=())  # the grid's indicator channels (flatmlp)
     grid_lidar: bool = False                          # the body grid has the lidar channel (env.grid_lidar)
+    tokens: bool = False                              # token observations (env.obs_mode tokens: transformer)
 
 
 class Step(NamedTuple):
@@ -304,4 +307,8 @@ def build_model(cfg: ModelConfig, spec: ModelSpec, normalize_obs: bool = True,
         from learner.convnets import build_grid_model
 
         return build_grid_model(cfg, spec, **kw)
-    raise ValueError(f"unknown model '{cfg.name}' (mlp, flatmlp, cnn, resnet, convlstm)")
+    if cfg.name == "transformer":
+        from learner.transformer import TransformerPolicy
+
+        return TransformerPolicy(cfg, spec, **kw)
+    raise ValueError(f"unknown model '{cfg.name}' (mlp, flatmlp, cnn, resnet, convlstm, transformer)")

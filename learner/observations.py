@@ -5,6 +5,9 @@ What a model reads, by env `obs_mode` (bodies.walker):
 - "grid": {"body_grid": C x H x W, "motor_cells": M x 3, "motor_mask": M, "lidar": 10}
   (C = 20, or 21 with `env.grid_lidar`: the lidar rays' hits as a channel of the grid too)
 - "flat+grid": {"flat": D, "flat_size": (), "body_grid": C x H x W}
+- "tokens": {"hull": 18, "tokens": K x 22, "token_mask": K, "motor_tokens": M, "motor_mask": M} (bodies.tokens:
+  the envs run flat and the limb tokens are gathered from their flat observations; K the most tokens of the
+  bodies; these travel in fragments as they are, a few KB a step)
 "flat_size" (int16) is the body's own observation size: the entries past it are padding (`with_flat_size`
 adds it to what the envs give; the MLPs keep the padding at exactly zero through their normaliser).
 

@@ -13,7 +13,9 @@ import numpy as np
 import torch
 
 from bodies import Body, load_body
-from learner.envs import EnvSizes, make_env, policy_env_config
+from bodies.tokens import TokenObservations, tokens_bound
+from learner.envs import make_env, policy_env_config
+from learner.evaluate import policy_sizes
 from learner.models import Policy
 from learner.observations import obs_to_torch, with_flat_size
 
@@ -26,18 +28,22 @@ def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_
     padded, and its grid laid out (lidar channel or not), as the policy was built (`policy.spec`)."""
     body = load_body(body)
     spec = policy.spec
-    sizes = EnvSizes(spec.obs_dim, spec.action_dim)
+    sizes = policy_sizes(spec, [body])
     env_cfg = policy_env_config(spec, hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode)
     env = make_env(env_cfg, body, sizes, render_mode="rgb_array", render_grid=grid_overlay)
     obs, _ = env.reset(seed=seed)
+    tokens = TokenObservations([env.unwrapped], tokens_bound([body])) if obs_mode == "tokens" else None
     state = policy.initial_state(1)
     mask = torch.as_tensor(np.arange(sizes.action)[None] < body.action_size)
     starts = torch.ones(1, dtype=torch.bool)
 
     frames, ret, done = [env.render()], 0.0, False
     while not done:
-        o = obs if isinstance(obs, dict) else {"flat": obs}
-        obs_t = obs_to_torch(with_flat_size({k: np.asarray(v)[None] for k, v in o.items()}, body.obs_size))
+        if tokens is not None:
+            obs_t = obs_to_torch(tokens.observe(np.asarray(obs)[None]))
+        else:
+            o = obs if isinstance(obs, dict) else {"flat": obs}
+            obs_t = obs_to_torch(with_flat_size({k: np.asarray(v)[None] for k, v in o.items()}, body.obs_size))
         step = policy.act(obs_t, state, starts, mask, deterministic=deterministic)
         state, starts = step.state, torch.zeros(1, dtype=torch.bool)
         obs, reward, terminated, truncated, _ = env.step(np.clip(step.actions[0].numpy(), -1, 1))

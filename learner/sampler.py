@@ -18,7 +18,9 @@ inside the fragment are summarised in `frag.episodes` (body id, return, length).
 In the grid observation modes the envs themselves run in obs_mode "flat" and `bodies.grid_observations` encodes
 all N grids in one batched pass, straight into the compact form fragments carry (the same grids, bit for
 bit, as the envs' own grid mode: far cheaper than N single encodes plus N dense 46 KB copies), on the
-config's grid (`learner.envs.grid_spec`: with `env.grid_lidar`, the lidar channel too).
+config's grid (`learner.envs.grid_spec`: with `env.grid_lidar`, the lidar channel too). In obs_mode "tokens"
+(the transformer) `bodies.tokens.TokenObservations` gathers all N envs' limb tokens from their flat
+observations in one pass, padded to the most tokens any of the bodies has.
 
 No Ray here: a rollout actor of the service holds one Sampler and calls `sample()`.
 """
@@ -31,6 +33,7 @@ import numpy as np
 import torch
 
 from bodies.grid_observations import GridObservations
+from bodies.tokens import TokenObservations, tokens_bound
 from learner.config import Config
 from learner.envs import EnvSizes, grid_spec, make_env, model_spec, resolve_bodies
 from learner.fragments import Fragment
@@ -61,7 +64,10 @@ class Sampler:
         self.grid_width = 0  # fixed width of the compact grids (the most entries any of the bodies can have)
         self.grids: GridObservations | None = None
         self.grid_shape: tuple[int, int, int] | None = None
-        if cfg.env.obs_mode != "flat":
+        self.tokens: TokenObservations | None = None
+        if cfg.env.obs_mode == "tokens":
+            self.tokens = TokenObservations([e.unwrapped for e in self.envs], tokens_bound(self.bodies))
+        elif cfg.env.obs_mode != "flat":
             from bodies.grid_layout import entries_bound
 
             self.grid_width = entries_bound(self.bodies, grid_spec(cfg.env))
@@ -93,10 +99,14 @@ class Sampler:
 
     def _observe(self) -> dict[str, np.ndarray]:
         """The model's observation of every env's current state (`self.flat`, and the grids if any)."""
+        if self.tokens is not None:
+            return self.tokens.observe(self.flat)
         obs = {"flat": self.flat.copy()} if self.grids is None else self.grids.observe(self.flat)
         return with_flat_size(obs, self._obs_sizes[self.body_ids])
 
     def _final_obs(self, i: int, flat: np.ndarray) -> dict[str, np.ndarray]:
+        if self.tokens is not None:
+            return self.tokens.observe_one(i, flat)
         obs = {"flat": flat} if self.grids is None else self.grids.observe_one(i)
         return with_flat_size(obs, self._obs_sizes[self.body_ids[i]])
 

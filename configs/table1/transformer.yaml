@@ -1,0 +1,49 @@
+# Table 1, beyond the paper: a limb-token transformer (learner.transformer): one token per body part (with the
+# joint that moves it) and a hull token with the lidar (obs_mode tokens, bodies.tokens), 2 pre-norm
+# self-attention blocks of width 64 (2 heads, feed-forward 128), an LSTM of 64 on the hull token, the action
+# mean and the value read from the motors' tokens; about 100k parameters. The Table 1 recipe of
+# configs/table1/mlp.yaml (same algorithm, same env-step budget, same samples per update); its step size is
+# the MLP's until a short study sets it (issue 33). One command:
+#   jsonwalker train --config configs/table1/transformer.yaml
+env:
+  bodies: paper-bipedal:train
+  obs_mode: tokens
+  num_envs: 16                     # per rollout actor
+model:
+  name: transformer
+  d_model: 64
+  layers: 2
+  heads: 2
+  ff: 128
+  lstm: 64
+  init_log_std: -0.5
+algo:
+  name: ppo
+  fragment_length: 256
+  gamma: 0.99
+  gae_lambda: 0.95
+  lr: 3.0e-4
+  lr_schedule: linear
+  epochs: 10
+  minibatches: 4
+  clip: 0.2
+  vf_coef: 0.5
+  ent_coef: 0.0
+  max_grad_norm: 0.5
+train:
+  total_steps: 6000000
+  checkpoint_every: 60             # iterations: a validated checkpoint every 491,520 env steps
+  threads: 1                       # the learner's torch threads, as the MLP rows
+tracking:
+  experiment: table1
+  run_name: table1-transformer
+  register_as: table1-transformer
+service:
+  rollout_workers: 2
+  rollout_cpus: 0.5
+  learner_cpus: 0.5
+  validation_workers: 1
+  validation_cpus: 0.5
+  max_policy_lag: 2
+  valid_episodes: 5                # x 30 validation bodies per checkpoint
+  final_episodes: 100              # the champion on each of the 60 train and 30 test bodies (the paper)
