@@ -22,6 +22,10 @@ its features. The body is the joint tree grown from the Hull, breadth first, par
   a limit) and the part's rest angle.
 - a hinge that closes a loop of the tree (both its parts already reached) gets a token of its own, after
   the limb tokens: its readings and static entries with "has a part" 0, so every motor has a token.
+- a part with nothing to read or drive (it reports no state, and its joint is neither reported nor actuated:
+  the passive hull segments of the randomized bodies) has no token. Like the grid and the flat observation,
+  which show only what is reported, the tokens carry no part that has no readings; and a paper-bipedal body,
+  1 to 12 hull segments, is always 4 limb tokens (plus the hull's), not up to 15.
 
 The readings are the flat observation's own numbers (the same scalings; `obs_names`), gathered by an index
 map computed once per body (`source`); the static entries never change while the body moves. "motor_tokens"
@@ -106,10 +110,13 @@ class BodyTokens:
                             limbs.append((there, j, anchor))
                             nxt.append(there)
             level = sorted(nxt)
-        loops = [h for h in sorted(body.hinges, key=lambda h: h.name) if h.name not in used]
+        loops = [h for h in sorted(body.hinges, key=lambda h: h.name)
+                 if h.name not in used and (h.enable_motor or h.name in hinge_at)]
 
         source, static, token_of = [], [], {}
         for name, j, anchor in limbs:
+            if name not in reported and j.name not in hinge_at and not getattr(j, "enable_motor", False):
+                continue  # nothing to read and nothing to drive (a passive hull segment): no token
             p = parts[name]
             src = [5 * reported[name] + c for c in range(5)] if name in reported else [zero] * 5
             static.append(self._static(body, p, j, anchor, name in reported))

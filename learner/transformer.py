@@ -8,9 +8,10 @@ the Hull, its size, depth and joint limits), "token_mask" (T x N x K) the real o
 
 Why a token per part (the part with its parent joint) and not per joint: a motor moves one limb, so its
 token holds both what the motor reads (joint angle, speed) and what it moves (the limb's angle, velocity,
-ground contact), as MetaMorph's limb tokens; and a body has about as many tokens as parts (5 for the
-canonical walker, 16 for a 12-segment paper body) instead of parts plus joints. A hinge that closes a loop
-of the tree gets a token of its own, so every motor has one. There are no learned position embeddings: a
+ground contact), as MetaMorph's limb tokens; and a body has about as many tokens as parts instead of parts
+plus joints (with the hull's: 5 for the canonical walker and every paper-bipedal body, whose passive hull
+segments have nothing to read and get none; 21 for the centipede), and attention costs the square of that.
+A hinge that closes a loop of the tree gets a token of its own, so every motor has one. There are no learned position embeddings: a
 token's place in the body is in its features (rest position relative to the Hull, size), what the grid
 encodes by place, so nothing is tied to a token index and any body can be read.
 

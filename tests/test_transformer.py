@@ -21,7 +21,7 @@ torch.set_num_threads(1)
 PRESET = "configs/table1/transformer.yaml"
 SMALL = ["env.num_envs=4", "algo.fragment_length=16", "algo.epochs=2", "algo.minibatches=2", "train.threads=1",
          "train.device=cpu"]
-MIXED = "bipedal,dog,paper-bipedal:train"   # 5 to 16 tokens, 4 to 8 motors
+MIXED = "bipedal,dog,paper-bipedal:train"   # 4 or 8 limb tokens, 4 or 8 motors
 
 
 def small_cfg(*more: str, bodies_spec: str = MIXED):
@@ -48,6 +48,9 @@ def test_tokens_of_the_canonical_walker():
     body = bodies.load_body("bipedal")
     lay = BodyTokens(body)
     assert lay.n_tokens == 4 and lay.motor_mask.tolist() == [1, 1, 1, 1]   # 4 leg parts, each with its hinge
+    # the paper's bodies: passive, unreported hull segments (1 to 12) have no token; the legs do
+    segmented = [b for b in bodies.load_dataset("paper-bipedal").train if b.name.startswith("bipedal-s12")][0]
+    assert len(segmented.parts) == 16 and BodyTokens(segmented).n_tokens == 4
     obs, env = flat_obs(body)
     tok = lay.encode(obs)
     np.testing.assert_array_equal(tok["hull"][:5], obs[:5])                 # the Hull's readings
@@ -95,6 +98,27 @@ def test_mixed_bodies_share_a_batch_and_ppo_minibatches():
         assert all(np.isfinite(m[key]) for key in ("policy_loss", "value_loss", "entropy", "grad_norm"))
         losses.append(m["value_loss"])
     assert all(np.isfinite(losses))
+    sampler.close()
+
+
+def test_on_policy_update_sees_what_was_sampled():
+    """Fresh data trains at ratio 1 with the statistics it was sampled with; the update's own value pass
+    (values not reused) gives the sampler's values, the padded motors left out; time-limit cuts bootstrap
+    from the final observation's tokens."""
+    cfg = small_cfg("env.max_episode_steps=10", "algo.reuse_values=false", "algo.epochs=1", "algo.minibatches=1",
+                    bodies_spec="bipedal,dog")
+    learner = Learner(cfg, device="cpu")
+    sampler = Sampler(cfg, seed=5)
+    sampler.set_weights(*reversed(learner.weights()))
+    frag = sampler.sample()
+    assert (frag.action_mask.sum(-1) == 4).any() and (frag.action_mask.sum(-1) == 8).any()
+    assert frag.truncated.any() and (frag.bootstrap_values[frag.truncated] != 0).all()
+    before = learner.policy.obs_norm.tokens.count.clone()
+    m = learner.update(frag)
+    assert m["values_reused"] == 0.0
+    assert m["value_mean"] == pytest.approx(float(frag.values.mean()), abs=1e-5)
+    assert m["approx_kl"] == pytest.approx(0.0, abs=1e-6) and m["clip_fraction"] == 0.0
+    assert learner.policy.obs_norm.tokens.count > before
     sampler.close()
 
 
