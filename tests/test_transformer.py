@@ -204,6 +204,17 @@ def test_checkpoint_round_trip_gives_the_same_actions(tmp_path):
     sampler.close()
 
 
+def test_zoo_export_replays_bit_for_bit(tmp_path):
+    """The zoo's path: a slim checkpoint and its check episodes, replayed (on a body it never trained on)."""
+    from learner import zoo
+
+    learner = Learner(small_cfg(bodies_spec="bipedal"), device="cpu")
+    record = dict(name="t", model="transformer", results={}, env_steps=0, minutes=0.0, command="test", commit="x")
+    entry = zoo.export(learner.checkpoint(), record, [("bipedal", "bipedal", 0), ("dog", "dog", 1)], tmp_path, 2)
+    assert "optimizer" not in zoo.checkpoint("t", tmp_path)
+    assert [now for _, now in zoo.verify("t", tmp_path)] == [c["return"] for c in entry.check]
+
+
 def test_config_checks():
     with pytest.raises(ConfigError, match="unknown key 'model.d_modle'"):
         load_config(PRESET, ["model.d_modle=32"])
