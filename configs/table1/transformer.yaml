@@ -1,9 +1,12 @@
 # Table 1, beyond the paper: a limb-token transformer (learner.transformer): one token per body part (with the
 # joint that moves it) and a hull token with the lidar (obs_mode tokens, bodies.tokens), 2 pre-norm
 # self-attention blocks of width 64 (2 heads, feed-forward 128), an LSTM of 64 on the hull token, the action
-# mean and the value read from the motors' tokens; about 100k parameters. The Table 1 recipe of
+# mean and the value read from the motors' tokens; 103,314 parameters. The Table 1 recipe of
 # configs/table1/mlp.yaml (same algorithm, same env-step budget, same samples per update); its step size is
-# the MLP's until a short study sets it (issue 33). One command:
+# the MLP's until a short study sets it (issue 33). Speed on 2 cores shared with other jobs (load average 4-12,
+# so rough): benchmarks/learner_speed.py --presets table1/mlp table1/convlstm table1/transformer --threads 1
+# --rounds 2, learner samples/s 595 / 210 / 411, serial env steps/s 361 / 148 / 269; a 2-minute --serial run
+# of this preset 270-390 env steps/s an update (learner 450-630 samples/s). One command:
 #   jsonwalker train --config configs/table1/transformer.yaml
 env:
   bodies: paper-bipedal:train
