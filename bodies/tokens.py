@@ -167,6 +167,17 @@ class BodyTokens:
                 "motor_tokens": self.motor_tokens.copy(), "motor_mask": self.motor_mask.copy()}
 
 
+def token_spaces(n_tokens: int, max_motors: int) -> dict[str, Any]:
+    """The gymnasium spaces of a token observation (`BodyTokens.encode`) of `n_tokens` tokens."""
+    from gymnasium import spaces
+
+    return {"hull": spaces.Box(-np.inf, np.inf, (HULL_FEATURES,), np.float32),
+            "tokens": spaces.Box(-np.inf, np.inf, (n_tokens, TOKEN_FEATURES), np.float32),
+            "token_mask": spaces.Box(0, 1, (n_tokens,), np.int8),
+            "motor_tokens": spaces.Box(0, max(n_tokens - 1, 0), (max_motors,), np.int16),
+            "motor_mask": spaces.Box(0, 1, (max_motors,), np.int8)}
+
+
 def tokens_bound(bodies: Sequence[Body]) -> int:
     """The most tokens any of `bodies` has (hull excluded): a fixed token width for a batch of them."""
     return max(BodyTokens(b).n_tokens for b in bodies)

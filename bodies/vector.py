@@ -11,6 +11,8 @@ observations into the grid observations in one `bodies.grid_batch.GridBatch` pas
 bit for bit, as a SyncVectorEnv of envs in that obs_mode (`vectorization_mode="sync"`), for a fraction of the
 cost (`benchmarks/grid_speed.py`: one env's own grid encode is ~1.3x its flat step, a batch of 16 under 10%).
 Autoreset is SyncVectorEnv's (next step); bodies switched by `reset(options={"body": ...})` are followed.
+In obs_mode "tokens" `TokenVectorEnv` gathers all envs' limb tokens (`bodies.tokens`) in one pass, padded to
+`max_tokens` (default: the most tokens of the envs' first bodies).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from gymnasium.vector.utils import batch_space
 
 from bodies.grid import GridSpec
 from bodies.grid_observations import GridObservations
+from bodies.tokens import TokenObservations, tokens_bound
 from bodies.walker import OBS_MODES, observation_space
 
 ENV_ID = "JSONWalker-v0"
@@ -46,6 +49,24 @@ class GridVectorEnv(VectorObservationWrapper):
         return self.grids.dense(self.grids.observe(observations))
 
 
+class TokenVectorEnv(VectorObservationWrapper):
+    """A SyncVectorEnv of JSONWalkers in obs_mode "flat", observed as limb tokens (`bodies.tokens`), all envs in
+    one gather; `max_tokens` (default: the most tokens of the envs' first bodies) must hold every later body."""
+
+    def __init__(self, env: SyncVectorEnv, max_tokens: int | None = None):
+        super().__init__(env)
+        walkers = [e.unwrapped for e in env.envs]
+        first = walkers[0]
+        width = max_tokens if max_tokens is not None else tokens_bound([w.body for w in walkers])
+        self.tokens = TokenObservations(walkers, width)
+        self.single_observation_space = observation_space("tokens", first.observation_space.shape[0],
+                                                          first.action_space.shape[0], first.grid_spec, width)
+        self.observation_space = batch_space(self.single_observation_space, env.num_envs)
+
+    def observations(self, observations: np.ndarray) -> dict[str, np.ndarray]:
+        return self.tokens.observe(observations)
+
+
 def make_vector(num_envs: int = 1, obs_mode: str = "flat", grid: GridSpec | dict | None = None,
                 **kwargs: Any) -> gym.vector.VectorEnv:
     """`gymnasium.make_vec`'s constructor for JSONWalker: `kwargs` are JSONWalker's (and `max_episode_steps`)."""
@@ -56,4 +77,6 @@ def make_vector(num_envs: int = 1, obs_mode: str = "flat", grid: GridSpec | dict
         return gym.make(ENV_ID, obs_mode="flat", grid=grid, **kwargs)
 
     env = SyncVectorEnv([one for _ in range(num_envs)])
+    if obs_mode == "tokens":
+        return TokenVectorEnv(env, kwargs.get("max_tokens"))
     return env if obs_mode == "flat" else GridVectorEnv(env, obs_mode)

@@ -45,6 +45,15 @@ point (rays that hit terrain within range; `lidar_points()`, relative to the Hul
 are cast from it), as the original paper code's grid had.
 `obs_mode="flat+grid"` gives a dict of `flat` (the flat vector above) and `body_grid` (for FlatMLP).
 `render_grid=True` overlays the occupied grid cells and the motor cells on "rgb_array" frames.
+
+## Observation (tokens)
+
+`obs_mode="tokens"` observes the body as limb tokens (`bodies.tokens`: one per part with readings or a motor,
+carrying its readings, rest position relative to the Hull and size, and a hull token with the lidar), for
+attention policies: a dict of `hull` (18,), `tokens` (K, 22) float32, `token_mask` (K,) int8,
+`motor_tokens` (M,) int16 and `motor_mask` (M,) int8. K is `max_tokens` (default: the first body's token
+count; a later body must fit it, as `pad_obs`). A batch of envs in obs_mode "flat" is cheaper to tokenise
+together (`bodies.tokens.TokenObservations`, what the sampler does: the same arrays).
 Many envs are cheaper to encode together: in obs_mode "flat", `grid_layout` and `grid_rotations()` are
 all `bodies.grid_batch.GridBatch` needs (the sampler and evaluation do this, `bodies.grid_observations`).
 
@@ -96,6 +105,7 @@ from bodies.geometry import is_centred_box
 from bodies.grid import LIDAR_RAYS, GridSpec, grid_spaces
 from bodies.grid_layout import BodyGrid
 from bodies.loader import load_body
+from bodies.tokens import BodyTokens, token_spaces
 
 FINISH_X = (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP
 _RAY_DX = [math.sin(1.5 * i / 10.0) * LIDAR_RANGE for i in range(LIDAR_RAYS)]
@@ -104,7 +114,7 @@ _VX = 0.3 * (VIEWPORT_W / SCALE) / FPS
 _VY = 0.3 * (VIEWPORT_H / SCALE) / FPS
 
 BodySource = "str | os.PathLike[str] | Mapping[str, Any] | Body"
-OBS_MODES = ("flat", "grid", "flat+grid")
+OBS_MODES = ("flat", "grid", "flat+grid", "tokens")
 _LAYOUTS: dict[tuple, tuple[Body, BodyGrid]] = {}  # JSONWalker.grid_layout's cache (oldest dropped first)
 _MAX_LAYOUTS = 1024
 
@@ -167,11 +177,14 @@ def _color(rgb: tuple[float, float, float]) -> tuple[int, int, int]:
     return tuple(int(round(255 * c)) for c in rgb)  # type: ignore[return-value]
 
 
-def observation_space(obs_mode: str, n_obs: int, n_act: int, spec: GridSpec) -> spaces.Space:
-    """A JSONWalker's observation space: `n_obs` flat entries, `n_act` motors, the grid of `spec`."""
+def observation_space(obs_mode: str, n_obs: int, n_act: int, spec: GridSpec, n_tokens: int = 0) -> spaces.Space:
+    """A JSONWalker's observation space: `n_obs` flat entries, `n_act` motors, the grid of `spec`, `n_tokens`
+    limb tokens (obs_mode "tokens")."""
     flat = spaces.Box(-np.inf, np.inf, (n_obs,), np.float32)
     if obs_mode == "flat":
         return flat
+    if obs_mode == "tokens":
+        return spaces.Dict(token_spaces(n_tokens, n_act))
     if obs_mode == "grid":
         return spaces.Dict(grid_spaces(spec, n_act, LIDAR_RAYS))
     return spaces.Dict({"flat": flat, "body_grid": grid_spaces(spec)["body_grid"]})
@@ -190,9 +203,11 @@ class JSONWalker(BipedalWalker):
         obs_mode: str = "flat",
         grid: GridSpec | Mapping[str, Any] | None = None,
         render_grid: bool = False,
+        max_tokens: int | None = None,
     ):
         super().__init__(render_mode=render_mode, hardcore=hardcore)
-        EzPickle.__init__(self, body, hardcore, render_mode, pad_obs, pad_action, obs_mode, grid, render_grid)
+        EzPickle.__init__(self, body, hardcore, render_mode, pad_obs, pad_action, obs_mode, grid, render_grid,
+                          max_tokens)
         if obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {', '.join(OBS_MODES)}, not {obs_mode!r}")
         self.parts: list[Any] = []
@@ -200,11 +215,14 @@ class JSONWalker(BipedalWalker):
         self.joints: list[Any] = []
         self._pad_obs, self._pad_action = pad_obs, pad_action
         self.obs_mode, self.grid_spec, self.render_grid = obs_mode, GridSpec.of(grid), render_grid
-        self._grid_obs = obs_mode != "flat"
+        self._grid_obs = obs_mode in ("grid", "flat+grid")
         first = load_body(body)
         n_obs = pad_obs if pad_obs is not None else first.obs_size
         n_act = pad_action if pad_action is not None else first.action_size
-        self.observation_space = observation_space(obs_mode, n_obs, n_act, self.grid_spec)
+        self._max_tokens = max_tokens
+        self._n_tokens = max_tokens if max_tokens is not None else BodyTokens(first).n_tokens
+        self._tokens: BodyTokens | None = None
+        self.observation_space = observation_space(obs_mode, n_obs, n_act, self.grid_spec, self._n_tokens)
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
         self._n_obs = n_obs
         self._set_body(first)
@@ -219,6 +237,11 @@ class JSONWalker(BipedalWalker):
                 hint = "raise the padding" if pad is not None else "create the env with pad_obs and pad_action"
                 raise ValueError(f"body '{body.name}' ({body.source}) needs {need} {what} entries but this env's "
                                  f"{what} space has {room}; {hint} to switch between bodies of different sizes")
+        tokens = BodyTokens(body, self.action_space.shape[0]) if self.obs_mode == "tokens" else None
+        if tokens is not None and tokens.n_tokens > self._n_tokens:
+            raise ValueError(f"body '{body.name}' ({body.source}) has {tokens.n_tokens} tokens but this env's "
+                             f"observation has {self._n_tokens}; create the env with max_tokens to switch between "
+                             "bodies of different sizes")
         self.body = body
         names = [p.name for p in body.parts]
         self._index = {n: i for i, n in enumerate(names)}
@@ -241,6 +264,7 @@ class JSONWalker(BipedalWalker):
         self._grid = None
         if self._grid_obs or self.render_grid:
             self._grid = self.grid_layout
+        self._tokens = tokens
 
     # -- episode ---------------------------------------------------------------------------------------
 
@@ -332,7 +356,7 @@ class JSONWalker(BipedalWalker):
             self._obs[:] = 0.0
             for ray in self.lidar:  # not cast: no hits
                 ray.fraction = 1.0
-            obs = self._grid_observation(None) if self._grid_obs else self._obs.copy()
+            obs = self._grid_observation(None) if self._grid_obs else self._observation()
             return obs, -100.0, True, False, {"physics_diverged": True}
         state: list[float] = []
         contacts = self._contacts.count
@@ -366,7 +390,15 @@ class JSONWalker(BipedalWalker):
             self.render()
         if self._grid_obs:
             return self._grid_observation(obs), reward, terminated, False, {}
+        if self._tokens is not None:
+            return self._observation(), reward, terminated, False, {}
         return obs.copy(), reward, terminated, False, {}
+
+    def _observation(self) -> np.ndarray | dict[str, np.ndarray]:
+        """The flat observation, or in obs_mode "tokens" its limb tokens."""
+        if self._tokens is not None:
+            return self._tokens.encode(self._obs, self._n_tokens)
+        return self._obs.copy()
 
     # -- grids -----------------------------------------------------------------------------------------
 
