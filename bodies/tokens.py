@@ -4,6 +4,7 @@
     obs = layout.encode(flat_obs)                        # one env's token observation
     tok = TokenObservations(walkers, width=tokens_bound(bodies))   # many envs (obs_mode "flat"), batched
     obs = tok.observe(flat)                              # flat (N, D): every env's flat observation
+    # or, with the environment doing it: JSONWalker(body="dog", obs_mode="tokens", max_tokens=8)
 
 What the body grid says by place (where each sensor sits on the body, which depth group) a token says by
 its features. The body is the joint tree grown from the Hull, breadth first, parts and joints in name order
