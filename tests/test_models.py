@@ -341,7 +341,7 @@ def test_flatmlp_sparse_first_layer_equals_the_dense_product():
 
 def test_unknown_model_name():
     with pytest.raises(ValueError, match="unknown model"):
-        build_model(ModelConfig(name="transformer"), ModelSpec(obs_dim=3, action_dim=1))
+        build_model(ModelConfig(name="perceiver"), ModelSpec(obs_dim=3, action_dim=1))
 
 
 def test_orthogonal_gate_init_keeps_the_convlstm_features_at_scale():
