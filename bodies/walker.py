@@ -45,6 +45,8 @@ point (rays that hit terrain within range; `lidar_points()`, relative to the Hul
 are cast from it), as the original paper code's grid had.
 `obs_mode="flat+grid"` gives a dict of `flat` (the flat vector above) and `body_grid` (for FlatMLP).
 `render_grid=True` overlays the occupied grid cells and the motor cells on "rgb_array" frames.
+Many envs are cheaper to encode together: in obs_mode "flat", `grid_layout` and `grid_rotations()` are
+all `bodies.grid_batch.GridBatch` needs (the sampler and evaluation do this, `bodies.grid_observations`).
 
 ## Observation (tokens)
 
@@ -54,8 +56,6 @@ attention policies: a dict of `hull` (18,), `tokens` (K, 22) float32, `token_mas
 `motor_tokens` (M,) int16 and `motor_mask` (M,) int8. K is `max_tokens` (default: the first body's token
 count; a later body must fit it, as `pad_obs`). A batch of envs in obs_mode "flat" is cheaper to tokenise
 together (`bodies.tokens.TokenObservations`, what the sampler does: the same arrays).
-Many envs are cheaper to encode together: in obs_mode "flat", `grid_layout` and `grid_rotations()` are
-all `bodies.grid_batch.GridBatch` needs (the sampler and evaluation do this, `bodies.grid_observations`).
 
 ## Reward and episode end
 
@@ -219,8 +219,9 @@ class JSONWalker(BipedalWalker):
         first = load_body(body)
         n_obs = pad_obs if pad_obs is not None else first.obs_size
         n_act = pad_action if pad_action is not None else first.action_size
-        self._max_tokens = max_tokens
-        self._n_tokens = max_tokens if max_tokens is not None else BodyTokens(first).n_tokens
+        self._n_tokens = 0  # obs_mode tokens: the observation's tokens, max_tokens or the first body's
+        if obs_mode == "tokens":
+            self._n_tokens = max_tokens if max_tokens is not None else BodyTokens(first).n_tokens
         self._tokens: BodyTokens | None = None
         self.observation_space = observation_space(obs_mode, n_obs, n_act, self.grid_spec, self._n_tokens)
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
