@@ -34,9 +34,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 OUT = ROOT / "results" / "table1"
-ROWS = ("mlp", "flatmlp", "convlstm", "canonical-mlp")
+ROWS = ("mlp", "flatmlp", "convlstm", "canonical-mlp", "transformer")
 PAPER = {"mlp": (0.846, 0.761), "convlstm": (0.899, 0.832), "flatmlp": (0.519, 0.218), "canonical-mlp": (0.393, 0.246)}
-LABEL = {"mlp": "MLP (+LSTM)", "flatmlp": "FlatMLP", "convlstm": "ConvLSTM", "canonical-mlp": "Canonical MLP"}
+# transformer: a row beyond the paper (limb tokens, learner.transformer); no paper numbers
+LABEL = {"mlp": "MLP (+LSTM)", "flatmlp": "FlatMLP", "convlstm": "ConvLSTM", "canonical-mlp": "Canonical MLP",
+         "transformer": "Transformer (limb tokens)"}
 FIELDS = ("model", "multitask", "zero_shot", "multitask_low", "multitask_high", "zero_shot_low", "zero_shot_high",
           "env_steps", "minutes", "seed", "commit")
 CURVES = {"return_mean": "train", "valid/return_mean": "valid", "valid/solved_fraction": "valid_solved"}
@@ -238,9 +240,9 @@ def markdown(table: list[dict], metas: dict) -> str:
              "| model | multitask (ours) | zero-shot (ours) | multitask (paper) | zero-shot (paper) | env steps | minutes (2 cores) |",
              "|---|---|---|---|---|---|---|"]
     for r in table:
-        paper = PAPER[r["model"]]
-        lines.append(f"| {LABEL[r['model']]} | {pct(r, 'multitask')} | {pct(r, 'zero_shot')} | {100 * paper[0]:.1f}% "
-                     f"| {100 * paper[1]:.1f}% | {r['env_steps']:,} | {r['minutes']:.0f} |")
+        paper = [f"{100 * x:.1f}%" for x in PAPER.get(r["model"], ())] or ["-", "-"]
+        lines.append(f"| {LABEL[r['model']]} | {pct(r, 'multitask')} | {pct(r, 'zero_shot')} | {paper[0]} "
+                     f"| {paper[1]} | {r['env_steps']:,} | {r['minutes']:.0f} |")
     missing = [m for m in ROWS if m not in metas]
     if missing:
         lines += ["", "Not trained yet: " + ", ".join(LABEL[m] for m in missing) + "."]
