@@ -10,13 +10,14 @@ same two commands a user would type:
     jsonwalker train --serial --resume state/BODY.pt --state-file state/BODY.pt --max-minutes M   # until STEPS
     jsonwalker evaluate --model state/BODY.pt --bodies BODY.json --episodes 100 --out evaluations/BODY.csv
 
-    python benchmarks/ceiling.py train [--bodies NAME ...] [--steps 2000000] [--minutes 150]
+    python benchmarks/ceiling.py train [--bodies NAME ...] [--steps 3000000] [--minutes 150]
     python benchmarks/ceiling.py report       # ceiling.md and solved_by_leg_position.png from what is there
 
 `train` works through the bodies in order for at most `--minutes`: a specialist stopped by the clock keeps
 its state in `results/table1/ceiling/state/BODY.pt` (commit it) and goes on from there next time, so the
 result is that of its env-step budget, however loaded or short the sessions were; a finished one is
-evaluated, written to `specialists.csv` and its state dropped. `report` reads that file and the rows'
+evaluated, written to `specialists.csv` (one row per body and budget) and its final state kept in
+`state/done/`, from which a larger `--steps` goes on (its linear schedule restarted over the remainder). `report` reads that file and the rows'
 `results/table1/per_body.csv`. A
 body's leg position is the manifest's `hull_segment / (segments - 1)`: 0 at the hull's rear end, 1 at its
 front, 0.5 for a one-segment hull.
@@ -53,9 +54,17 @@ def leg_position(record: dict) -> float:
     return 0.5 if s == 1 else int(record["hull_segment"]) / (s - 1)
 
 
-def _done() -> dict[str, dict]:
+def _rows() -> list[dict]:
     path = OUT / "specialists.csv"
-    return {r["body"]: r for r in csv.DictReader(path.open())} if path.exists() else {}
+    return list(csv.DictReader(path.open())) if path.exists() else []
+
+
+def _done() -> dict[str, int]:
+    """Each evaluated specialist's largest budget (env steps)."""
+    out: dict[str, int] = {}
+    for r in _rows():
+        out[r["body"]] = max(out.get(r["body"], 0), int(r["env_steps"]))
+    return out
 
 
 def _commit() -> str:
@@ -69,18 +78,23 @@ def _jsonwalker(*args: str, log: Path) -> int:
 
 
 def train_one(name: str, steps: int, minutes: float) -> dict | None:
-    """Train the specialist for at most `minutes` (from its state file when there is one); its row once it has
-    `steps` env steps and is evaluated, else None (the state file holds where it is)."""
+    """Train the specialist for at most `minutes` toward `steps` env steps (from its state file when there is
+    one; a specialist finished at a smaller budget goes on from its final state, its linear learning-rate
+    schedule restarted over the new remainder); its row once it has `steps` env steps and is evaluated, else
+    None (the state file holds where it is)."""
     from learner.checkpoint import load_checkpoint
 
     record = manifest()[name]
     body = DATASET / record["file"]
-    state = OUT / "state" / f"{name}.pt"
+    state, done = OUT / "state" / f"{name}.pt", OUT / "state" / "done" / f"{name}.pt"
     log = OUT / "logs" / f"{name}.log"
     log.parent.mkdir(parents=True, exist_ok=True)
+    if not state.exists() and done.exists():
+        state.parent.mkdir(parents=True, exist_ok=True)
+        done.replace(state)
     common = ["--serial", "--state-file", str(state), "--max-minutes", f"{minutes:.1f}"]
     if state.exists():
-        code = _jsonwalker("train", "--resume", str(state), *common, log=log)
+        code = _jsonwalker("train", "--resume", str(state), *common, "--set", f"train.total_steps={steps}", log=log)
     else:
         code = _jsonwalker("train", "--config", str(ROOT / "configs/table1/canonical-mlp.yaml"), *common, "--set",
                            f"env.bodies={body.relative_to(ROOT)}", "env.num_envs=32", f"train.total_steps={steps}",
@@ -89,11 +103,11 @@ def train_one(name: str, steps: int, minutes: float) -> dict | None:
     if code not in (0, 130) or not state.exists():
         raise SystemExit(f"specialist {name}: training failed (exit {code}), see {log}")
     ckpt = load_checkpoint(state)
-    if int(ckpt["step"]) < int(ckpt["config"]["train"]["total_steps"]):
-        print(f"{name}: {int(ckpt['step']):,} of {int(ckpt['config']['train']['total_steps']):,} env steps; "
-              f"goes on from {state.relative_to(ROOT)} next time", flush=True)
+    if int(ckpt["step"]) < steps:
+        print(f"{name}: {int(ckpt['step']):,} of {steps:,} env steps; goes on from {state.relative_to(ROOT)} "
+              "next time", flush=True)
         return None
-    out = OUT / "evaluations" / f"{name}.csv"
+    out = OUT / "evaluations" / f"{name}-{int(ckpt['step'])}.csv"
     out.parent.mkdir(parents=True, exist_ok=True)
     if _jsonwalker("evaluate", "--model", str(state), "--bodies", str(body), "--episodes", "100", "--out", str(out),
                    log=log):
@@ -103,7 +117,8 @@ def train_one(name: str, steps: int, minutes: float) -> dict | None:
            "leg_position": f"{leg_position(record):.3f}", "mean": f"{float(result['mean']):.1f}",
            "std": f"{float(result['std']):.1f}", "solved": str(float(result["mean"]) > 200),
            "env_steps": int(ckpt["step"]), "runs": " ".join(ckpt.get("lineage", [])), "commit": _commit()}
-    state.unlink()
+    done.parent.mkdir(parents=True, exist_ok=True)
+    state.replace(done)                     # kept (a few MB): a larger budget goes on from it
     return row
 
 
@@ -112,7 +127,7 @@ def train(names: list[str], steps: int, minutes: float) -> None:
     path = OUT / "specialists.csv"
     deadline = time.monotonic() + 60 * minutes
     for name in names:
-        if name in _done():
+        if _done().get(name, 0) >= steps:
             continue
         left = (deadline - time.monotonic()) / 60
         if left < 2:
@@ -140,7 +155,7 @@ def report() -> None:
 
     records = manifest()
     per_body = list(csv.DictReader((ROOT / "results/table1/per_body.csv").open()))
-    specialists = _done()
+    specialists = _rows()
     models = [m for m in ROW_LABEL if any(r["model"] == m for r in per_body)]
     bins = [(0.0, 0.0001), (0.0001, 0.2), (0.2, 0.6001), (0.6001, 0.9999), (0.9999, 1.0)]
     names = ["0 (rear end)", "(0, 0.2)", "[0.2, 0.6]", "(0.6, 1)", "1 (front end)"]
@@ -154,7 +169,8 @@ def report() -> None:
             fr.append(np.mean([r["solved"] == "True" for r in rows]) if rows else np.nan)
             counts.append(len(rows))
         ax.bar(np.arange(len(bins)) + (i - (len(models) - 1) / 2) * width, fr, width, label=ROW_LABEL[m])
-    for s in specialists.values():
+    largest = _done()
+    for s in (s for s in specialists if int(s["env_steps"]) == largest[s["body"]]):
         x = next(j for j, (lo, hi) in enumerate(bins) if lo <= float(s["leg_position"]) <= hi)
         ax.scatter(x, 1.04 if s["solved"] == "True" else -0.04, marker="*", s=140, color="black", zorder=5)
     ax.scatter([], [], marker="*", s=140, color="black", label="specialist (top: solved, bottom: not)")
@@ -172,7 +188,7 @@ def report() -> None:
              "| body | split | segments | leg position | specialist mean (100 ep.) | solved | env steps | "
              + " | ".join(ROW_LABEL[m] for m in models) + " |",
              "|" + "---|" * (7 + len(models))]
-    for s in specialists.values():
+    for s in specialists:
         row_means = [next((f"{float(r['mean']):.0f}" for r in per_body if r["model"] == m and r["body"] == s["body"]),
                           "") for m in models]
         lines.append(f"| {s['body']} | {s['split']} | {s['segments']} | {float(s['leg_position']):.2f} | {s['mean']} | "
@@ -187,7 +203,7 @@ def main() -> None:
     sub = p.add_subparsers(dest="cmd", required=True)
     t = sub.add_parser("train", help="train and evaluate the specialists not yet in specialists.csv")
     t.add_argument("--bodies", nargs="+", default=list(DEFAULT_BODIES), metavar="NAME")
-    t.add_argument("--steps", type=int, default=2_000_000, help="env steps per specialist (the lr schedule's end)")
+    t.add_argument("--steps", type=int, default=3_000_000, help="env steps per specialist (the lr schedule's end)")
     t.add_argument("--minutes", type=float, default=150.0, help="wall-clock bound of this call (the states stay)")
     sub.add_parser("report", help="ceiling.md and solved_by_leg_position.png")
     args = p.parse_args()
