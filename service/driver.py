@@ -38,9 +38,10 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
 3. Every `train.checkpoint_every` iterations (and at the end) the learner's checkpoint is logged to
    MLflow (run artifact + LoggedModel, learner.tracking) and submitted to the validation pool with the
    same weights ref. Finished validations are logged against their checkpoint's LoggedModel
-   (`valid/*` metrics, model_id=...) and on the run (at the checkpoint's step); the best checkpoint by
-   validation mean return gets the registered model alias `service.champion_alias` (service.selection).
-   A new champion gets a video (`videos/`, at most every `tracking.video_every_minutes`; service.media).
+   (`valid/*` metrics, model_id=...) and on the run (at the checkpoint's step); the run's best checkpoint by
+   validation mean return is the one the final evaluation judges, and a checkpoint that beats the holder of
+   the registered model alias `service.champion_alias` on the same validation protocol takes it, whichever
+   run the holder came from (service.selection). The run's new best gets a video (`videos/`, at most every `tracking.video_every_minutes`; service.media).
    While `service.max_validation_backlog` checkpoints await validation, training holds until one is done
    (no update starts; the workers fill the buffer's one update and wait): the validation actors run
    niced, so beside a learner that fills the machine they would fall behind without bound (the held
@@ -89,7 +90,7 @@ from service.media import JobMedia
 from service.progress import Progress
 from service.report import write_report
 from service.rollout import FragmentLedger
-from service.selection import ModelSelection, prepare_experiment
+from service.selection import ModelSelection, prepare_experiment, validation_protocol
 from service.validation import Finished, ValidationPool
 
 
@@ -176,6 +177,10 @@ class Driver:
         if ckpt is not None:  # the learner actor restores the same way: a mismatch is an error now, not a FAILED run
             restored_learner(cfg, ckpt, self.resume, device="cpu", bodies=self.bodies)
         self.policy = build_policy(cfg, self.bodies)       # the driver's copy, for logging LoggedModels
+        e = cfg.env
+        self.valid_protocol = validation_protocol(self.valid_spec, resolve_bodies(self.valid_spec),
+                                                  cfg.service.valid_episodes, cfg.eval.seed, e.max_episode_steps,
+                                                  e.hardcore)
         multitask = cfg.service.multitask_bodies
         for key, spec in (("service.valid_bodies", self.valid_spec), ("service.test_bodies", self.test_spec),
                           ("service.multitask_bodies", "" if multitask == "auto" else multitask)):
@@ -221,7 +226,7 @@ class Driver:
         self.last_state_version, self.last_state_at = self.version, time.monotonic()
         self.checkpoints: list[dict[str, Any]] = []
         self.selection = ModelSelection(self.tracker, cfg.tracking.register_as or cfg.tracking.experiment,
-                                        sv.champion_alias)
+                                        sv.champion_alias, self.valid_protocol)
         self.last_ckpt_version = self.version if self.resume else -1
         returns, lengths = episodes_of(ckpt)          # a resumed run's curve goes on from its window
         self.recent: deque = deque(returns, maxlen=100)
@@ -510,8 +515,11 @@ class Driver:
         elif not best:
             checkpoint.pop("weights", None)
         score = f"return {checkpoint['score']:.1f}, solved {100 * checkpoint['solved_fraction']:.0f}%"
+        held = (f"  (takes {self.selection.name}@{self.selection.alias}, version {checkpoint['registered_version']})"
+                if checkpoint.get("champion") else "")
         self.log(f"validation of step {checkpoint['step']} on {len(result.per_body)} bodies x "
-                 f"{self.cfg.service.valid_episodes} episodes: mean {score}{'  (new champion)' if best else ''}")
+                 f"{self.cfg.service.valid_episodes} episodes: mean {score}{'  (best of the run)' if best else ''}"
+                 f"{held}")
         self.progress.update(valid=f"step {checkpoint['step']}: {score}", champion=self.selection.line())
 
     # -- the job ------------------------------------------------------------------------------------------

@@ -84,20 +84,17 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     assert version.tags["env_steps"] == str(result.champion["step"]) and "valid_solved_fraction" in version.tags
     assert f"{result.champion['step']:,} env steps" in version.description and "champion" in version.description
     assert len({m.name for m in models}) == len(models) and all(m.name.startswith("step-") for m in models)
-    # each checkpoint's model page says its step, its validation scores and whether it won
-    # (validations finish in any order: a checkpoint is the champion if it beat every one validated before it)
+    # each checkpoint's model page says its step, its validation scores and how it compared with the alias
+    # holder when validated (validations finish in any order); `champion` says whether it holds the alias now
     for m in models:
         step, note = int(m.params["env_steps"]), m.tags["mlflow.note.content"]
-        assert m.tags["env_steps"] == str(step) and f"Checkpoint at {step:,} env steps" in note
+        assert m.tags["env_steps"] == str(step) and f"Checkpoint `step-{step:09d}` at {step:,} env steps" in note
         assert f"validation/step-{step:09d}.csv" in note and f"mean return {scores[m.model_id]:.1f}" in note
         assert f"Validation on 2 bodies x {cfg.service.valid_episodes} episodes" in note
-        if m.tags["champion"] == "yes":
-            assert "It became the champion" in note
-        else:
-            assert m.tags["champion"] == "no" and m.model_id != best
-            winner = float(note.split("Not the champion: step ")[1].split(" scored ")[1].rstrip(". ").split()[0].rstrip("."))
-            assert winner >= round(scores[m.model_id], 1)
-    assert next(m for m in models if m.model_id == best).tags["champion"] == "yes"
+        assert m.tags["champion"] == ("yes" if m.model_id == best else "no")
+        if "it took `smoke@champion`" not in note:
+            holder = float(note.split("did not beat the holder")[1].split("mean return ")[1].split(")")[0])
+            assert holder >= round(scores[m.model_id], 1)
 
     # the final table: multitask (train bodies) and zero-shot (test bodies), markdown, CSV, plot
     assert {f.path for f in client.list_artifacts(result.run_id, "results")} == {
