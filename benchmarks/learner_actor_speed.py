@@ -17,7 +17,7 @@ values they carry), packed as the rollout actors ship them; sampling is not time
    `--set algo.reuse_values=false`: every update recomputes its values (the value pass).
 Reported, medians over rounds: samples/s inside `Learner.update()` (the `learner_samples_per_s` metric the
 service logs), per call from the caller's side (unpacking and the weights returned included), the share of
-the learner threads' time spent waiting for a CPU (`learner_cpu_wait_share`: other processes' wake-ups
+the learner threads' time spent waiting for a CPU (`learner_cpu_wait_threads`: other processes' wake-ups
 preempting them), and each candidate's ratio to no Ray, per round. Nothing else of ours runs meanwhile.
 """
 
@@ -90,7 +90,7 @@ def timed(update, steps: int) -> tuple[float, float, float, float]:
     t0 = time.perf_counter()
     metrics = update()
     return metrics["learner_samples_per_s"], steps / (time.perf_counter() - t0), \
-        metrics.get("learner_cpu_wait_share", 0.0), metrics["values_reused"]
+        metrics.get("learner_cpu_wait_threads", 0.0), metrics["values_reused"]
 
 
 def main() -> None:

@@ -114,11 +114,13 @@ def plot_runs(runs: dict[str, str], out: Path, target: float = 300.0) -> None:
     import matplotlib.pyplot as plt
     from mlflow import MlflowClient
 
+    from learner.tracking import metric_history
+
     client = MlflowClient()
     fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
     for k, (run_id, label) in enumerate(runs.items()):
         colour = f"C{k}"
-        train = sorted((m.step, m.value) for m in client.get_metric_history(run_id, "return_mean"))
+        train = sorted((m.step, m.value) for m in metric_history(client, run_id, "return_mean"))
         evals = sorted((m.step, m.value) for m in client.get_metric_history(run_id, "eval/return_mean"))
         wall = {m.step: m.value for m in client.get_metric_history(run_id, "eval/wall_seconds")}
         by_steps.plot([s / 1e6 for s, _ in train], [v for _, v in train], color=colour, alpha=0.5, lw=1,

@@ -141,6 +141,7 @@ def read_run(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
     import mlflow
 
     from learner.config import config_from_dict, flatten
+    from learner.tracking import metric_history
 
     client = mlflow.MlflowClient(tracking_uri=run.store)
     try:
@@ -153,7 +154,7 @@ def read_run(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
         config = flatten(config_from_dict(yaml.safe_load(Path(local).read_text()), f"{run.label}: config.yaml"))
     curves, end = {}, 0
     for key in METRICS:
-        history = sorted((m.step, m.value) for m in client.get_metric_history(run.run_id, key))
+        history = sorted((m.step, m.value) for m in metric_history(client, run.run_id, key))  # either name
         curves[key] = [(s, v) for s, v in history if s <= until]
         end = max([end] + [s for s, _ in history[-1:]])
     return config, curves, end

@@ -89,11 +89,13 @@ def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, o
         w = csv.writer(f)
         w.writerow(["curve", "env_steps", "value"])
         for key, curve in CURVES.items():
-            for m in sorted(client.get_metric_history(run_id, key), key=lambda m: m.step):
+            for m in sorted(tracking.metric_history(client, run_id, key), key=lambda m: m.step):
                 w.writerow([curve, m.step, m.value])
     params = run.data.params
-    champion = run.data.tags.get("jsonwalker.champion_model_id", "")
-    env_steps = max((m.step for m in client.get_metric_history(run_id, "return_mean")), default=0)
+    # the run's best checkpoint (what its final evaluation judged); jsonwalker.champion_* name it only while it
+    # holds the registered model's alias (service.selection), and runs before issue 34 had only those
+    champion = run.data.tags.get("jsonwalker.best_model_id") or run.data.tags.get("jsonwalker.champion_model_id", "")
+    env_steps = max((m.step for m in tracking.metric_history(client, run_id, "return_mean")), default=0)
     meta = {"row": row, "run_id": run_id, "experiment": client.get_experiment(run.info.experiment_id).name,
             "champion_model_id": champion, "env_steps": int(env_steps),
             "total_steps": int(params.get("train.total_steps", 0)),

@@ -412,6 +412,19 @@ def validate(cfg: Config, source: str = "config") -> None:
          f"{ev.final_seed + sv.final_episodes}) overlap the validation seeds [{ev.seed}, {ev.seed + valid_n})")
 
 
+def body_splits(cfg: Config) -> tuple[Any, Any, Any]:
+    """(train, valid, test) body specs: `service.valid_bodies` / `test_bodies`, where "auto" means the
+    dataset's valid/test splits when env.bodies is "DATASET:train", else env.bodies / no test bodies ("")."""
+    train = cfg.env.bodies
+    dataset = train.rsplit(":", 1)[0] if isinstance(train, str) and train.endswith(":train") else None
+    valid, test = cfg.service.valid_bodies, cfg.service.test_bodies
+    if valid == "auto":
+        valid = f"{dataset}:valid" if dataset else train
+    if test == "auto":
+        test = f"{dataset}:test" if dataset else ""
+    return train, valid, test
+
+
 def to_dict(cfg: Config) -> dict[str, Any]:
     return dataclasses.asdict(cfg)
 

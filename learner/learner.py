@@ -13,9 +13,11 @@ sampler's values and BPTT chunk states instead of recomputing them (metric `valu
 observation normaliser merges the fragments' raw observations after the update on them: the loss sees the
 statistics the data was sampled with (on-policy ratio exactly 1), the next version acts with the new ones.
 Counters: `version` (weights updates so far), `env_steps` (steps trained on), `iteration`.
-`learner_cpu_wait_share` (Linux): the share of the update's thread time spent runnable but waiting for a
-CPU; above a few % other processes are taking the learner's cores (its parallel regions wait for the
-slowest thread, so a little stolen CPU costs it more).
+`learner_cpu_wait_threads` (Linux): the seconds the learner process's threads spent runnable but waiting for
+a CPU, per second of the update: how many of its threads waited on average. It counts every thread of the
+process (torch's, and in an actor Ray's own), so it is no share of torch's threads and can pass 1 (1.38 was
+seen, once named a "share"); above a few tenths other processes are taking the learner's cores (its parallel
+regions wait for the slowest thread, so a little stolen CPU costs it more).
 """
 
 from __future__ import annotations
@@ -158,7 +160,7 @@ class Learner:
                        learner_seconds=seconds, learner_samples_per_s=frag.env_steps / max(seconds, 1e-9),
                        version=float(self.version), values_reused=float(reuse))
         if wait0 is not None:
-            metrics["learner_cpu_wait_share"] = (cpu_wait_seconds() - wait0) / max(seconds * torch.get_num_threads(), 1e-9)
+            metrics["learner_cpu_wait_threads"] = (cpu_wait_seconds() - wait0) / max(seconds, 1e-9)
         return metrics
 
     def _reusable(self, frag: Fragment) -> bool:

@@ -19,11 +19,23 @@ from learner.observations import obs_to_torch, with_flat_size
 
 
 @torch.no_grad()
+def caption(frame: np.ndarray, text: str) -> np.ndarray:
+    """The frame with `text` in white on a black band across its top (PIL's built-in font)."""
+    from PIL import Image, ImageDraw
+
+    im = Image.fromarray(np.ascontiguousarray(frame))
+    draw = ImageDraw.Draw(im)
+    draw.rectangle([0, 0, im.width, 15], fill=(0, 0, 0))
+    draw.text((4, 2), text, fill=(255, 255, 255))
+    return np.asarray(im)
+
+
 def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_steps: int = 1600,
                    hardcore: bool = False, obs_mode: str = "flat", grid_overlay: bool = False,
-                   deterministic: bool = True) -> tuple[list[np.ndarray], float]:
+                   deterministic: bool = True, label: str | None = None) -> tuple[list[np.ndarray], float]:
     """Frames (H x W x 3 uint8, the first before any step) and the return of one episode; the env is
-    padded, and its grid laid out (lidar channel or not), as the policy was built (`policy.spec`)."""
+    padded, and its grid laid out (lidar channel or not), as the policy was built (`policy.spec`). With
+    `label` (e.g. the checkpoint's step name) each frame says `BODY | LABEL | return R` (R so far)."""
     body = load_body(body)
     spec = policy.spec
     sizes = EnvSizes(spec.obs_dim, spec.action_dim)
@@ -34,7 +46,11 @@ def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_
     mask = torch.as_tensor(np.arange(sizes.action)[None] < body.action_size)
     starts = torch.ones(1, dtype=torch.bool)
 
-    frames, ret, done = [env.render()], 0.0, False
+    def shot(ret: float) -> np.ndarray:
+        frame = env.render()
+        return frame if label is None else caption(frame, f"{body.name} | {label} | return {ret:.1f}")
+
+    frames, ret, done = [shot(0.0)], 0.0, False
     while not done:
         o = obs if isinstance(obs, dict) else {"flat": obs}
         obs_t = obs_to_torch(with_flat_size({k: np.asarray(v)[None] for k, v in o.items()}, body.obs_size))
@@ -43,6 +59,6 @@ def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_
         obs, reward, terminated, truncated, _ = env.step(np.clip(step.actions[0].numpy(), -1, 1))
         ret += float(reward)
         done = terminated or truncated
-        frames.append(env.render())
+        frames.append(shot(ret))
     env.close()
     return frames, ret

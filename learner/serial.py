@@ -7,7 +7,8 @@ The loop the distributed service is measured against, and the easiest one to deb
     every train.checkpoint_every iterations: checkpoint to MLflow; every eval.every: deterministic eval
     every train.resume_point_minutes between checkpoints: a resume point (the state only, learner.tracking)
 
-Metrics per iteration (MLflow step = env steps; learner.tracking.RUN_METRICS and eval/*): return_mean
+Metrics per iteration (MLflow step = env steps; learner.tracking.RUN_METRICS and eval/*, logged under the keys
+of learner.tracking.METRIC_NAMES, e.g. Train/return_mean): return_mean
 (episodes finished in the last 100), episode_length_mean, episodes, env_steps_per_s (whole loop),
 sample_steps_per_s, learner_samples_per_s, the losses, entropy, approx_kl, clip_fraction, grad_norm,
 explained_variance, lr, policy_lag_*.

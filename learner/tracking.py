@@ -1,7 +1,7 @@
 """MLflow: one run per training job, metrics per iteration, checkpoints as logged PyTorch models.
 
     tracker = Tracker.start(cfg, resume_run_id=None)   # a new run (params = the resolved config), or resume
-    tracker.log_metrics({"return_mean": ...}, step=env_steps)
+    tracker.log_metrics({"return_mean": ...}, step=env_steps)   # logged as Train/return_mean (METRIC_NAMES)
     model_id = tracker.log_checkpoint(ckpt, policy)     # artifact checkpoints/step-NNNNNNNNN.pt + a LoggedModel
     tracker.log_checkpoint(ckpt, resume_point=True)     # checkpoints/resume-step-NNNNNNNNN.pt only
     ckpt = latest_checkpoint(run_id)                    # what --resume RUN_ID continues from
@@ -23,6 +23,12 @@ framework-neutral dict of learner.checkpoint, which resume reads) and as an MLfl
 A resume point (`checkpoints/resume-step-<env steps>.pt`, `train.resume_point_minutes`) is the same file
 without a LoggedModel: no model, never validated, there so that a hard kill between checkpoints loses
 minutes, not the interval; each stored state (checkpoint or resume point) deletes the older resume points.
+MLflow 3's `log_model(step=N)` copies every run metric already stored at step N onto the new LoggedModel, so
+the metrics of the newest step (and of a step `Tracker.hold` names) wait in the buffer until its checkpoint is
+logged: a checkpoint's model carries its validation (`Valid/*`), not the learner's losses and throughput.
+
+Metric keys: `METRIC_NAMES` (code name -> MLflow key, grouped by prefix: `Train/`, `learner/`, `service/`,
+`time/`); `metric_history` and `run_metric` read a metric under its current key or the one older runs used.
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from learner.checkpoint import load_checkpoint, save_checkpoint
-from learner.config import Config, flatten, to_dict
+from learner.config import Config, body_splits, flatten, to_dict
 
 CHECKPOINT_DIR = "checkpoints"
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -177,17 +183,68 @@ EXPERIMENT_KIND, MODEL_DEVELOPMENT = "mlflow.experimentKind", "custom_model_deve
 
 # The run's metric keys, few and named for what a dashboard shows (step: env steps). Per-body numbers go to
 # CSV artifacts (`training/`, `validation/`), one-off totals to tags (`jsonwalker.ledger.*`), so the run page
-# shows these charts and not one per body. Plus valid/* (selection.VALID_METRICS), final/* (6) and MLflow's
+# shows these charts and not one per body. MLflow 3.18's charts page puts a key's prefix (before "/") in a
+# section of its own and orders the sections by ASCII (capitals first, unprefixed keys last, no way to set it
+# from a client): so the story's two sections are capitalised, `Train/` (training episodes) then `Valid/`
+# (selection.VALID_METRICS), and `final/`, `learner/`, `service/`, `time/` come after. METRIC_NAMES maps the
+# names the code uses (learner metrics, the driver's) to the MLflow keys; Tracker.log_metrics renames, and
+# `metric_history` reads either (LEGACY_NAMES: what runs logged before). Plus final/* (6) and MLflow's
 # system/* metrics: under 40 keys in all.
-RUN_METRICS = (
-    "return_mean", "episode_length_mean",                                       # training episodes (last 100)
-    "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "grad_norm", "explained_variance", "lr",
-    "env_steps_per_s", "sampled_steps_per_s", "learner_samples_per_s", "rollout_busy_share",   # throughput
-    "learner_cpu_wait_share",
-    "policy_lag_mean", "policy_lag_max", "values_reused",                       # 1: lag 0, no value pass
-    "rollout_restarts", "validation_restarts", "learner_restarts", "validation_dropped", "fragments_stale",
-    "validation_hold_s",                                                        # training held for validation
-)
+METRIC_NAMES = {
+    "return_mean": "Train/return_mean", "episode_length_mean": "Train/episode_length_mean",   # last 100 episodes
+    "episodes": "Train/episodes",                                                              # serial
+    "policy_loss": "learner/policy_loss", "value_loss": "learner/value_loss", "entropy": "learner/entropy",
+    "approx_kl": "learner/approx_kl", "clip_fraction": "learner/clip_fraction", "grad_norm": "learner/grad_norm",
+    "explained_variance": "learner/explained_variance",
+    "lr": "learner/lr_x1e4",            # x 10^4: MLflow's axis shows a constant 3e-4 as "0"
+    "values_reused": "learner/values_reused",                                   # 1: lag 0, no value pass
+    "env_steps_per_s": "time/env_steps_per_s", "sampled_steps_per_s": "time/sampled_steps_per_s",
+    "sample_steps_per_s": "time/sample_steps_per_s", "learner_samples_per_s": "time/learner_samples_per_s",
+    "rollout_busy_share": "time/rollout_busy_share", "learner_cpu_wait_threads": "time/learner_cpu_wait_threads",
+    "validation_hold_s": "time/validation_hold_s",                              # training held for validation
+    "policy_lag_mean": "service/policy_lag_mean", "policy_lag_max": "service/policy_lag_max",
+    "rollout_restarts": "service/rollout_restarts", "validation_restarts": "service/validation_restarts",
+    "learner_restarts": "service/learner_restarts", "validation_dropped": "service/validation_dropped",
+    "fragments_stale": "service/fragments_stale",
+}
+METRIC_SCALE = {"lr": 1e4}
+RUN_METRICS = tuple(k for k in METRIC_NAMES if k not in ("episodes", "sample_steps_per_s"))   # the driver's
+# the keys runs logged before these names (read by metric_history; committed results name them)
+LEGACY_NAMES = {**{new: (old,) for old, new in METRIC_NAMES.items() if old not in ("lr", "learner_cpu_wait_threads")},
+                "learner/lr_x1e4": (), "time/learner_cpu_wait_threads": ("learner_cpu_wait_share",),
+                "Valid/return_mean": ("valid/return_mean",), "Valid/solved_fraction": ("valid/solved_fraction",),
+                "Valid/success_rate": ("valid/success_rate",)}
+
+
+def metric_key(name: str) -> str:
+    """The MLflow key a metric is logged under (METRIC_NAMES), `name` itself for any other."""
+    return METRIC_NAMES.get(name, name)
+
+
+def metric_names(key: str) -> tuple[str, ...]:
+    """Every key a metric was logged under, newest first: `return_mean` and `Train/return_mean` both give
+    (`Train/return_mean`, `return_mean`)."""
+    new = metric_key(key)
+    for k, olds in LEGACY_NAMES.items():
+        if key == k or key in olds:
+            new = k
+    return (new,) + tuple(o for o in LEGACY_NAMES.get(new, ()) if o != new)
+
+
+def metric_history(client: Any, run_id: str, key: str) -> list[Any]:
+    """A run's history of one metric under its current key, else under the key older runs used (metric_names)."""
+    for name in metric_names(key):
+        history = client.get_metric_history(run_id, name)
+        if history:
+            return history
+    return []
+
+
+def run_metric(metrics: dict[str, float], key: str) -> float | None:
+    """A metric's latest value from `run.data.metrics` under its current or an older key; None if absent."""
+    return next((metrics[n] for n in metric_names(key) if n in metrics), None)
+
+
 SYSTEM_METRICS_INTERVAL_S = 10.0
 
 
@@ -204,13 +261,41 @@ def describe(cfg: Config) -> str:
     if argv and (argv[0].endswith("jsonwalker") or argv[0].endswith("cli.py")):
         argv[0] = "jsonwalker"
     a, e, sv = cfg.algo, cfg.env, cfg.service
-    return (f"**{cfg.model.name}** trained with **{a.name.upper()}** on `{e.bodies}` "
+    train, valid, test = body_splits(cfg)
+    multitask = train if sv.multitask_bodies == "auto" else sv.multitask_bodies
+    tested = f" and on {bodies_text(test)} (zero-shot)" if test else " (no test bodies: no zero-shot table)"
+    return (f"**{cfg.model.name}** trained with **{a.name.upper()}** on {bodies_text(train)} "
             f"({'hardcore' if e.hardcore else 'normal'} terrain, obs_mode {e.obs_mode}) for "
             f"{cfg.train.total_steps:,} env steps, seed {cfg.train.seed}.\n\n"
-            f"Validation: `{sv.valid_bodies}` x {sv.valid_episodes} episodes per body every "
-            f"{cfg.train.checkpoint_every} updates; the champion is then tested on the training bodies (multitask) "
-            f"and on `{sv.test_bodies}` (zero-shot), {sv.final_episodes} episodes per body.\n\n"
+            f"Validation: {bodies_text(valid)} x {sv.valid_episodes} episodes per body every "
+            f"{cfg.train.checkpoint_every} updates; the run's best checkpoint is then tested on "
+            f"{bodies_text(multitask)} (multitask){tested}, {sv.final_episodes} episodes per body.\n\n"
             f"Every metric's step is **env steps**.\n\nCommand: `{' '.join(argv)}`")
+
+
+def experiment_description(cfg: Config) -> str:
+    """The experiment's description (markdown): what its runs are and where to look."""
+    name = cfg.tracking.register_as or cfg.tracking.experiment
+    return (f"jsonwalker training jobs (`tracking.experiment: {cfg.tracking.experiment}`): one run per `jsonwalker "
+            "train` job; its description says what it trains, on which bodies, for how long, with which command. "
+            "Metric step = **env steps**; the charts open on `Train/` (training return), then `Valid/` (validation "
+            "return, solved fraction). Checkpoints are the Models tab (`step-N`, validation scores, `champion`: "
+            f"holds the alias now); the best checkpoint of every run validated alike is `models:/{name}@"
+            f"{cfg.service.champion_alias}` (Model registry), what `jsonwalker evaluate --model` takes.")
+
+
+def bodies_text(spec: str | list[str]) -> str:
+    """A body spec as resolved, for people: `paper-bipedal:valid` (30 bodies), or the bodies' names."""
+    from learner.envs import resolve_bodies
+
+    try:
+        names = [b.name for b in resolve_bodies(spec)]
+    except Exception:  # a spec the job itself will refuse, with its own message
+        return f"`{spec}`"
+    if isinstance(spec, str):
+        return f"`{spec}` ({len(names)} {'body' if len(names) == 1 else 'bodies'})"
+    shown = ", ".join(f"`{n}`" for n in names[:6]) + (", ..." if len(names) > 6 else "")
+    return f"{len(names)} {'body' if len(names) == 1 else 'bodies'} ({shown})"
 
 
 def git_commit() -> tuple[str, bool]:
@@ -240,6 +325,7 @@ class Tracker:
         self.run_id, self.experiment_id = run_id, experiment_id
         self.log = log or _stderr
         self._pending: list[tuple[int, int, dict[str, float]]] = []     # (step, ms, metrics) not yet stored
+        self._held: set[int] = set()                                     # steps of checkpoints to come (hold)
         self._retry_at = 0.0
         self._backoff = 1.0
         self._outage: str | None = None
@@ -266,6 +352,9 @@ class Tracker:
                                log=log)
             if experiment.tags.get(EXPERIMENT_KIND) != MODEL_DEVELOPMENT:  # open on its runs, not MLflow 3's GenAI page
                 mlflow.MlflowClient().set_experiment_tag(experiment.experiment_id, EXPERIMENT_KIND, MODEL_DEVELOPMENT)
+            if not experiment.tags.get("mlflow.note.content"):  # the experiment's page says what it holds
+                mlflow.MlflowClient().set_experiment_tag(experiment.experiment_id, "mlflow.note.content",
+                                                         experiment_description(cfg))
             tags = {"mlflow.note.content": describe(cfg), **driver}
             commit, dirty = git_commit()
             if commit:
@@ -296,20 +385,36 @@ class Tracker:
         """Queue and (unless the store is in backoff) send; never raises on MLflow errors."""
         import math
 
-        clean = {k: float(v) for k, v in metrics.items() if v is not None and math.isfinite(float(v))}
+        clean = {metric_key(k): float(v) * METRIC_SCALE.get(k, 1.0) for k, v in metrics.items()
+                 if v is not None and math.isfinite(float(v))}
         if clean:
             self._pending.append((int(step), int(time.time() * 1000), clean))
         if time.monotonic() >= self._retry_at:
-            self.flush()
+            self.flush(hold=True)
 
-    def flush(self) -> bool:
-        """Send the buffered metrics; False (and a backoff before the next try) if the store refused them."""
+    def hold(self, step: int) -> None:
+        """Keep the metrics logged at `step` back until the checkpoint at `step` is logged (log_checkpoint):
+        MLflow 3's log_model(step=) copies every run metric already stored at that step onto the new
+        LoggedModel, so a checkpoint would carry the learner's losses and throughput beside its validation."""
+        self._held.add(int(step))
+
+    def flush(self, hold: bool = False) -> bool:
+        """Send the buffered metrics; False (and a backoff before the next try) if the store refused them.
+        `hold`: rows at the newest step and at held steps (`hold`) stay buffered, for a checkpoint that may
+        come at that step."""
         if not self._pending:
             return True
         import mlflow
         from mlflow.entities import Metric
 
-        metrics = [Metric(k, v, ms, step) for step, ms, m in self._pending for k, v in m.items()]
+        if hold:
+            barrier = min(self._held | {max(step for step, _, _ in self._pending)})
+            send = [row for row in self._pending if row[0] < barrier]
+        else:
+            send = list(self._pending)
+        if not send:
+            return True
+        metrics = [Metric(k, v, ms, step) for step, ms, m in send for k, v in m.items()]
         try:
             client = mlflow.MlflowClient()
             for i in range(0, len(metrics), 1000):  # log_batch's limit
@@ -323,15 +428,25 @@ class Tracker:
             self._backoff = min(2 * self._backoff, 60.0)
             return False
         if self._outage is not None:
-            self.log(f"MLflow: back; stored {len(self._pending)} buffered metric rows")
-        self._pending.clear()
+            self.log(f"MLflow: back; stored {len(send)} buffered metric rows")
+        sent = {id(row) for row in send}
+        self._pending = [row for row in self._pending if id(row) not in sent]
         self._outage, self._backoff, self._retry_at = None, 1.0, 0.0
         return True
 
     def log_checkpoint(self, ckpt: dict[str, Any], policy: Any = None, resume_point: bool = False) -> str | None:
         """Log `ckpt` as a run artifact, verified (the stored file's SHA-256 against the local one), and (with
         `policy`) as a LoggedModel; returns the model id. Retried with backoff. `resume_point`: the file only,
-        named `resume-step-...`. Once stored, the run's older resume points are deleted."""
+        named `resume-step-...`. Once stored, the run's older resume points are deleted. Then, stored or not,
+        the metrics held at its step (`hold`) go out."""
+        try:
+            return self._log_checkpoint(ckpt, policy, resume_point)
+        finally:
+            self._held.discard(int(ckpt["step"]))
+            if time.monotonic() >= self._retry_at:
+                self.flush(hold=True)
+
+    def _log_checkpoint(self, ckpt: dict[str, Any], policy: Any, resume_point: bool) -> str | None:
         import mlflow
 
         step = int(ckpt["step"])

@@ -234,8 +234,11 @@ def _train_service(args: argparse.Namespace, cfg) -> int:
     champion = result.champion
     print(f"{result.status.lower()}: {result.env_steps} env steps, {result.iterations} iterations, "
           f"{result.seconds:.0f} s; MLflow run {result.run_id}"
-          + (f"; champion models:/{champion['model_id']} (step {champion['step']}, validation return "
-             f"{champion['score']:.1f})" if champion else ""))
+          + (f"; best checkpoint step-{champion['step']:09d} models:/{champion['model_id']} (validation return "
+             f"{champion['score']:.1f}" + (f", took {champion['alias']}"
+                                           if champion.get("alias") else "") + ")" if champion else ""))
+    if result.url:
+        print(f"MLflow UI: {result.url}")
     return 0 if result.status == "FINISHED" else 130
 
 

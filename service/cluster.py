@@ -33,7 +33,7 @@ the same priority as training cut the learner to 40% of its speed.) On a cluster
 `RAY_worker_niceness=0 ray start ...` for the same.
 
 Quiet: every wake-up of one of Ray's threads on a machine the learner fills preempts one of its threads,
-and its parallel regions then wait for that one (`learner_cpu_wait_share`). An embedded Ray on 2 cores with
+and its parallel regions then wait for that one (`learner_cpu_wait_threads`). An embedded Ray on 2 cores with
 3 idle actors wakes its threads ~1,900 times a second; with it up, a 2-thread ConvLSTM learner's threads
 wait for a CPU 4-6% of the time against 0.5-1% with no Ray (benchmarks/learner_actor_speed.py). Embedded Ray
 therefore runs without its metrics collection and event stats (nothing reads them here: no dashboard, no

@@ -49,10 +49,14 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    Between checkpoints, every `train.resume_point_minutes` of training, the learner's state is stored as
    a resume point (no model, not validated; learner.tracking): what `--resume` and a replacement learner
    start from when it is newer than the last checkpoint, so a hard kill loses minutes, not an interval.
-4. At the end: the last validations are awaited, the pool grows to the cluster's CPUs, the champion is
-   evaluated on the train bodies (multitask) and the test bodies (zero-shot) (service.final_evaluation:
+4. At the end: the last validations are awaited, the pool grows to the cluster's CPUs, the run's best
+   checkpoint is evaluated on the train bodies (multitask) and the test bodies (zero-shot) (service.final_evaluation:
    the episodes done so far are kept in the run as it goes), and the Table-1-style report
-   (service.report) is logged under `results/`.
+   (service.report) is logged under `results/`, beside `checkpoints.md` (service.selection); the last line
+   logged is the run's URL in the MLflow UI.
+
+The config the run records (params, `config.yaml`, description) is `resolved_config(cfg)`: "auto" body specs
+replaced by what they name (e.g. `paper-bipedal:valid`).
 
 Fault tolerance: a dead rollout actor is replaced where it stopped (service.fleet); the validation pool
 replaces its own actors and re-queues their tasks; a dead learner restarts from the last checkpoint.
@@ -77,7 +81,7 @@ import torch
 
 from learner import tracking
 from learner.checkpoint import episodes_of, with_episodes
-from learner.config import Config, config_from_dict, flatten, to_dict
+from learner.config import Config, body_splits, config_from_dict, flatten, to_dict
 from learner.envs import resolve_bodies
 from learner.evaluate import EvalResult
 from learner.learner import build_policy
@@ -94,18 +98,20 @@ from service.selection import ModelSelection, prepare_experiment, validation_pro
 from service.validation import Finished, ValidationPool
 
 
+def resolved_config(cfg: Config) -> Config:
+    """`cfg` with its "auto" body specs replaced by what they resolve to (split_specs; multitask: env.bodies), so
+    the run's params, config.yaml and description name the bodies a job used, never `auto`."""
+    import dataclasses
+
+    train, valid, test = split_specs(cfg)
+    multitask = cfg.service.multitask_bodies
+    return dataclasses.replace(cfg, service=dataclasses.replace(
+        cfg.service, valid_bodies=valid, test_bodies=test, multitask_bodies=train if multitask == "auto" else multitask))
+
+
 def split_specs(cfg: Config) -> tuple[Any, Any, Any]:
-    """(train, valid, test) body specs: `service.valid_bodies` / `test_bodies`, where "auto" means the
-    dataset's valid/test splits when env.bodies is "DATASET:train", else env.bodies / no test bodies."""
-    train = cfg.env.bodies
-    dataset = train.rsplit(":", 1)[0] if isinstance(train, str) and train.endswith(":train") else None
-    valid = cfg.service.valid_bodies
-    test = cfg.service.test_bodies
-    if valid == "auto":
-        valid = f"{dataset}:valid" if dataset else train
-    if test == "auto":
-        test = f"{dataset}:test" if dataset else ""
-    return train, valid, test
+    """(train, valid, test) body specs, "auto" resolved (learner.config.body_splits)."""
+    return body_splits(cfg)
 
 
 # -- the driver ------------------------------------------------------------------------------------------
@@ -124,6 +130,7 @@ class JobResult:
     ledger: FragmentLedger
     restarts: dict[str, int]
     media: list[dict[str, Any]] = field(default_factory=list)   # videos and pictures logged: path, seconds
+    url: str = ""                    # the run in the MLflow UI
 
 
 class Driver:
@@ -166,11 +173,11 @@ class Driver:
             if self.cfg is None:
                 self.cfg = saved
             else:
-                before = flatten(saved)
-                changed = sorted(k for k, v in flatten(self.cfg).items() if before.get(k) != v)
+                before = flatten(resolved_config(saved))
+                changed = sorted(k for k, v in flatten(resolved_config(self.cfg)).items() if before.get(k) != v)
                 if changed:
                     notes.append(f"resuming with a config that differs from the run's in: {', '.join(changed)}")
-        cfg = self.cfg
+        cfg = self.cfg = resolved_config(self.cfg)
         self.train_spec, self.valid_spec, self.test_spec = split_specs(cfg)
         self.bodies = resolve_bodies(self.train_spec)
         self.body_names = tuple(b.name for b in self.bodies)
@@ -234,6 +241,7 @@ class Driver:
         self.curve: list[tuple[int, float | None]] = []         # (env steps, training return) per update
         self.per_body: dict[str, deque] = {}
         self.window = {"t": time.perf_counter(), "trained": self.env_steps, "sampled": 0, "busy_s": 0.0}
+        self.busy_since, self.busy_s = time.perf_counter(), 0.0   # rollout_busy_share: since the job started
         self.final: dict[str, EvalResult] = {}
         self.media = JobMedia(self.pool, self.tracker, cfg.tracking, self.valid_spec, cfg.eval.seed, self.log)
         if isinstance(self.train_spec, str) and ":" in self.train_spec:
@@ -253,13 +261,17 @@ class Driver:
         self.log(f"MLflow run {self.run_id} ({self.tracker_uri()}); Ray: {p.cluster_cpus:g} CPUs; "
                  f"{p.rollout_workers} rollout x {cfg.env.num_envs} envs, learner on {info['device']}, "
                  f"{p.validation_workers} validation actor(s){scaled}")
-        store = self.tracker_uri()
-        how = "" if store.startswith(("http://", "https://")) else f" (after `mlflow ui --backend-store-uri {store}`)"
-        self.log(f"MLflow UI: {tracking.ui_url(self.tracker.experiment_id, self.run_id)}{how}")
+        self.log(f"MLflow UI: {self.url()}")
         if self.resume:
             self.log(f"resumed at {self.env_steps} env steps, iteration {self.iteration}")
         for note in notes:
             self.log(note)
+
+    def url(self) -> str:
+        """The run in the MLflow UI (learner.tracking.ui_url), with how to start the UI for a local store."""
+        store = self.tracker_uri()
+        how = "" if store.startswith(("http://", "https://")) else f" (after `mlflow ui --backend-store-uri {store}`)"
+        return f"{tracking.ui_url(self.tracker.experiment_id, self.run_id)}{how}"
 
     @staticmethod
     def tracker_uri() -> str:
@@ -314,6 +326,7 @@ class Driver:
         tag = meta["tag"]
         self.window["sampled"] += tag.env_steps
         self.window["busy_s"] += tag.sample_seconds
+        self.busy_s += tag.sample_seconds
         ep = meta["episodes"]
         for b, r, n in zip(ep["body_id"], ep["return"], ep["length"]):
             self.recent.append(float(r))
@@ -387,14 +400,17 @@ class Driver:
                  f"{len(survivors)} go back to the buffer, training goes on")
 
     def _log_iteration(self, metrics: dict[str, float]) -> dict[str, float]:
-        """The learner's metrics plus the driver's (throughput, actor shares, bytes, returns); logged."""
+        """The learner's metrics plus the driver's (throughput, actor shares, bytes, returns); logged.
+        `rollout_busy_share` is the rollout workers' seconds inside sample() over their wall-clock seconds since
+        the job (or its resume) started: at most 1, as each worker samples one call at a time. Per update it was
+        not: the fragments collected in one update's window were partly sampled before it (1.56 was seen)."""
         now = time.perf_counter()
         w = self.window
         dt = max(now - w["t"], 1e-9)
         n = max(1, len(self.fleet.workers))
         m = dict(metrics)
         m.update(env_steps_per_s=(self.env_steps - w["trained"]) / dt, sampled_steps_per_s=w["sampled"] / dt,
-                 rollout_busy_share=w["busy_s"] / (n * dt), rollout_restarts=self.fleet.restarts,
+                 rollout_busy_share=self.busy_s / (n * max(now - self.busy_since, 1e-9)), rollout_restarts=self.fleet.restarts,
                  validation_restarts=self.pool.restarts, fragments_stale=self.fleet.ledger.count("stale"))
         if self.recent:
             m["return_mean"] = float(np.mean(self.recent))
@@ -420,6 +436,7 @@ class Driver:
             return
         if not resume_point:
             self.last_ckpt_version = self.version
+            self.tracker.hold(self.env_steps)   # this step's metrics wait for the model (Tracker.hold)
         self.last_state_version, self.last_state_at = self.version, time.monotonic()
         self.pending_ckpts.append((self.learner.checkpoint.remote(), self.version, self.weights_ref, resume_point))
 
@@ -615,8 +632,9 @@ class Driver:
             self.tracker.log_metrics(final, step=self.env_steps)
         with tempfile.TemporaryDirectory() as tmp:
             c = self.champion
-            checkpoint = (f"models:/{c['model_id']}, the checkpoint at {c['step']:,} env steps (validation return "
-                          f"{c['score']:.1f}, the best of {len(self.checkpoints)} checkpoints)")
+            checkpoint = (f"`step-{c['step']:09d}` (models:/{c['model_id']}), the checkpoint at {c['step']:,} env "
+                          f"steps, validation return {c['score']:.1f}: the best of the run's "
+                          f"{len(self.checkpoints)} checkpoints")
             valid = sorted((k["step"], k["score"]) for k in self.checkpoints if k.get("score") is not None)
             paths = write_report(tmp, self.cfg.tracking.run_name or self.cfg.model.name, results, checkpoint,
                                  curves={"training": self.curve, "validation": valid})
@@ -689,11 +707,13 @@ class Driver:
                     close()
                 except Exception as exc:
                     self.log(f"{what} failed: {type(exc).__name__}: {exc}")
+            if hasattr(self, "tracker"):  # the job's last lines say where to look
+                self.log(f"MLflow run {self.run_id} ({status}): {self.url()}")
         return JobResult(self.run_id, status, self.env_steps, self.iteration, time.perf_counter() - start,
                          [{k: v for k, v in c.items() if k != "weights"} for c in self.checkpoints],
                          None if self.champion is None else {k: v for k, v in self.champion.items() if k != "weights"},
                          report, self.fleet.ledger, {"rollout": self.fleet.restarts, "validation": self.pool.restarts},
-                         list(self.media.logged))
+                         list(self.media.logged), self.url() if hasattr(self, "tracker") else "")
 
     def _shutdown(self) -> None:
         if hasattr(self, "fleet"):

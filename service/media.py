@@ -3,7 +3,8 @@ they never take the driver's, learner's or rollout actors' time.
 
     media = JobMedia(pool, tracker, cfg.tracking, valid_spec, seed, log)
     media.sheet("paper-bipedal", "train")        # the training split's body sheet, at the start
-    media.champion_video(checkpoint)             # a new champion (at most every tracking.video_every_minutes)
+    media.champion_video(checkpoint)             # the run's new best (at most every tracking.video_every_minutes):
+                                                 # videos/best-step-N.mp4, captioned; model tag `video`
     media.collect()                              # finished ones logged as run artifacts; media.logged lists them
 """
 
@@ -47,10 +48,11 @@ class JobMedia:
         if not final and time.monotonic() - self.video_at < 60 * t.video_every_minutes:
             return
         self.video_at, self.video_step = time.monotonic(), checkpoint["step"]
+        name = f"step-{checkpoint['step']:09d}"
         ref = self.pool.side("video", checkpoint["model_id"], weights, self.valid_spec, t.video_bodies,
-                             self.seed, t.video_steps)
-        self.tasks.append((ref, "video", {"path": f"videos/champion-step-{checkpoint['step']:09d}.mp4",
-                                          "step": checkpoint["step"]}))
+                             self.seed, t.video_steps, True, f"{name} ({checkpoint['step']:,} env steps)")
+        self.tasks.append((ref, "video", {"path": f"videos/best-{name}.mp4", "step": checkpoint["step"],
+                                          "model_id": checkpoint.get("model_id")}))
 
     def collect(self, timeout: float = 0.0) -> None:
         if not self.tasks:
@@ -72,7 +74,20 @@ class JobMedia:
             self.logged.append({"path": info["path"], "seconds": out["seconds"], "kind": kind,
                                 "frames": out.get("frames", 0)})
             if kind == "video":
+                if info.get("model_id"):  # the checkpoint's model page names its video
+                    self._tag_model(info["model_id"], info["path"])
                 shown = ", ".join(f"{r['body']}{' (grid)' if r['overlay'] else ''} {r['return']:.0f}"
                                   for r in out["returns"])
-                self.log(f"video of the champion (step {info['step']}): {info['path']} ({shown}; "
+                self.log(f"video of the run's best checkpoint (step {info['step']}): {info['path']} ({shown}; "
                          f"{out['seconds']:.0f} s)")
+
+    def _tag_model(self, model_id: str, path: str) -> None:
+        import mlflow
+
+        from learner.tracking import retry
+
+        try:
+            retry(lambda: mlflow.MlflowClient().set_logged_model_tags(model_id, {"video": f"run artifact {path}"}),
+                  f"tagging model {model_id} with its video", log=self.log)
+        except Exception as exc:  # the video is logged; only the model's pointer to it is missing
+            self.log(f"MLflow: model {model_id} not tagged with {path}: {exc}")

@@ -124,23 +124,37 @@ def bar_plot(results: Mapping[str, EvalResult], path: Path, title: str = "") -> 
 
 
 def learning_curve(curves: Mapping[str, list[tuple[int, float]]], path: Path, title: str = "") -> Path:
-    """Training and validation return against env steps (curves: name -> [(env steps, return)])."""
+    """Training and validation return against env steps on one axis (curves: name -> [(env steps, return)]),
+    the y range fitted to the data (the solved line at 200 drawn only when the data come near it, else named
+    in the legend), the legend outside the plot, to its right."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(8, 4), dpi=100)
+    fig, ax = plt.subplots(figsize=(9, 4), dpi=100)
+    ys_all: list[float] = []
     for i, (name, points) in enumerate(curves.items()):
         points = [(x, y) for x, y in points if y is not None]
         if points:
             xs, ys = zip(*points)
+            ys_all += ys
             ax.plot(xs, ys, "-o" if name == "validation" else "-", color=f"C{i}", markersize=3, linewidth=1,
-                    label=name)
-    ax.axhline(SOLVED, color="k", linestyle="--", linewidth=0.8, label=f"solved (> {SOLVED:g})")
+                    label=f"{name} ({'checkpoints' if name == 'validation' else 'last 100 episodes'})")
+    if ys_all:
+        low, high = min(ys_all), max(ys_all)
+        pad = max(0.08 * (high - low), 1.0)
+        near = low - pad <= SOLVED <= high + 4 * pad
+        ax.set_ylim(low - pad, max(high, SOLVED if near else high) + pad)
+    else:
+        near = True
+    if near:
+        ax.axhline(SOLVED, color="k", linestyle="--", linewidth=0.8, label=f"solved (> {SOLVED:g})")
+    else:
+        ax.plot([], [], " ", label=f"solved: > {SOLVED:g} (off the axis)")
     ax.set_xlabel("env steps")
     ax.set_ylabel("mean return")
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     ax.grid(alpha=0.3)
     ax.set_title(title or "learning curve", fontsize=10)
     fig.tight_layout()

@@ -7,7 +7,8 @@
     todo = selection.restore(run_id)              # resume: the run's best so far, and checkpoints never validated
 
 A checkpoint is a dict {"model_id", "step", "version"} (its LoggedModel, env steps, weights version).
-Validation metrics (VALID_METRICS: `valid/return_mean`, `valid/solved_fraction`, `valid/success_rate`) are
+Validation metrics (VALID_METRICS: `Valid/return_mean`, `Valid/solved_fraction`, `Valid/success_rate`; capitalised
+so that MLflow's charts page shows them right after `Train/`, learner.tracking.METRIC_NAMES) are
 logged once, at the checkpoint's step, with `model_id=`, so they show both in the run's history and on the
 LoggedModel; the per-body table goes to `validation/step-N.csv` (no metric key per body). The score is the
 validation mean return (all bodies, all episodes; each body has the same number of episodes).
@@ -42,24 +43,20 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from learner.evaluate import EvalResult
+from learner.tracking import run_metric
 
 
-def prepare_experiment(name: str, description: str = "") -> str:
+def prepare_experiment(name: str) -> str:
     """Configure tracking; with a SQLite store, a new experiment keeps its artifacts beside the database
-    file (so a job started anywhere, e.g. in a `ray job submit` working dir, writes where the db is). An
-    experiment without a description gets `description` (its page's note)."""
+    file (so a job started anywhere, e.g. in a `ray job submit` working dir, writes where the db is)."""
     from learner import tracking
 
     uri = tracking.setup()
     import mlflow
 
-    experiment = mlflow.get_experiment_by_name(name)
-    if uri.startswith("sqlite:///") and experiment is None:
+    if uri.startswith("sqlite:///") and mlflow.get_experiment_by_name(name) is None:
         db = Path(uri[len("sqlite:///"):]).resolve()
         mlflow.create_experiment(name, artifact_location=(db.parent / "mlruns").as_uri())
-        experiment = mlflow.get_experiment_by_name(name)
-    if description and experiment is not None and not experiment.tags.get("mlflow.note.content"):
-        mlflow.MlflowClient().set_experiment_tag(experiment.experiment_id, "mlflow.note.content", description)
     return uri
 
 
@@ -76,13 +73,13 @@ def model_metrics(model: Any) -> dict[str, float]:
     return {m.key: m.value for m in (model.metrics or [])}
 
 
-VALID_METRICS = ("valid/return_mean", "valid/solved_fraction", "valid/success_rate")
+VALID_METRICS = ("Valid/return_mean", "Valid/solved_fraction", "Valid/success_rate")   # valid/* before issue 34
 CHAMPION_TAGS = ("jsonwalker.champion_model_id", "jsonwalker.champion_step", "jsonwalker.champion_score",
                  "jsonwalker.champion_version", "jsonwalker.champion_registered_model")
 
 
 def validation_metrics(result: EvalResult) -> dict[str, float]:
-    summary = {k.replace("eval/", "valid/"): v for k, v in result.summary().items()}
+    summary = {k.replace("eval/", "Valid/"): v for k, v in result.summary().items()}
     return {k: summary[k] for k in VALID_METRICS}
 
 
@@ -176,6 +173,7 @@ class ModelSelection:
         self.asked_for = name
         self.name, self.note = competing_registry(name, alias, self.protocol)
         self.champion: dict[str, Any] | None = None          # the run's best checkpoint
+        self.validated: list[dict[str, Any]] = []            # the run's validated checkpoints (checkpoints.md)
         tags = {"jsonwalker.registered_model": self.name, **{f"jsonwalker.valid_{k}": v for k, v in self.protocol.items()}}
         if self.note:
             tags["jsonwalker.registered_model_note"] = self.note
@@ -216,8 +214,8 @@ class ModelSelection:
             self.tracker.log_metrics(metrics, step=checkpoint["step"])
         with tempfile.TemporaryDirectory() as tmp:
             self.tracker.log_artifact(result.write(Path(tmp) / f"step-{checkpoint['step']:09d}.csv"), "validation")
-        checkpoint["score"] = score = metrics["valid/return_mean"]
-        checkpoint["solved_fraction"] = metrics["valid/solved_fraction"]
+        checkpoint["score"] = score = metrics["Valid/return_mean"]
+        checkpoint["solved_fraction"] = metrics["Valid/solved_fraction"]
         best = self.champion is None or score > self.champion["score"]
         if best:
             self.champion = checkpoint
@@ -229,7 +227,36 @@ class ModelSelection:
         if checkpoint["champion"]:
             self._take_alias(checkpoint, holder)
         self._describe(checkpoint, result, holder)
+        self.validated.append(checkpoint)
+        self.write_table()
         return best
+
+    def table(self) -> str:
+        """`checkpoints.md`: the run's validated checkpoints by step, their scores, and which holds the alias
+        (as the store says now, with the time: another run can take it later)."""
+        holder = self.holder()
+        target = f"`{self.name}@{self.alias}`"
+        lines = [f"# Checkpoints of run {self.tracker.run_id}", "",
+                 f"Validation: {protocol_text(self.protocol) if self.protocol else 'protocol not recorded'}. "
+                 f"Run's best: {'-' if self.champion is None else 'step-%09d' % self.champion['step']}. "
+                 f"{target} as of {_now()}: " + (f"version {holder['version']} (step {holder['step']:,} of run "
+                                                  f"{holder['run_id']})." if holder else "none."), "",
+                 f"| checkpoint | env steps | validation return | bodies solved | took {target} | holds it now |",
+                 "|---|---|---|---|---|---|"]
+        for c in sorted(self.validated, key=lambda c: c["step"]):
+            now = holder is not None and c.get("model_id") == holder["model_id"]
+            took = f"version {c['registered_version']}" if c.get("registered_version") else (
+                "yes" if c.get("champion") else "no")
+            lines.append(f"| step-{c['step']:09d} | {c['step']:,} | {c['score']:.1f} | "
+                         f"{100 * c.get('solved_fraction', 0.0):.0f}% | {took} | {'**yes**' if now else 'no'} |")
+        return "\n".join(lines) + "\n"
+
+    def write_table(self) -> None:
+        """The run's artifact `checkpoints.md` (table), rewritten after each validation."""
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "checkpoints.md"
+            path.write_text(self.table())
+            self.tracker.log_artifact(path)
 
     def _describe(self, c: dict[str, Any], result: EvalResult, holder: dict[str, Any] | None) -> None:
         """The LoggedModel's description (its page in the UI) and tags: step, validation scores, and how it
@@ -273,6 +300,7 @@ class ModelSelection:
 
         client = mlflow.MlflowClient()
         c["registered_version"] = version = register_model(f"models:/{c['model_id']}", self.name)
+        c["alias"] = f"{self.name}@{self.alias}"
         run_id, now = self.tracker.run_id, _now()
         tags = {"env_steps": str(c["step"]), "valid_return_mean": repr(float(c["score"])),
                 "valid_solved_fraction": f"{c['solved_fraction']:.3f}", "run_id": run_id,
@@ -336,12 +364,15 @@ class ModelSelection:
             checkpoint = {"model_id": m.model_id, "step": step_of(m), "version": None}
             checkpoints.append(checkpoint)
             metrics = model_metrics(m)
-            score = metrics.get("valid/return_mean")
+            score = run_metric(metrics, "Valid/return_mean")   # a run validated before issue 34: valid/*
             if score is None:
                 todo.append(checkpoint)
                 continue
-            checkpoint.update(score=score, solved_fraction=metrics.get("valid/solved_fraction", 0.0),
-                              champion=(m.tags or {}).get("champion") == "yes")
+            checkpoint.update(score=score, solved_fraction=run_metric(metrics, "Valid/solved_fraction") or 0.0,
+                              champion=bool((m.tags or {}).get("registered_version")))
+            if checkpoint["champion"]:   # "NAME/VERSION": the version it became when it took the alias
+                checkpoint["registered_version"] = m.tags["registered_version"].rpartition("/")[2]
+            self.validated.append(checkpoint)
             if self.champion is None or score > self.champion["score"]:
                 self.champion = checkpoint
         return checkpoints, todo

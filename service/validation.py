@@ -77,9 +77,10 @@ class Evaluator:
 
 
     def video(self, version: Any, weights: dict[str, torch.Tensor], spec: str | Sequence[str], count: int,
-              seed: int, steps: int, overlay: bool = True) -> dict[str, Any]:
+              seed: int, steps: int, overlay: bool = True, label: str | None = None) -> dict[str, Any]:
         """An mp4 (bytes) of the policy walking `steps` steps on each of the first `count` bodies of `spec`,
-        the first body again with the body-grid overlay; with the returns and the seconds it took."""
+        the first body again with the body-grid overlay; with the returns and the seconds it took. `label`
+        (the checkpoint's step name) is captioned on every frame with the body and the return so far."""
         import tempfile
         import time
 
@@ -95,7 +96,9 @@ class Evaluator:
         for i, body in enumerate(bodies + (bodies[:1] if overlay else [])):
             frames, ret = record_episode(self.policy, body, seed=seed, max_episode_steps=steps,
                                          hardcore=self.cfg.env.hardcore, obs_mode=self.cfg.env.obs_mode,
-                                         grid_overlay=overlay and i == len(bodies))
+                                         grid_overlay=overlay and i == len(bodies),
+                                         label=None if label is None else
+                                         f"{label}{' (grid)' if overlay and i == len(bodies) else ''}")
             clips += frames
             returns.append({"body": body.name, "return": ret, "overlay": overlay and i == len(bodies)})
         with tempfile.TemporaryDirectory() as tmp:

@@ -16,7 +16,8 @@ from learner.evaluate import EvalResult, evaluation_pairs
 from learner.learner import Learner
 from learner.tracking import Tracker
 from service.driver import split_specs
-from service.selection import CHAMPION_TAGS, ModelSelection, logged_models, validation_protocol
+from service.selection import (CHAMPION_TAGS, VALID_METRICS, ModelSelection, logged_models, model_metrics,
+                               validation_protocol)
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "smoke.yaml"
 NAME = "smoke"
@@ -35,7 +36,10 @@ def _job(cfg, scores: list[float]) -> tuple[str, list[dict], ModelSelection]:
     checkpoints = []
     for i, score in enumerate(scores):
         ckpt = learner.checkpoint()
-        ckpt["step"], ckpt["iteration"] = 1000 * (i + 1), i + 1
+        ckpt["step"], ckpt["iteration"] = step, _ = 1000 * (i + 1), i + 1
+        # as the driver does: the update's metrics at the checkpoint's step, held for the model (Tracker.hold)
+        tracker.log_metrics({"return_mean": score - 1, "policy_loss": 0.5, "lr": 3e-4}, step=step)
+        tracker.hold(step)
         model_id = tracker.log_checkpoint(ckpt, learner.policy)
         pairs = evaluation_pairs(bodies, cfg.service.valid_episodes, cfg.eval.seed)
         result = EvalResult([b.name for b in bodies], pairs, [score] * len(pairs), [100] * len(pairs))
@@ -110,6 +114,16 @@ def test_champion_across_runs(mlflow_store, tiny_job):
     assert "champion_since" not in models[b1["model_id"]].tags
     note = models[b1["model_id"]].tags["mlflow.note.content"]
     assert f"did not beat the holder of `{NAME}@champion`, version 2 (step 2,000 of run {run_a}, mean return 50.0)" in note
+
+    # a checkpoint's model carries the numbers that compare checkpoints, not the learner's logged at its step
+    assert all(set(model_metrics(m)) == set(VALID_METRICS) for m in models.values())
+    history = client.get_metric_history(run_b, "Train/return_mean")
+    assert [(m.step, m.value) for m in history] == [(1000, 29.0), (2000, 59.0)]
+    assert client.get_metric_history(run_b, "learner/lr_x1e4")[0].value == pytest.approx(3.0)
+    # the run's checkpoints.md: step names, scores, what each took and which holds the alias now
+    table = mlflow.artifacts.load_text(f"runs:/{run_b}/checkpoints.md")
+    assert "| step-000001000 | 1,000 | 30.0 | 0% | no | no |" in table
+    assert "| step-000002000 | 2,000 | 60.0 | 0% | version 3 | **yes** |" in table
 
     # run tags: only the holder's run names a champion; the other keeps its history and its own best
     tags_a = client.get_run(run_a).data.tags

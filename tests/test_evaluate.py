@@ -89,3 +89,20 @@ def test_grid_mode_evaluation_is_the_envs_own_grid_mode():
             if term:
                 break
         assert total == ret
+
+
+def test_video_frames_say_body_checkpoint_and_return(setup):
+    """Each frame of a labelled episode carries the body, the checkpoint and the return so far in a band
+    across its top (service.validation's videos pass the step name); the rest of the frame is the scene."""
+    from learner.render import record_episode
+
+    policy, bodies, _ = setup
+    plain, ret = record_episode(policy, bodies[0], max_episode_steps=3)
+    labelled, ret2 = record_episode(policy, bodies[0], max_episode_steps=3, label="step-000012288")
+    assert ret2 == ret and len(labelled) == len(plain) == 4
+    for a, b in zip(plain, labelled):
+        assert a.shape == b.shape and (a[20:] == b[20:]).all()   # the scene untouched below the band
+        assert (b[:15] != a[:15]).any() and (b[:15] == 0).mean() > 0.8   # a black band with (white) text
+
+    # the text is the running return: frames before and after a step differ in the band when it changes
+    assert any((x[:15] != y[:15]).any() for x, y in zip(labelled, labelled[1:]))

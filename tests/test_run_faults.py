@@ -307,7 +307,7 @@ def test_the_learner_actors_death_does_not_end_the_job(ray_session, mlflow_store
     assert ledger.steps["trained"] == result.env_steps + rolled_back      # the rolled-back updates were trained once
     assert ledger.steps["pending"] == 0
     run = mlflow.MlflowClient().get_run(result.run_id)
-    assert run.data.metrics["learner_restarts"] == 1 and run.info.status == "FINISHED"
+    assert run.data.metrics["service/learner_restarts"] == 1 and run.info.status == "FINISHED"
     assert result.champion is not None and result.report
 
 
@@ -345,7 +345,7 @@ def test_a_locked_mlflow_store_delays_metrics_but_loses_none(mlflow_store, tiny_
     client = mlflow.MlflowClient()
     run = client.get_run(result.run_id)
     assert run.info.status == "FINISHED"
-    history = client.get_metric_history(result.run_id, "env_steps_per_s")
+    history = client.get_metric_history(result.run_id, "time/env_steps_per_s")
     assert len(history) == result.iterations                  # every iteration's metrics, none lost
     per_update = cfg.env.num_envs * cfg.algo.fragment_length
     assert sorted(m.step for m in history) == [per_update * (i + 1) for i in range(result.iterations)]
@@ -373,12 +373,12 @@ def test_a_validation_job_that_keeps_killing_its_actors_is_dropped_with_a_record
     assert result.status == "FINISHED"
     client = mlflow.MlflowClient()
     run = client.get_run(result.run_id)
-    assert run.data.metrics["validation_dropped"] == 1
-    assert [m.value for m in client.get_metric_history(result.run_id, "validation_restarts")][-1] >= 3
+    assert run.data.metrics["service/validation_dropped"] == 1
+    assert [m.value for m in client.get_metric_history(result.run_id, "service/validation_restarts")][-1] >= 3
     dropped = [f.path for f in client.list_artifacts(result.run_id, "validation") if "dropped" in f.path]
     assert dropped == [f"validation/dropped-{kills[0].replace('/', '-')}.txt"]
     model_id = kills[0].split("/", 1)[1]
-    assert all(m.model_id != model_id or "valid/return_mean" not in {x.key for x in (m.metrics or [])}
+    assert all(m.model_id != model_id or "Valid/return_mean" not in {x.key for x in (m.metrics or [])}
                for m in logged_models(result.run_id))
     assert result.champion is not None and result.champion["model_id"] != model_id
 

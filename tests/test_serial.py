@@ -10,7 +10,7 @@ from pathlib import Path
 
 from learner.config import load_config
 from learner.serial import train_serial
-from learner.tracking import latest_checkpoint, setup
+from learner.tracking import latest_checkpoint, metric_key, setup
 from service.cli import main
 
 torch.set_num_threads(1)
@@ -38,9 +38,9 @@ def test_serial_run_checkpoints_resume_and_cli(store, capsys):
     assert run.data.params["algo.lr"] == "0.0003" and run.data.params["model.lstm"] == "8"
     for key in ("return_mean", "env_steps_per_s", "learner_samples_per_s", "policy_loss", "value_loss", "entropy",
                 "approx_kl", "clip_fraction", "grad_norm", "episode_length_mean", "eval/return_mean"):
-        assert key in run.data.metrics, key
-    assert [m.step for m in client.get_metric_history(result.run_id, "policy_loss")] == [32, 64]
-    assert [m.value for m in client.get_metric_history(result.run_id, "values_reused")] == [1.0, 1.0]  # lag 0
+        assert metric_key(key) in run.data.metrics, key
+    assert [m.step for m in client.get_metric_history(result.run_id, "learner/policy_loss")] == [32, 64]
+    assert [m.value for m in client.get_metric_history(result.run_id, "learner/values_reused")] == [1.0, 1.0]  # lag 0
     wall, spent = run.data.metrics["eval/wall_seconds"], run.data.metrics["eval/eval_seconds"]
     assert 0 < spent < wall < result.seconds
     sys.path.insert(0, str(CONFIGS.parent / "benchmarks"))
@@ -59,7 +59,7 @@ def test_serial_run_checkpoints_resume_and_cli(store, capsys):
     cfg2 = load_config(str(CONFIGS / "canonical-mlp.yaml"), OVERRIDES + ["train.total_steps=96"])
     resumed = train_serial(cfg2, resume=result.run_id, log=lambda s: None)
     assert resumed.run_id == result.run_id and (resumed.env_steps, resumed.iterations) == (96, 3)
-    assert [m.step for m in client.get_metric_history(result.run_id, "policy_loss")] == [32, 64, 96]
+    assert [m.step for m in client.get_metric_history(result.run_id, "learner/policy_loss")] == [32, 64, 96]
     after = latest_checkpoint(result.run_id)
     steps_per_update = int(ckpt["optimizer"]["state"][0]["step"]) // 2
     assert after["step"] == 96 and int(after["optimizer"]["state"][0]["step"]) == 3 * steps_per_update

@@ -80,7 +80,7 @@ def test_killed_rollout_actor_is_replaced_resynced_and_nothing_is_lost(faulty_jo
     assert after, "the replacement produced no fragment"
     assert min(t.seq for t in after) >= events["rollout"]["next_seq"]
     assert min(t.version for t in after) >= events["rollout"]["version"]   # re-synced to the current weights
-    assert run.data.metrics["rollout_restarts"] == 1 and run.info.status == "FINISHED"
+    assert run.data.metrics["service/rollout_restarts"] == 1 and run.info.status == "FINISHED"
 
 
 def test_killed_validation_actor_is_replaced_and_every_checkpoint_is_validated(faulty_job):
@@ -91,7 +91,7 @@ def test_killed_validation_actor_is_replaced_and_every_checkpoint_is_validated(f
     assert len(models) == len(result.checkpoints) >= 2
     for m in models:
         metrics = model_metrics(m)
-        assert "valid/return_mean" in metrics, m.model_id
+        assert "Valid/return_mean" in metrics, m.model_id
     client = mlflow.MlflowClient()
     tables = client.list_artifacts(result.run_id, "validation")
     assert len(tables) == len(models)
@@ -167,7 +167,7 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     assert run.info.status == "FINISHED"
     models = logged_models(run_id)
     assert len(models) > before
-    assert all("valid/return_mean" in model_metrics(m) for m in models)   # incl. the killed job's checkpoints
+    assert all("Valid/return_mean" in model_metrics(m) for m in models)   # incl. the killed job's checkpoints
     assert result.champion["model_id"] in {m.model_id for m in models}
     assert {f.path for f in client.list_artifacts(run_id, "results")} >= {"results/results.md", "results/results.csv"}
     stored = {f.path for f in client.list_artifacts(run_id, "checkpoints")}

@@ -10,8 +10,8 @@ import pytest
 
 from learner.config import load_config
 from service.cluster import plan_resources
-from service.driver import Driver, split_specs
-from service.selection import logged_models, model_metrics
+from service.driver import Driver, resolved_config, split_specs
+from service.selection import VALID_METRICS, logged_models, model_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "smoke.yaml"
@@ -45,15 +45,24 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     from learner.config import config_from_dict
 
     config = yaml.safe_load(mlflow.artifacts.load_text(f"runs:/{result.run_id}/config.yaml"))
-    assert config_from_dict(config) == cfg
+    assert config_from_dict(config) == resolved_config(cfg)      # "auto" bodies named as resolved
+    assert config["service"]["multitask_bodies"] == cfg.env.bodies and run.data.params["service.multitask_bodies"] != "auto"
+    assert "2 bodies (`bipedal-s03-k0`, `bipedal-s07-k1`) x 2 episodes" in note   # validation, named
+    assert client.get_experiment(run.info.experiment_id).tags["mlflow.note.content"].startswith("jsonwalker training")
     assert client.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"] == "custom_model_development"
-    for key in ("env_steps_per_s", "sampled_steps_per_s", "learner_samples_per_s", "policy_lag_mean",
-                "policy_lag_max", "rollout_busy_share", "policy_loss", "return_mean", "episode_length_mean"):
+    for key in ("time/env_steps_per_s", "time/sampled_steps_per_s", "time/learner_samples_per_s",
+                "service/policy_lag_mean", "service/policy_lag_max", "time/rollout_busy_share", "learner/policy_loss",
+                "Train/return_mean", "Train/episode_length_mean", "learner/lr_x1e4"):
         assert client.get_metric_history(result.run_id, key), key
+    # a share is a share: in 0..1 (per update it was not: fragments sampled before the window counted in it)
+    assert all(0 <= m.value <= 1 for m in client.get_metric_history(result.run_id, "time/rollout_busy_share"))
     # a readable few metric keys: no key per body; system metrics from MLflow's monitor
     keys = set(run.data.metrics)
+    # the charts page's sections (MLflow orders them by ASCII): the training curve, then validation, then the rest
+    sections = sorted({k.split("/")[0] for k in keys if "/" in k and not k.startswith("system/")})
+    assert sections[:3] == ["Train", "Valid", "final"], sections
     assert len(keys) <= 40, sorted(keys)
-    assert not any(k.startswith(("return/", "valid/return/", "ledger/")) for k in keys), sorted(keys)
+    assert not any(k.startswith(("return/", "Valid/return/", "ledger/")) for k in keys), sorted(keys)
     assert any(k.startswith("system/cpu") for k in keys) and any(k.startswith("system/system_memory") for k in keys)
     assert int(run.data.tags["jsonwalker.ledger.env_steps_trained"]) == result.env_steps
     trained = mlflow.artifacts.download_artifacts(run_id=result.run_id, artifact_path="training", dst_path=str(tmp_path / "t"))
@@ -62,7 +71,7 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     assert max(lags) <= cfg.service.max_policy_lag
     assert max(lags) >= 1   # the workers sampled during updates with the weights they had (sample_while_learning)
     assert max(reused) == 0  # ... so their fragments carry no values to reuse: every update recomputes them
-    steps = [m.step for m in client.get_metric_history(result.run_id, "env_steps_per_s")]
+    steps = [m.step for m in client.get_metric_history(result.run_id, "time/env_steps_per_s")]
     assert steps == sorted(steps) and steps[-1] == result.env_steps
 
     # checkpoints: run artifacts and LoggedModels, each validated, metrics linked to the model
@@ -70,8 +79,12 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     assert len(files) >= 2 and files == sorted(files)
     models = logged_models(result.run_id)
     assert len(models) == len(files) == len(result.checkpoints) >= 2
-    scores = {m.model_id: model_metrics(m)["valid/return_mean"] for m in models}
-    valid_steps = [m.step for m in client.get_metric_history(result.run_id, "valid/return_mean")]
+    scores = {m.model_id: model_metrics(m)["Valid/return_mean"] for m in models}
+    # a checkpoint's model carries what compares checkpoints: validation (and the final evaluation, on the
+    # champion), not the learner's losses or throughput logged at its step
+    assert all(set(model_metrics(m)) <= {*VALID_METRICS, *(k for k in keys if k.startswith("final/"))}
+               for m in models), [sorted(model_metrics(m)) for m in models]
+    valid_steps = [m.step for m in client.get_metric_history(result.run_id, "Valid/return_mean")]
     assert sorted(valid_steps) == sorted(c["step"] for c in result.checkpoints)
     assert len(client.list_artifacts(result.run_id, "validation")) == len(models)
 
@@ -110,6 +123,11 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     assert bodies == ["bipedal-s01-k0", "bipedal-s04-k3", "bipedal-s05-k0"]
     md = open(f"{local}/results.md").read()
     assert "| model | multitask | zero-shot |" in md and f"models:/{best}" in md   # says which checkpoint
+    assert f"`step-{result.champion['step']:09d}`" in md                           # by its step name
+    table = mlflow.artifacts.load_text(f"runs:/{result.run_id}/checkpoints.md")
+    assert all(f"| step-{c['step']:09d} |" in table for c in result.checkpoints)
+    assert f"| step-{result.champion['step']:09d} | {result.champion['step']:,} |" in table and "**yes**" in table
+    assert result.url.startswith("http://127.0.0.1:5000/#/experiments/") and result.run_id in result.url
     from PIL import Image
 
     for png in ("per_body.png", "learning_curve.png"):
@@ -118,8 +136,10 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
 
     # a video of the champion walking (validation bodies, one with the grid overlay), made off the training path
     videos = [f.path for f in client.list_artifacts(result.run_id, "videos")]
-    assert videos and all(v.startswith("videos/champion-step-") and v.endswith(".mp4") for v in videos)
-    assert f"videos/champion-step-{result.champion['step']:09d}.mp4" in videos
+    assert videos and all(v.startswith("videos/best-step-") and v.endswith(".mp4") for v in videos)
+    assert f"videos/best-step-{result.champion['step']:09d}.mp4" in videos
+    tagged = {m.tags.get("video") for m in logged_models(result.run_id) if m.model_id == best}   # model -> video
+    assert f"run artifact videos/best-step-{result.champion['step']:09d}.mp4" in tagged
     import imageio.v2 as imageio
 
     clip = mlflow.artifacts.download_artifacts(run_id=result.run_id, artifact_path=videos[-1], dst_path=str(tmp_path / "v"))
@@ -238,7 +258,7 @@ def test_training_holds_while_the_validation_backlog_is_full(ray_session, mlflow
     result = driver.run()
     assert result.status == "FINISHED" and len(result.checkpoints) >= 4
     assert len(driver.pending_at_updates) >= 4 and set(driver.pending_at_updates) == {0}
-    held = mlflow.MlflowClient().get_metric_history(result.run_id, "validation_hold_s")
+    held = mlflow.MlflowClient().get_metric_history(result.run_id, "time/validation_hold_s")
     assert held and held[-1].value > 0 and driver.hold_s == pytest.approx(held[-1].value)
 
 

@@ -110,7 +110,7 @@ def test_ray_job_submit_runs_the_smoke_job(ray_head, tmp_path, new_store):
     (run,) = client.search_runs([client.get_experiment_by_name("smoke").experiment_id])
     assert run.info.status == "FINISHED" and run.data.params["env.bodies"] == "paper-bipedal:train"
     assert len(client.list_artifacts(run.info.run_id, "checkpoints")) >= 2
-    assert "valid/return_mean" in run.data.metrics and "final/zero-shot/solved_fraction" in run.data.metrics
+    assert "Valid/return_mean" in run.data.metrics and "final/zero-shot/solved_fraction" in run.data.metrics
     champion = client.get_model_version_by_alias("smoke", "champion")
     assert champion.source.removeprefix("models:/") == run.data.tags["jsonwalker.champion_model_id"]
     results = {f.path for f in client.list_artifacts(run.info.run_id, "results")}
