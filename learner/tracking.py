@@ -191,7 +191,8 @@ EXPERIMENT_KIND, MODEL_DEVELOPMENT = "mlflow.experimentKind", "custom_model_deve
 # `metric_history` reads either (LEGACY_NAMES: what runs logged before). Plus final/* (6) and MLflow's
 # system/* metrics: under 40 keys in all.
 METRIC_NAMES = {
-    "return_mean": "Train/return_mean", "episode_length_mean": "Train/episode_length_mean",   # last 100 episodes
+    # last 100 episodes; within a section MLflow orders the charts by name too: the return first
+    "return_mean": "Train/return_mean", "episode_length_mean": "Train/steps_per_episode",
     "episodes": "Train/episodes",                                                              # serial
     "policy_loss": "learner/policy_loss", "value_loss": "learner/value_loss", "entropy": "learner/entropy",
     "approx_kl": "learner/approx_kl", "clip_fraction": "learner/clip_fraction", "grad_norm": "learner/grad_norm",
@@ -211,7 +212,7 @@ METRIC_SCALE = {"lr": 1e4}
 RUN_METRICS = tuple(k for k in METRIC_NAMES if k not in ("episodes", "sample_steps_per_s"))   # the driver's
 # the keys runs logged before these names (read by metric_history; committed results name them)
 LEGACY_NAMES = {**{new: (old,) for old, new in METRIC_NAMES.items() if old not in ("lr", "learner_cpu_wait_threads")},
-                "learner/lr_x1e4": (), "time/learner_cpu_wait_threads": ("learner_cpu_wait_share",),
+                "learner/lr_x1e4": (), "time/learner_cpu_wait_threads": (),   # not the same numbers as before
                 "Valid/return_mean": ("valid/return_mean",), "Valid/solved_fraction": ("valid/solved_fraction",),
                 "Valid/success_rate": ("valid/success_rate",)}
 

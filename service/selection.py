@@ -174,7 +174,9 @@ class ModelSelection:
         self.name, self.note = competing_registry(name, alias, self.protocol)
         self.champion: dict[str, Any] | None = None          # the run's best checkpoint
         self.validated: list[dict[str, Any]] = []            # the run's validated checkpoints (checkpoints.md)
-        tags = {"jsonwalker.registered_model": self.name, **{f"jsonwalker.valid_{k}": v for k, v in self.protocol.items()}}
+        tags = {"jsonwalker.registered_model": self.name}   # the protocol in full: the registered model's tags
+        if self.protocol.get("protocol"):
+            tags["jsonwalker.valid_protocol"] = self.protocol["protocol"]
         if self.note:
             tags["jsonwalker.registered_model_note"] = self.note
             tracker.log(f"MLflow: {self.note}")

@@ -52,7 +52,7 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     assert client.get_experiment(run.info.experiment_id).tags["mlflow.experimentKind"] == "custom_model_development"
     for key in ("time/env_steps_per_s", "time/sampled_steps_per_s", "time/learner_samples_per_s",
                 "service/policy_lag_mean", "service/policy_lag_max", "time/rollout_busy_share", "learner/policy_loss",
-                "Train/return_mean", "Train/episode_length_mean", "learner/lr_x1e4"):
+                "Train/return_mean", "Train/steps_per_episode", "learner/lr_x1e4"):
         assert client.get_metric_history(result.run_id, key), key
     # a share is a share: in 0..1 (per update it was not: fragments sampled before the window counted in it)
     assert all(0 <= m.value <= 1 for m in client.get_metric_history(result.run_id, "time/rollout_busy_share"))
@@ -61,6 +61,7 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     # the charts page's sections (MLflow orders them by ASCII): the training curve, then validation, then the rest
     sections = sorted({k.split("/")[0] for k in keys if "/" in k and not k.startswith("system/")})
     assert sections[:3] == ["Train", "Valid", "final"], sections
+    assert sorted(k for k in keys if k.startswith("Train/"))[0] == "Train/return_mean"   # the section's first chart
     assert len(keys) <= 40, sorted(keys)
     assert not any(k.startswith(("return/", "Valid/return/", "ledger/")) for k in keys), sorted(keys)
     assert any(k.startswith("system/cpu") for k in keys) and any(k.startswith("system/system_memory") for k in keys)
