@@ -158,3 +158,25 @@ def test_protocol_names_what_decides_a_score(tiny_job):
                     validation_protocol(valid, bodies, 2, 1_000_000, 100, True)):
         assert changed["protocol"] != base["protocol"]
     assert base["protocol.bodies"] == "2 bodies: bipedal-s03-k0, bipedal-s07-k1"
+
+
+def test_two_smoke_jobs_share_one_champion(ray_session, mlflow_store, tiny_job):
+    """Two real (smallest) training jobs, seeds 0 and 1, register into one model (about 90 s on 2 shared cores,
+    Ray start-up and the final evaluations most of it): `smoke@champion` ends on
+    the best validated checkpoint of both, and every run tag and model tag agrees with it."""
+    from service.driver import Driver
+
+    client = mlflow.MlflowClient()
+    quick = ["train.total_steps=768", "tracking.video_every_minutes=0", "service.final_episodes=1"]   # 2 checkpoints
+    results = [Driver(load_config(CONFIG, tiny_job + quick + [f"train.seed={seed}"]), progress=False).run()
+               for seed in (0, 1)]
+    assert [r.status for r in results] == ["FINISHED", "FINISHED"]
+    scores = {m.model_id: model_metrics(m)["Valid/return_mean"] for r in results for m in logged_models(r.run_id)}
+    holder = _holder(NAME)
+    assert scores[holder.mid] == max(scores.values())
+    assert float(holder.tags["valid_return_mean"]) == pytest.approx(max(scores.values()))
+    experiment = client.get_run(results[0].run_id).info.experiment_id
+    assert _consistent(client, [experiment]) == {NAME: holder.tags["run_id"]}
+    # a version registered from the second run beat the holder it found (or none came from it)
+    for v in client.search_model_versions(f"name = '{NAME}'"):
+        assert "with a higher score on the same protocol" in v.description
