@@ -84,9 +84,11 @@ def _start_step(run) -> int:
 
 def part(client, run_id: str) -> dict:
     """One run of a row: its curves, where it started and ended, the minutes its jobs ran, its commit."""
+    from learner import tracking
+
     run = client.get_run(run_id)
     curves = [[curve, int(m.step), float(m.value)] for key, curve in CURVES.items()
-              for m in sorted(client.get_metric_history(run_id, key), key=lambda m: m.step)]
+              for m in sorted(tracking.metric_history(client, run_id, key), key=lambda m: m.step)]
     return {"run_id": run_id, "start_step": _start_step(run),
             "end_step": max((s for c, s, _ in curves if c == "train"), default=0),
             "minutes": round(active_minutes(client, run), 1), "status": run.info.status,
@@ -156,7 +158,9 @@ def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, o
         for curve in CURVES.values():
             w.writerows(c for p in parts for c in p["curves"] if c[0] == curve)
     params = run.data.params
-    champion = run.data.tags.get("jsonwalker.champion_model_id", "")
+    # the run's best checkpoint (what its final evaluation judged); jsonwalker.champion_* name it only while it
+    # holds the registered model's alias (service.selection), and runs before issue 34 had only those
+    champion = run.data.tags.get("jsonwalker.best_model_id") or run.data.tags.get("jsonwalker.champion_model_id", "")
     env_steps = parts[-1]["end_step"]
     meta = {"row": row, "run_id": run_id, "experiment": client.get_experiment(run.info.experiment_id).name,
             "champion_model_id": champion, "env_steps": int(env_steps),

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from learner.checkpoint import load_checkpoint
-from learner.tracking import LINEAGE_TAG, latest_checkpoint, setup
+from learner.tracking import LINEAGE_TAG, latest_checkpoint, metric_history, setup
 from service.cli import main
 
 torch.set_num_threads(1)
@@ -57,7 +57,7 @@ def test_a_state_file_continues_the_run_in_a_new_store(tmp_path, monkeypatch, ne
     assert run.data.tags[LINEAGE_TAG] == f"{run1},{run2}"
     assert run.data.tags["jsonwalker.continued_from"] == "state.pt at 64 env steps"
     assert run1 in run.data.tags["mlflow.note.content"]
-    assert [m.step for m in client.get_metric_history(run2, "policy_loss")] == [96]   # the new run's part only
+    assert [m.step for m in metric_history(client, run2, "policy_loss")] == [96]   # the new run's part only
     assert first["episodes"]["returns"] == second["episodes"]["returns"][:len(first["episodes"]["returns"])]
 
 
