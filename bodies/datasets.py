@@ -44,6 +44,7 @@ import numpy as np
 from bodies.body import Body, dumps_body
 from bodies.loader import load_body, parse_body
 from bodies.randomizer import family as get_family
+from bodies.text import clean
 
 GENERATOR_VERSION = 1
 SPLITS = ("train", "valid", "test")
@@ -104,8 +105,10 @@ def generate_dataset(out: str | os.PathLike[str], seed: int, *, family: str = "b
                      progress: Callable[[Iterable[Any], int], Iterable[Any]] | None = None) -> Path:
     """Write a dataset to the folder `out` (see the module docstring); returns its absolute path.
 
-    `out` must not exist or be empty, unless `force`, which replaces it. `progress(iterable, total)` may
-    wrap the loop over bodies (e.g. a progress bar). Raises ValueError for bad options.
+    `out` must not exist or be empty, unless `force`, which replaces it if it is a dataset written here
+    (`check_replaceable`): never the working directory or a folder above it, never one holding anything
+    else. `progress(iterable, total)` may wrap the loop over bodies (e.g. a progress bar). Raises ValueError
+    for bad options.
     """
     counts, chosen = check_options(family, segments, per_count, tolerance,
                                    DEFAULT_SPLITS if splits is None else splits, seed)
@@ -114,8 +117,12 @@ def generate_dataset(out: str | os.PathLike[str], seed: int, *, family: str = "b
         raise ValueError(f"{given}: a dataset needs a folder of its own, not the file system's root")
     if out.exists() and not out.is_dir():
         raise ValueError(f"{given} exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise ValueError(f"{given} is not empty; pass --force to replace it")
+    if out.is_dir():
+        check_not_working_directory(out, given)
+        if any(out.iterdir()):
+            if not force:
+                raise ValueError(f"{given} is not empty; pass --force to replace it")
+            check_replaceable(out, given)
     out.parent.mkdir(parents=True, exist_ok=True)
     make = get_family(family).make
     split_of = {n: name for name, ns in chosen.items() for n in ns}
@@ -154,6 +161,40 @@ def generate_dataset(out: str | os.PathLike[str], seed: int, *, family: str = "b
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
+
+
+def check_not_working_directory(out: Path, given: str | os.PathLike[str]) -> None:
+    """Refuse (ValueError) a dataset folder that is the working directory or above it: it would be replaced."""
+    cwd = Path.cwd().resolve()
+    if out == cwd or out in cwd.parents:
+        where = "the working directory" if out == cwd else "a folder above the working directory"
+        raise ValueError(f"{given}: is {where}; a dataset needs a folder of its own (the old one is replaced)")
+
+
+def check_replaceable(out: Path, given: str | os.PathLike[str] | None = None) -> None:
+    """Refuse (ValueError) to replace `out` unless it is a dataset this program wrote.
+
+    `--force` deletes the old folder, so it must hold nothing a user could lose: not the working directory or
+    a folder above it, and only a manifest.json, the split folders and the body files that manifest lists.
+    """
+    given = out if given is None else given
+    out = Path(out).resolve()
+    check_not_working_directory(out, given)
+    if not (out / MANIFEST).is_file():
+        raise ValueError(f"{given}: not a dataset (no {MANIFEST}); --force replaces only a folder that "
+                         "`bodies generate` wrote: remove it yourself or choose another --out")
+    try:
+        listed = {str(r["file"]) for r in json.loads((out / MANIFEST).read_text(encoding="utf-8"))["bodies"]}
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{out / MANIFEST}: not a readable dataset manifest ({type(exc).__name__}); "
+                         f"--force will not replace {given}") from None
+    for path in sorted(out.rglob("*")):
+        rel = path.relative_to(out).as_posix()
+        if rel == MANIFEST or (rel in SPLITS and path.is_dir() and not path.is_symlink()):
+            continue
+        if rel not in listed or path.is_symlink() or not path.is_file():
+            raise ValueError(f"{given}: holds {clean(rel)}, which is not a body of its {MANIFEST}; --force "
+                             "replaces only a dataset folder exactly as `bodies generate` wrote it")
 
 
 def _dumps_manifest(manifest: Mapping[str, Any]) -> str:

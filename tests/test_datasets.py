@@ -156,6 +156,55 @@ def test_refuses_a_non_empty_folder_unless_forced(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["ds"]
 
 
+SMALL = {"segments": [1], "splits": {"train": [1]}, "per_count": 1}
+
+
+def test_force_replaces_only_a_folder_this_program_made(tmp_path):
+    """--force deletes the old folder: never one that is no dataset, nor a dataset with a user's file in it."""
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("years of work")
+    with pytest.raises(ValueError, match=r"mine: not a dataset \(no manifest\.json\); --force replaces only"):
+        generate_dataset(mine, 1, force=True, **SMALL)
+    assert tree(mine) == {"thesis.tex": b"years of work"}
+    ds = generate_dataset(tmp_path / "ds", 1, **SMALL)
+    (ds / "train" / "notes.txt").write_text("mine")
+    (ds / "extra").mkdir()
+    before = tree(ds)
+    with pytest.raises(ValueError, match=r"ds: holds extra, which is not a body of its manifest\.json"):
+        generate_dataset(ds, 2, force=True, **SMALL)
+    assert tree(ds) == before
+    (ds / "extra").rmdir()
+    with pytest.raises(ValueError, match=r"holds train/notes\.txt, which is not a body"):
+        generate_dataset(ds, 2, force=True, **SMALL)
+    assert tree(ds) == before
+    (ds / "train" / "notes.txt").unlink()
+    generate_dataset(ds, 2, force=True, **SMALL)  # exactly what generate wrote: replaced
+    assert json.loads((ds / "manifest.json").read_text())["seed"] == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds", "mine"]
+
+
+def test_force_never_replaces_the_working_directory_or_a_folder_above_it(tmp_path, monkeypatch):
+    ds = generate_dataset(tmp_path / "ds", 1, **SMALL)
+    before = tree(ds)
+    monkeypatch.chdir(ds)
+    with pytest.raises(ValueError, match=r"is the working directory; a dataset needs a folder of its own"):
+        generate_dataset(".", 2, force=True, **SMALL)
+    monkeypatch.chdir(ds / "train")
+    with pytest.raises(ValueError, match=r"is a folder above the working directory"):
+        generate_dataset("..", 2, force=True, **SMALL)
+    assert tree(ds) == before and (tmp_path / "ds").is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+
+
+def test_cli_force_on_a_users_folder_is_one_line_and_deletes_nothing(tmp_path):
+    (tmp_path / "keep.txt").write_text("keep")
+    run = jsonwalker("bodies", "generate", "--out", ".", "--seed", "1", "--force", cwd=tmp_path)
+    assert run.returncode == 2 and run.stderr.count("\n") == 1, run.stderr
+    assert run.stderr.startswith("jsonwalker: error: .: is the working directory")
+    assert tree(tmp_path) == {"keep.txt": b"keep"}
+
+
 @pytest.mark.parametrize("kwargs, message", [
     ({"tolerance": -0.1}, r"tolerance must be in \[0, 1\)"),
     ({"tolerance": 1.0}, r"tolerance must be in \[0, 1\)"),
