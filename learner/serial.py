@@ -59,6 +59,10 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if track and resume:   # a resume that failed before its run reopened gives its claim back
+            from learner.tracking import release_run
+
+            release_run(resume)
 
 
 def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,

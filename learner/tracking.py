@@ -14,7 +14,8 @@ Tracking URI: `MLFLOW_TRACKING_URI` when set, else `sqlite:///mlflow.db` in the 
 Failures: every write is retried with backoff; metrics are buffered while the store is unreachable (a locked
 SQLite file, a tracking server's 5xx) and flushed when it answers again, so MLflow is never a reason for
 training to stop. A live job heartbeats (`jsonwalker.driver`, `jsonwalker.heartbeat` tags every 30 s) and
-`--resume` refuses a run that another live driver is writing. Checkpoint uploads are verified (the stored
+`--resume` refuses a run that another live driver is writing; the claim on a run is atomic (`claim_run`: a lock
+file beside the store, held with flock from the resume's first read to the run's end). Checkpoint uploads are verified (the stored
 file's SHA-256 against the local one) and `resume_checkpoint` takes the newest intact checkpoint.
 Each checkpoint is logged twice, on purpose: as a run artifact (`checkpoints/step-<env steps>.pt`, the
 framework-neutral dict of learner.checkpoint, which resume reads) and as an MLflow 3 `LoggedModel`
@@ -258,6 +259,7 @@ class Tracker:
                   "jsonwalker.heartbeat": f"{time.time():.0f}"}
         system = _system_metrics()
         if resume_run_id:
+            claim_run(resume_run_id)   # held already when open_for_resume came first
             run = retry(lambda: mlflow.start_run(run_id=resume_run_id, log_system_metrics=system), "reopening the run",
                         log=log)
             retry(lambda: mlflow.set_tags(driver), "tagging the run", log=log)
@@ -280,6 +282,8 @@ class Tracker:
 
             retry(lambda: mlflow.log_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), "config.yaml"),
                   "logging config.yaml", log=log)
+        if not resume_run_id:
+            claim_run(run.info.run_id)   # a new run's id is new: a --resume of it while this job runs is refused
         return cls(run.info.run_id, run.info.experiment_id, log)
 
     def _heartbeat(self) -> None:
@@ -416,6 +420,7 @@ class Tracker:
         except Exception as exc:
             self.log(f"MLflow: could not mark run {self.run_id} {status}: {_short(exc)}")
             ok = False
+        release_run(self.run_id)
         return ok
 
 
@@ -443,6 +448,90 @@ def assert_not_live(run_id: str) -> None:
     if live:
         raise ValueError(f"run {run_id} is being written by a live job ({driver}, heartbeat {age:.0f} s ago): "
                          "stop it first (Ctrl-C, `kill PID` or `ray job stop`), then resume")
+
+
+class RunClaim:
+    """This process's exclusive claim on one run: an open lock file held with `flock` (see `claim_run`)."""
+
+    def __init__(self, run_id: str, path: Path | None, fd: int | None):
+        self.run_id, self.path, self._fd = run_id, path, fd
+
+    def release(self) -> None:
+        _CLAIMS.pop(self.run_id, None)
+        if self._fd is not None:
+            os.close(self._fd)   # closing drops the flock; the file stays (unlinking it would race a claimer)
+            self._fd = None
+
+
+_CLAIMS: dict[str, RunClaim] = {}
+
+
+def claims_folder(run_id: str) -> Path | None:
+    """Where the lock files of a store's runs live: beside a SQLite store's file, or in a local artifact root;
+    None for a tracking server whose artifacts this host cannot see as files."""
+    import mlflow
+
+    uri = mlflow.get_tracking_uri()
+    if uri.startswith("sqlite:///"):
+        return Path(os.path.abspath(uri[len("sqlite:///"):].split("?")[0])).parent / ".jsonwalker-claims"
+    try:
+        artifacts = mlflow.MlflowClient().get_run(run_id).info.artifact_uri
+    except Exception:
+        return None
+    if artifacts.startswith("file://"):
+        artifacts = artifacts[len("file://"):]
+    if "://" in artifacts or ":" in artifacts.split("/")[0]:
+        return None
+    return Path(artifacts).parent.parent / ".jsonwalker-claims"   # .../EXPERIMENT/RUN/artifacts -> the root
+
+
+def claim_run(run_id: str) -> RunClaim:
+    """Claim `run_id` for this process (idempotent); ValueError naming the holder if another process has it.
+
+    The claim is an exclusive, non-blocking `flock` on `<claims folder>/RUN_ID.lock`, which records the
+    holder's host:pid. The kernel takes the lock atomically (of two `--resume RUN` started at once exactly
+    one wins) and drops it when the holder exits however it ends (SIGKILL included), so a claim is never
+    stale on its host. Across hosts that share a SQLite store or artifact root on a network file system, the
+    lock is as good as that file system's (NFSv4 and Linux's NFSv3 client with lockd make flock a lock on
+    the server; a file system without locking makes it per host). A tracking server whose artifacts are not
+    files here gives no folder to lock in: there only the heartbeat check of `assert_not_live` applies,
+    which is not atomic (two resumes started within seconds of each other can both pass it).
+    """
+    import fcntl
+
+    held = _CLAIMS.get(run_id)
+    if held is not None:
+        return held
+    folder = claims_folder(run_id)
+    if folder is None:
+        claim = RunClaim(run_id, None, None)
+        _CLAIMS[run_id] = claim
+        return claim
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{run_id}.lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process (starting)"
+        os.close(fd)
+        raise ValueError(f"run {run_id} is being written by a live job ({holder}; claim {path}): stop it first "
+                         "(Ctrl-C, `kill PID` or `ray job stop`), then resume") from None
+    except BaseException:
+        os.close(fd)
+        raise
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{socket.gethostname()}:{os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode(), 0)
+    claim = RunClaim(run_id, path, fd)
+    _CLAIMS[run_id] = claim
+    return claim
+
+
+def release_run(run_id: str) -> None:
+    """Give up this process's claim on `run_id`, if it holds one."""
+    claim = _CLAIMS.get(run_id)
+    if claim is not None:
+        claim.release()
 
 
 def _alive(pid: int) -> bool:
@@ -480,9 +569,16 @@ def _mlflow_error(what: str, exc: Exception, store: str) -> ValueError:
 
 def open_for_resume(run_id: str) -> tuple[dict[str, Any], list[str]]:
     """What `--resume RUN_ID` continues from: the run's newest intact checkpoint, and lines saying which one and
-    which newer ones were skipped. ValueError if a live job is writing the run (assert_not_live)."""
-    assert_not_live(run_id)
-    ckpt, source, skipped = resume_checkpoint(run_id)
+    which newer ones were skipped. ValueError if another job holds the run's claim (claim_run; the claim is
+    this process's from here to Tracker.end) or a live job is writing it (assert_not_live)."""
+    setup()
+    claim = claim_run(run_id)
+    try:
+        assert_not_live(run_id)
+        ckpt, source, skipped = resume_checkpoint(run_id)
+    except BaseException:
+        claim.release()
+        raise
     return ckpt, [f"skipped checkpoint {s}: not intact" for s in skipped] + [f"resuming from {source}"]
 
 

@@ -154,7 +154,16 @@ class Driver:
     def _prepare(self) -> tuple[dict[str, Any] | None, list[str]]:
         """Everything that can fail on the user's input, before any MLflow run is created or reopened: the
         checkpoint to resume (newest intact, not a run a live job writes) and the config against it; the
-        train, validation, test and multitask bodies against the policy's sizes."""
+        train, validation, test and multitask bodies against the policy's sizes. A refused resume releases
+        the run's claim (tracking.claim_run)."""
+        try:
+            return self._check_input()
+        except BaseException:
+            if self.resume:   # refused: the run's claim goes back with it
+                tracking.release_run(self.resume)
+            raise
+
+    def _check_input(self) -> tuple[dict[str, Any] | None, list[str]]:
         from learner.evaluate import check_fits
         from learner.learner import restored_learner
 
@@ -676,7 +685,9 @@ class Driver:
         finally:
             for what, close in (("ending the MLflow run", lambda: self.tracker.end(status) if hasattr(self, "tracker")
                                  else None), ("stopping the actors", self._shutdown),
-                                ("stopping Ray", ray.shutdown if started else lambda: None)):
+                                ("stopping Ray", ray.shutdown if started else lambda: None),
+                                ("releasing the run", lambda: tracking.release_run(self.resume) if self.resume
+                                 else None)):
                 try:  # each step runs, and none hides the error that got us here
                     close()
                 except Exception as exc:

@@ -7,6 +7,7 @@ store only delays metrics, and a validation job that keeps killing its actors is
 import json
 import os
 import signal
+import socket
 import sqlite3
 import subprocess
 import sys
@@ -101,6 +102,54 @@ def test_resume_refuses_a_run_a_live_job_is_writing(mlflow_store, tiny_job, tmp_
     assert proc.returncode == 130, out
     assert mlflow.MlflowClient().get_run(run_id).info.status == "KILLED"
     assert "continue with" in out
+
+
+def test_two_resumes_of_one_run_cannot_both_hold_it(mlflow_store, tiny_job, tmp_path):
+    """The claim is atomic: while this process holds run R (between open_for_resume's first read and the run's
+    end, before any tag says so), a second `train --resume R` is refused naming the holder and writes nothing.
+    Before, both passed the status/heartbeat check (a FINISHED run has neither) and wrote every step twice."""
+    from learner.tracking import open_for_resume, release_run
+
+    _, done = _serial(tiny_job + ["train.total_steps=512"])
+    client = mlflow.MlflowClient()
+    before = client.get_run(done.run_id)
+    open_for_resume(done.run_id)                       # the first resume: claimed, nothing written yet
+    env = dict(os.environ, MLFLOW_TRACKING_URI=mlflow_store)
+    try:
+        second = subprocess.run([sys.executable, "-m", "service.cli", "train", "--serial", "--resume", done.run_id,
+                                 "--set", "train.total_steps=1024"], cwd=tmp_path, env=env, capture_output=True,
+                                text=True, timeout=300)
+    finally:
+        release_run(done.run_id)
+    assert second.returncode == 2, second.stdout + second.stderr
+    assert second.stderr.startswith(f"jsonwalker: error: run {done.run_id} is being written by a live job ("
+                                    f"{socket.gethostname()}:{os.getpid()} since "), second.stderr
+    after = client.get_run(done.run_id)
+    assert after.info.status == "FINISHED" and after.data.metrics == before.data.metrics
+    assert after.info.end_time == before.info.end_time
+
+
+def test_a_claim_dies_with_its_holder_and_one_of_two_racing_claimers_wins(mlflow_store, tmp_path):
+    """flock: a SIGKILLed holder leaves no stale claim; of claimers started together exactly one wins."""
+    run = mlflow.MlflowClient().create_run("0").info.run_id
+    code = ("import sys, time, mlflow; from learner import tracking; tracking.setup(); "
+            "mlflow.set_tracking_uri(sys.argv[1])\n"
+            "try:\n    tracking.claim_run(sys.argv[2]); print('won', flush=True)\n"
+            "except ValueError as e:\n    print('lost', e, flush=True)\n"
+            "time.sleep(float(sys.argv[3]))")
+    env = dict(os.environ, MLFLOW_TRACKING_URI=mlflow_store, PYTHONPATH=str(ROOT))
+    racers = [subprocess.Popen([sys.executable, "-c", code, mlflow_store, run, "8"], env=env, text=True,
+                               stdout=subprocess.PIPE) for _ in range(3)]
+    lines = [p.stdout.readline() for p in racers]
+    assert sorted(line.split()[0] for line in lines) == ["lost", "lost", "won"], lines
+    winner = racers[[line.startswith("won") for line in lines].index(True)]
+    assert all(f":{winner.pid} since" in line for line in lines if line.startswith("lost"))
+    winner.kill()                                       # SIGKILL: no chance to release anything
+    for p in racers:
+        p.wait(timeout=30)
+    from learner.tracking import claim_run
+
+    claim_run(run).release()                            # free at once: not stale until some timeout
 
 
 def test_a_sigterm_the_moment_the_run_exists_ends_it_killed(mlflow_store, tiny_job):
