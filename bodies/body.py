@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import cached_property
 from types import MappingProxyType
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 Vec2 = tuple[float, float]
 RGB = tuple[float, float, float]
@@ -219,3 +219,21 @@ def dumps_body(entries: Mapping[str, Any]) -> str:
         fields = ",\n".join(f"    {json.dumps(k)}: {json.dumps(v)}" for k, v in entry.items())
         blocks.append(f"  {json.dumps(name)}: {{\n{fields}\n  }}")
     return "{\n" + ",\n".join(blocks) + "\n}\n"
+
+
+def unique_names(bodies: "Sequence[Body]") -> list[str]:
+    """A key per body, unique within `bodies`, for per-body tables and dicts: the body's name where no other
+    body has it, else its source (the file path: two folders' `walker.json`), numbered if even that repeats.
+    Keying by name alone let one body's row silently replace another's."""
+    count: dict[str, int] = {}
+    for b in bodies:
+        count[b.name] = count.get(b.name, 0) + 1
+    keys, seen = [], set()
+    for b in bodies:
+        key = b.name if count[b.name] == 1 else (b.source or b.name)
+        base, k = key, 2
+        while key in seen:
+            key, k = f"{base}#{k}", k + 1
+        seen.add(key)
+        keys.append(key)
+    return keys

@@ -3,6 +3,7 @@
     pairs = evaluation_pairs(bodies, episodes=100, seed=1_000_000)   # the same terrains for every checkpoint
     result = evaluate(policy, bodies, pairs, max_episode_steps=1600, num_envs=16)
     result.per_body["bipedal"]   # {"mean", "std", "min", "max", "episodes", "solved", "success_rate"}
+                                 # keyed by bodies.body.unique_names: the name, or the path where names repeat
     result.returns               # one return per pair, in pair order
     result.write("eval.csv")     # or .json
 
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 
 from bodies import Body
+from bodies.body import unique_names
 from bodies.grid_observations import GridObservations
 from learner.envs import EnvSizes, grid_spec, make_env, policy_env_config
 from learner.models import Policy
@@ -48,6 +50,10 @@ class EvalResult:
     per_body: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if len(set(self.body_names)) != len(self.body_names):  # a shared key would merge two bodies' rows
+            twice = next(n for n in self.body_names if self.body_names.count(n) > 1)
+            raise ValueError(f"two bodies share the key {twice!r}: per-body results need unique keys "
+                             "(bodies.body.unique_names)")
         r = np.asarray(self.returns, float)
         ids = np.asarray([b for b, _ in self.pairs])
         for i, name in enumerate(self.body_names):
@@ -169,4 +175,4 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
                 flat[i] = o
     for env in envs:
         env.close()
-    return EvalResult([b.name for b in bodies], list(pairs), returns, lengths)
+    return EvalResult(unique_names(bodies), list(pairs), returns, lengths)

@@ -28,6 +28,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from bodies.body import unique_names
 from learner.config import Config, config_from_dict, to_dict
 from learner.envs import EnvSizes, model_spec, resolve_bodies
 from learner.fragments import Fragment, concat
@@ -177,7 +178,7 @@ class Learner:
             "format": CHECKPOINT_FORMAT,
             "config": to_dict(self.cfg),
             "model_spec": model_spec_dict(self.policy.spec),
-            "bodies": {b.name: b.to_dict() for b in self.bodies},
+            "bodies": dict(zip(unique_names(self.bodies), (b.to_dict() for b in self.bodies))),
             "model": weights,
             "normalizer": {"obs": self.policy.obs_norm.stats(), "value": self.policy.value_norm.stats()},
             "optimizer": self.optimizer.state_dict(),

@@ -31,6 +31,7 @@ import numpy as np
 import torch
 
 from bodies.grid_observations import GridObservations
+from bodies.body import unique_names
 from learner.config import Config
 from learner.envs import EnvSizes, grid_spec, make_env, model_spec, resolve_bodies
 from learner.fragments import Fragment
@@ -44,7 +45,7 @@ class Sampler:
                  device: str | torch.device = "cpu"):
         self.cfg = cfg
         self.bodies = resolve_bodies(bodies if bodies is not None else cfg.env.bodies)
-        self.body_names = tuple(b.name for b in self.bodies)
+        self.body_names = tuple(unique_names(self.bodies))
         self.sizes = EnvSizes.of(cfg.env, self.bodies)
         self.device = torch.device(device)
         self.policy = policy if policy is not None else build_model(

@@ -74,6 +74,7 @@ def slim(ckpt: dict[str, Any]) -> dict[str, Any]:
     checkpoint predates them (from its config's bodies)."""
     out = {k: ckpt[k] for k in CHECKPOINT_KEYS if k in ckpt}
     if "model_spec" not in out or "bodies" not in out:
+        from bodies.body import unique_names
         from learner.config import config_from_dict
         from learner.envs import EnvSizes, model_spec, resolve_bodies
         from learner.learner import model_spec_dict
@@ -81,7 +82,7 @@ def slim(ckpt: dict[str, Any]) -> dict[str, Any]:
         cfg = config_from_dict(ckpt["config"], "checkpoint")
         bodies = resolve_bodies(cfg.env.bodies)
         out.setdefault("model_spec", model_spec_dict(model_spec(cfg.env, EnvSizes.of(cfg.env, bodies))))
-        out.setdefault("bodies", {b.name: b.to_dict() for b in bodies})
+        out.setdefault("bodies", dict(zip(unique_names(bodies), (b.to_dict() for b in bodies))))
     return out
 
 

@@ -74,6 +74,7 @@ import numpy as np
 import ray
 import torch
 
+from bodies.body import unique_names
 from learner import tracking
 from learner.checkpoint import episodes_of, with_episodes
 from learner.config import Config, config_from_dict, flatten, to_dict
@@ -181,7 +182,7 @@ class Driver:
         cfg = self.cfg
         self.train_spec, self.valid_spec, self.test_spec = split_specs(cfg)
         self.bodies = resolve_bodies(self.train_spec)
-        self.body_names = tuple(b.name for b in self.bodies)
+        self.body_names = tuple(unique_names(self.bodies))
         if ckpt is not None:  # the learner actor restores the same way: a mismatch is an error now, not a FAILED run
             restored_learner(cfg, ckpt, self.resume, device="cpu", bodies=self.bodies)
         self.policy = build_policy(cfg, self.bodies)       # the driver's copy, for logging LoggedModels

@@ -33,6 +33,7 @@ import numpy as np
 import ray
 import torch
 
+from bodies.body import unique_names
 from learner.config import Config, config_from_dict, to_dict
 from learner.envs import resolve_bodies
 from learner.evaluate import EvalResult, evaluate, evaluation_pairs
@@ -205,7 +206,7 @@ class ValidationPool:
     def body_names(self, spec: str | Sequence[str]) -> list[str]:
         k = _key(spec)
         if k not in self._names:
-            self._names[k] = [b.name for b in resolve_bodies(spec if isinstance(spec, str) else list(spec))]
+            self._names[k] = unique_names(resolve_bodies(spec if isinstance(spec, str) else list(spec)))
         return self._names[k]
 
     def submit(self, key: str, weights: Any, spec: str | Sequence[str], episodes: int, seed: int,

@@ -89,3 +89,31 @@ def test_grid_mode_evaluation_is_the_envs_own_grid_mode():
             if term:
                 break
         assert total == ret
+
+
+def test_bodies_that_share_a_name_keep_a_row_each(tmp_path):
+    """Two folders' walker.json are two bodies: each keeps its row (the table, the CSV, the checkpoint's bodies),
+    keyed by its path. Before, the second replaced the first while the episode counts still held both."""
+    from bodies.datasets import dataset_path
+    from learner.checkpoint import checkpoint_bodies
+    from learner.learner import Learner
+    from service.report import body_rows
+
+    d = dataset_path("paper-bipedal")
+    for folder, src in (("a", "train/bipedal-s01-k0.json"), ("b", "train/bipedal-s04-k3.json")):
+        (tmp_path / folder).mkdir()
+        (tmp_path / folder / "walker.json").write_bytes((d / src).read_bytes())
+    spec = f"{tmp_path / 'a/walker.json'},{tmp_path / 'b/walker.json'}"
+    cfg = load_config(None, [f"env.bodies={spec}", "model.hidden=[16]", "model.lstm=0", "env.num_envs=2"])
+    bodies = resolve_bodies(spec)
+    assert [b.name for b in bodies] == ["walker", "walker"]
+    result = evaluate(build_policy(cfg, bodies), bodies, evaluation_pairs(bodies, 1), max_episode_steps=20)
+    keys = [str(tmp_path / "a/walker.json"), str(tmp_path / "b/walker.json")]
+    assert list(result.per_body) == keys
+    rows = list(csv.DictReader(result.write(tmp_path / "e.csv").open()))
+    assert [row["body"] for row in rows] == keys
+    assert [r["body"] for r in body_rows({"test": result})] == keys
+    carried = checkpoint_bodies(Learner(cfg).checkpoint())
+    assert len(carried) == 2 and carried[0].to_dict() != carried[1].to_dict()
+    with pytest.raises(ValueError, match="two bodies share the key 'walker'"):
+        EvalResult(["walker", "walker"], [(0, 1), (1, 1)], [1.0, 2.0], [1, 1])
