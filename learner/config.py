@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union
 
+from bodies.text import shown
+
 
 @dataclass
 class EnvConfig:
@@ -174,10 +176,10 @@ def _check(value: Any, tp: Any, where: str) -> Any:
                 return _check(value, option, where)
             except ConfigError:
                 pass
-        raise ConfigError(f"{where}: expected {_name(tp)}, got {value!r}")
+        raise ConfigError(f"{where}: expected {_name(tp)}, got {shown(value)}")
     if origin is list:
         if not isinstance(value, list):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {shown(value)}")
         (item,) = typing.get_args(tp)
         return [_check(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
     if tp is float and isinstance(value, (int, float)) and not isinstance(value, bool):
@@ -189,7 +191,7 @@ def _check(value: Any, tp: Any, where: str) -> Any:
             pass
     if tp in (int, str, bool) and isinstance(value, tp) and not (tp is int and isinstance(value, bool)):
         return value
-    raise ConfigError(f"{where}: expected {_name(tp)}, got {value!r}")
+    raise ConfigError(f"{where}: expected {_name(tp)}, got {shown(value)}")
 
 
 def _name(tp: Any) -> str:
@@ -198,7 +200,7 @@ def _name(tp: Any) -> str:
 
 def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: '{prefix or 'config'}' must be a mapping, got {data!r}")
+        raise ConfigError(f"{source}: '{prefix or 'config'}' must be a mapping, got {shown(data)}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     for key in data:
@@ -231,11 +233,53 @@ def _strict_loader() -> type:
 
         class StrictLoader(yaml.SafeLoader):
             def construct_document(self, node: yaml.Node) -> Any:
+                _refuse_alias_bombs(node)
                 _refuse_duplicate_keys(node, "", set())
                 return super().construct_document(node)
 
         _STRICT_LOADER = StrictLoader
     return _STRICT_LOADER
+
+
+MAX_YAML_VALUES = 100_000   # scalars, lists and mappings in a document, each alias counted as what it expands to
+
+
+def _refuse_alias_bombs(root: Any) -> None:
+    """Refuse a document whose aliases expand beyond MAX_YAML_VALUES values, or refer to themselves.
+
+    A 1.7 KB "billion laughs" (each anchor a list of ten aliases of the one before) is a few hundred nodes
+    but billions of values once expanded: anything that walks the config (a check, an error message, the
+    MLflow params) then runs for minutes and takes gigabytes. The expanded size is counted per node, once.
+    """
+    import yaml
+
+    size: dict[int, int] = {}
+    busy: set[int] = set()
+    stack: list[tuple[Any, bool]] = [(root, False)]
+    while stack:  # post-order, without recursion: deep nesting is no RecursionError here
+        node, done = stack.pop()
+        key = id(node)
+        if done:
+            busy.discard(key)
+            children = (node.value if isinstance(node, yaml.SequenceNode) else
+                        [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else [])
+            size[key] = 1 + sum(size[id(c)] for c in children)
+            if size[key] > MAX_YAML_VALUES and size[key] > len(size):   # more than its distinct nodes: aliases
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"the document expands to more than {MAX_YAML_VALUES:,} values (YAML aliases "
+                                "repeating others: an alias bomb?); write the values out", node.start_mark)
+            continue
+        if key in size:
+            continue
+        if key in busy:
+            raise yaml.constructor.ConstructorError(None, None, "a YAML alias refers to a node that contains it",
+                                                    node.start_mark)
+        busy.add(key)
+        stack.append((node, True))
+        if isinstance(node, yaml.SequenceNode):
+            stack.extend((c, False) for c in node.value if id(c) not in size)
+        elif isinstance(node, yaml.MappingNode):
+            stack.extend((c, False) for pair in node.value for c in pair if id(c) not in size)
 
 
 def _refuse_duplicate_keys(node: Any, prefix: str, seen_nodes: set[int]) -> None:
@@ -320,7 +364,7 @@ def _apply_override(data: dict[str, Any], keys: list[str], value: Any, text: str
         if child is None:
             child = node[key] = {}
         elif not isinstance(child, dict):
-            raise ConfigError(f"{source}: '{dotted}' must be a mapping, got {child!r}")
+            raise ConfigError(f"{source}: '{dotted}' must be a mapping, got {shown(child)}")
         node, cls = child, tp
 
 

@@ -4,6 +4,7 @@ and how an exception becomes the stderr line (tests/test_cli_failures.py runs th
 from __future__ import annotations
 
 import re
+import time
 import traceback
 
 import pytest
@@ -43,6 +44,45 @@ def test_anchors_and_merge_keys_are_not_duplicates(tmp_path):
     merged = "algo:\n  <<: {lr: 0.1, gamma: 0.9}\n  lr: 0.002\n"
     cfg = load_config(write(tmp_path, merged))
     assert (cfg.algo.lr, cfg.algo.gamma) == (0.002, 0.9)
+
+
+def _alias_bomb(levels: int = 9) -> str:
+    """A "billion laughs" config: each anchor a list of ten aliases of the one before (10**levels values)."""
+    lines = ['a0: &a0 ["lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol", "lol"]']
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, levels + 1)]
+    return "\n".join(lines)
+
+
+def test_a_yaml_alias_bomb_is_refused_at_once(tmp_path):
+    """1.7 KB that expands to 10**9 strings: refused before anything walks or prints it (it took 7 GB after 90 s
+    when an error message quoted it)."""
+    text = "model:\n  hidden:\n    " + _alias_bomb().replace("\n", "\n    ") + "\n"
+    assert len(text) < 2000
+    t0 = time.perf_counter()
+    with pytest.raises(ConfigError, match=r"x\.yaml, line \d+, column \d+: invalid YAML: the document expands "
+                                          r"to more than 100,000 values \(YAML aliases") as err:
+        load_config(write(tmp_path, text))
+    assert time.perf_counter() - t0 < 5 and len(str(err.value)) < 300
+    with pytest.raises(ConfigError, match="expands to more than 100,000 values"):
+        load_config(None, ["model.hidden={" + _alias_bomb(6).replace("\n", ", ") + "}"])
+    with pytest.raises(ConfigError, match="refers to a node that contains it"):
+        load_config(write(tmp_path, "model:\n  hidden: &h [1, *h]\n"))
+    aliased = "model:\n  hidden: &h [32, 32]\n  channels: *h\n"   # a few aliases are fine
+    assert load_config(write(tmp_path, aliased)).model.channels == [32, 32]
+
+
+def test_a_huge_value_in_an_error_is_shown_bounded(tmp_path):
+    big = "x" * 500_000
+    with pytest.raises(ConfigError, match=r"'algo\.lr': expected float, got 'xxx") as err:
+        load_config(write(tmp_path, f"algo:\n  lr: {big}\n"))
+    assert len(str(err.value)) < 300
+    nested = "[" * 50 + "1" + "]" * 50
+    with pytest.raises(ConfigError, match=r"'model\.hidden'\[0\]: expected int, got \[\[\[\[\.\.\.\]\]\]\]") as err:
+        load_config(None, [f"model.hidden=[{nested}]"])
+    assert len(str(err.value)) < 300
+    with pytest.raises(ConfigError, match=r"'algo\.' must be a mapping, got \[123456789, ") as err:
+        load_config(write(tmp_path, f"algo: [{', '.join(['123456789'] * 20_000)}]\n"))
+    assert len(str(err.value)) < 300
 
 
 def test_non_utf8_missing_and_folder_are_named(tmp_path):
