@@ -44,7 +44,7 @@ import numpy as np
 from bodies.body import Body, dumps_body
 from bodies.loader import load_body, parse_body
 from bodies.randomizer import family as get_family
-from bodies.text import clean
+from bodies.text import clean, read_regular_file
 
 GENERATOR_VERSION = 1
 SPLITS = ("train", "valid", "test")
@@ -52,6 +52,8 @@ DEFAULT_SEGMENTS = tuple(range(1, 13))
 DEFAULT_SPLITS: dict[str, tuple[int, ...]] = {"train": (1, 2, 4, 6, 10, 12), "valid": (3, 7, 8), "test": (5, 9, 11)}
 DATASETS_DIR = Path(__file__).parent / "data" / "datasets"
 MANIFEST = "manifest.json"
+MAX_MANIFEST_BYTES = 64 << 20   # the paper's 120 bodies take 0.1 MB
+MAX_PER_COUNT = 1000            # bodies per segment count
 
 
 def body_file_name(family: str, n_segments: int, index: int) -> str:
@@ -71,8 +73,8 @@ def check_options(family: str, segments: Iterable[int], per_count: int, toleranc
         raise ValueError(f"seed must be a non-negative integer, not {seed!r}")
     if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not 0.0 <= tolerance < 1.0:
         raise ValueError(f"tolerance must be in [0, 1) (a fraction of each canonical dimension), not {tolerance!r}")
-    if isinstance(per_count, bool) or not isinstance(per_count, (int, np.integer)) or per_count < 1:
-        raise ValueError(f"bodies per segment count must be a positive integer, not {per_count!r}")
+    if isinstance(per_count, bool) or not isinstance(per_count, (int, np.integer)) or not 1 <= per_count <= MAX_PER_COUNT:
+        raise ValueError(f"bodies per segment count must be an integer from 1 to {MAX_PER_COUNT}, not {per_count!r}")
     counts = sorted(set(int(n) for n in segments))
     if not counts:
         raise ValueError("no segment counts given")
@@ -287,7 +289,7 @@ def dataset_path(name_or_dir: str | os.PathLike[str]) -> Path:
 def read_manifest(name_or_dir: str | os.PathLike[str]) -> dict[str, Any]:
     path = dataset_path(name_or_dir)
     try:
-        manifest = json.loads((path / MANIFEST).read_text(encoding="utf-8"))
+        manifest = json.loads(read_regular_file(path / MANIFEST, MAX_MANIFEST_BYTES, "manifest").decode("utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise ValueError(f"{path / MANIFEST}: cannot read the manifest: {exc}") from None
     if not isinstance(manifest, dict) or not isinstance(manifest.get("bodies"), list):

@@ -3,7 +3,8 @@
 Everything Box2D could choke on is checked here, so that a bad file is an exception with a message
 ("FILE: entry 'Leg1', field 'Position': ...") rather than an aborted process. The checks:
 
-* the file is a JSON object of named entries (no duplicate entry or field names), each with a known `DataType`;
+* the file is a regular file of at most `MAX_BODY_BYTES` (a FIFO or a device is refused unread), and a JSON
+  object of named entries (no duplicate entry or field names), each with a known `DataType`;
 * required fields are present, every field is known, of the right type, and numbers are finite and within
   +-10,000 px; colours are three numbers in [0, 1];
 * `FixtureNames`, `BodyA` and `BodyB` resolve to entries of the right kind; a joint joins two different parts;
@@ -36,7 +37,9 @@ from typing import Any, Callable, Mapping
 
 from bodies.body import Body, Fixture, Hinge, Part, Weld
 from bodies.geometry import circle_outline, polygon_problem, transform
+from bodies.text import FileReadError, clean, read_regular_file
 
+MAX_BODY_BYTES = 4 << 20  # 4 MiB: a body file is kilobytes; the reads stop there (a FIFO or device is refused)
 MAX_ABS_PX = 10_000.0
 MAX_REACH_PX = 163.2  # half the default 10.88 m body grid, in pixels
 MIN_RADIUS_PX = 0.5  # circles under ~0.4 px spin up until Box2D's solver turns the whole body into NaN
@@ -428,14 +431,16 @@ def load_body(source: "str | os.PathLike[str] | Mapping[str, Any] | Body") -> Bo
         raise BodyError(f"<{type(source).__name__}>", "a body is a bundled name, a JSON file path, a dict or a Body, "
                                                     f"not {type(source).__name__} {source!r:.60}")
     path = bundled_path(str(source)) or Path(source)
-    label = str(source)
+    label = clean(str(source))
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        from bodies.catalog import list_bodies
+        text = read_regular_file(path, MAX_BODY_BYTES, "body file").decode("utf-8")
+    except FileReadError as exc:
+        if str(exc) == "no such file":
+            from bodies.catalog import list_bodies
 
-        raise BodyError(label, f"no such file, and not a bundled body ({', '.join(list_bodies())})") from None
-    except (OSError, UnicodeDecodeError) as exc:
+            raise BodyError(label, f"no such file, and not a bundled body ({', '.join(list_bodies())})") from None
+        raise BodyError(label, str(exc)) from None
+    except UnicodeDecodeError as exc:
         raise BodyError(label, f"cannot read: {exc}") from None
     try:
         raw = json.loads(text, object_pairs_hook=_keep_duplicates)

@@ -29,6 +29,7 @@ A model that cannot be found or read is a ValueError naming it ("no such file, r
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -65,6 +66,8 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
             raise ValueError(f"{path}: a folder, not a checkpoint file (give the .pt file)")
         if not Path(path).exists():
             raise ValueError(f"{path}: no such checkpoint file")
+        if not stat.S_ISREG(os.stat(path).st_mode):   # a FIFO would block the open below, a device never end
+            raise ValueError(f"{path}: not a regular file (a FIFO, device or socket): a checkpoint is a .pt file")
         try:
             with open(path, "rb") as f:
                 head = f.read(4)

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union
 
-from bodies.text import shown
+from bodies.text import FileReadError, read_regular_file, shown
 
 
 @dataclass
@@ -241,6 +241,10 @@ def _strict_loader() -> type:
     return _STRICT_LOADER
 
 
+MAX_EPISODES = 10_000       # per body, in any evaluation: more is a typo that would run for days
+MAX_STEPS = 100_000         # an episode's step limit (the paper's is 1,600)
+MAX_ENVS = 1024             # envs stepped together by one sampler
+MAX_CONFIG_BYTES = 1 << 20    # a preset is a few KB; a FIFO or device is refused unread
 MAX_YAML_VALUES = 100_000   # scalars, lists and mappings in a document, each alias counted as what it expands to
 
 
@@ -382,13 +386,9 @@ def load_config(path: str | Path | None = None, overrides: list[str] = (), base:
     if path is not None:
         source = str(path)
         try:
-            raw = Path(path).read_bytes()
-        except FileNotFoundError:
-            raise ConfigError(f"{source}: no such config file") from None
-        except IsADirectoryError:
-            raise ConfigError(f"{source}: a folder, not a config file") from None
-        except OSError as exc:
-            raise ConfigError(f"{source}: cannot read: {exc.strerror or exc}") from None
+            raw = read_regular_file(path, MAX_CONFIG_BYTES, "config file")
+        except FileReadError as exc:
+            raise ConfigError(f"{source}: {'no such config file' if str(exc) == 'no such file' else exc}") from None
         try:
             text = raw.decode("utf-8-sig")
         except UnicodeDecodeError as exc:
@@ -428,7 +428,12 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(math.isfinite(cfg.algo.lr) and cfg.algo.lr > 0, f"algo.lr must be a finite number > 0, not {cfg.algo.lr}")
     need(math.isfinite(cfg.train.resume_point_minutes) and cfg.train.resume_point_minutes >= 0,
          f"train.resume_point_minutes must be >= 0 (0: no resume points), not {cfg.train.resume_point_minutes}")
-    need(cfg.env.max_episode_steps > 0, f"env.max_episode_steps must be > 0, not {cfg.env.max_episode_steps}")
+    need(0 < cfg.env.max_episode_steps <= MAX_STEPS,
+         f"env.max_episode_steps must be > 0 and at most {MAX_STEPS:,}, not {cfg.env.max_episode_steps:,}")
+    need(cfg.env.num_envs <= MAX_ENVS, f"env.num_envs must be at most {MAX_ENVS:,}, not {cfg.env.num_envs:,}")
+    for key, n in (("eval.episodes", cfg.eval.episodes), ("service.valid_episodes", cfg.service.valid_episodes),
+                   ("service.final_episodes", cfg.service.final_episodes)):
+        need(n <= MAX_EPISODES, f"{key} must be at most {MAX_EPISODES:,} episodes per body, not {n:,}")
     need(cfg.train.checkpoint_every >= 0,
          f"train.checkpoint_every must be >= 0 (0: only at the end), not {cfg.train.checkpoint_every}")
     need(cfg.env.num_envs >= 1 and cfg.algo.fragment_length >= 1, "env.num_envs and algo.fragment_length must be >= 1")

@@ -43,7 +43,9 @@ import sys
 from pathlib import Path
 from typing import Callable, NoReturn, Sequence
 
-from learner.config import EvalConfig
+from bodies.datasets import MAX_PER_COUNT
+from bodies.text import shown
+from learner.config import MAX_ENVS, MAX_EPISODES, MAX_STEPS, EvalConfig
 
 
 def _bodies_list(args: argparse.Namespace) -> int:
@@ -326,15 +328,17 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"jsonwalker: error: {_one_line(message)} (see {self.prog} --help)\n")
 
 
-def _count(minimum: int) -> Callable[[str], int]:
-    """An argparse type: an integer >= `minimum`."""
+def _count(minimum: int, maximum: int) -> Callable[[str], int]:
+    """An argparse type: an integer from `minimum` to `maximum` (a sane bound: 10^8 episodes is a typo that
+    would run for years, not a request)."""
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum} and at most {maximum:,}, got "
+                                             f"{shown(text)}") from None
+        if not minimum <= value <= maximum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum} and at most {maximum:,}, got {value:,}")
         return value
 
     return parse
@@ -375,7 +379,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", required=True, type=int, help="non-negative integer; the only source of randomness")
     p.add_argument("--family", default="bipedal", help="body family: bipedal (default) or centipede")
     p.add_argument("--segments", default="1..12", metavar="COUNTS", help="segment counts (default 1..12)")
-    p.add_argument("--per-count", type=int, default=10, metavar="K", help="bodies per segment count (default 10)")
+    p.add_argument("--per-count", type=_count(1, MAX_PER_COUNT), default=10, metavar="K", help="bodies per segment count (default 10)")
     p.add_argument("--tolerance", type=float, default=0.25,
                    help="each dimension drawn within canonical * (1 +- tolerance); in [0, 1) (default 0.25)")
     p.add_argument("--train", default="1,2,4,6,10,12", metavar="COUNTS", help="segment counts for training")
@@ -394,7 +398,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = gsub.add_parser("show", help="draw a body with its grid, the grid's channels and the motor cells")
     p.add_argument("body", metavar="BODY", help="bundled name or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
-    p.add_argument("--steps", type=_count(0), default=0, help="random steps before the picture (default 0: at rest)")
+    p.add_argument("--steps", type=_count(0, MAX_STEPS), default=0, help="random steps before the picture (default 0: at rest)")
     p.add_argument("--seed", type=int, default=0, help="terrain and action seed when --steps > 0")
     p.set_defaults(run=_grid_show)
 
@@ -405,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", choices=["random", "zero", "heuristic"], default="random",
                    help="who acts; 'heuristic' is Gymnasium's BipedalWalker controller (bipedal body only)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=_count(1), default=1600, help="episode step limit (default 1600)")
+    p.add_argument("--steps", type=_count(1, MAX_STEPS), default=1600, help="episode step limit (default 1600)")
     p.add_argument("--hardcore", action="store_true")
     p.add_argument("--model", help="a trained policy (zoo:NAME, MLflow model URI, run id or .pt file) instead of --policy")
     p.add_argument("--grid-overlay", action="store_true", help="draw the body-space grid over the robot")
@@ -433,12 +437,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="zoo:NAME, MLflow model URI (models:/NAME@ALIAS), run id, or .pt file")
     p.add_argument("--bodies", help="DATASET:SPLIT (e.g. paper-bipedal:test), body names or files (default: the "
                                     "bodies the model was trained on, carried in its checkpoint)")
-    p.add_argument("--episodes", type=_count(1), default=100, help="episodes per body (default 100)")
+    p.add_argument("--episodes", type=_count(1, MAX_EPISODES), default=100, help="episodes per body (default 100)")
     p.add_argument("--seed", type=int, default=EvalConfig().final_seed,
                    help="terrain seed of each body's first episode (default: the final evaluations' range)")
-    p.add_argument("--steps", type=_count(1), default=1600, help="episode step limit (default 1600)")
+    p.add_argument("--steps", type=_count(1, MAX_STEPS), default=1600, help="episode step limit (default 1600)")
     p.add_argument("--hardcore", action="store_true")
-    p.add_argument("--envs", type=_count(1), default=16, help="envs stepped together (keep it fixed to compare results bit for bit)")
+    p.add_argument("--envs", type=_count(1, MAX_ENVS), default=16, help="envs stepped together (keep it fixed to compare results bit for bit)")
     p.add_argument("--out", default="evaluation.csv", help="results file, .csv (per body) or .json (per episode)")
     p.set_defaults(run=_evaluate)
     return parser

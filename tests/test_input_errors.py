@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 import time
 import traceback
+from pathlib import Path
 
 import pytest
 
@@ -251,3 +252,43 @@ def test_error_line_of_a_ray_actor_death():
     assert status == 1 and line.startswith("jsonwalker: error: ActorDiedError: The actor died")
     assert "Traceback" not in line and line.endswith("ValueError: train.device is cuda, but torch finds no CUDA "
                                                      "device here")
+
+
+# -- files that never end ------------------------------------------------------------------------------
+
+NEVER_ENDING = """
+import os, sys
+from bodies import load_body
+from learner.checkpoint import load_checkpoint
+from learner.config import load_config
+for what, load, path in [("body", load_body, sys.argv[1]), ("body", load_body, "/dev/zero"),
+                         ("body", load_body, sys.argv[2]), ("config", load_config, sys.argv[1]),
+                         ("checkpoint", load_checkpoint, sys.argv[1])]:
+    try:
+        load(path)
+        print(what, "LOADED")
+    except ValueError as exc:
+        print(what, exc)
+"""
+
+
+def test_a_fifo_a_device_or_a_huge_file_is_refused_unread(tmp_path):
+    """A FIFO nobody writes blocked the read forever, /dev/zero read until memory ran out: only regular files
+    of a bounded size are read (in a subprocess with a timeout, so a regression fails instead of hanging)."""
+    import os
+    import subprocess
+    import sys
+
+    fifo = tmp_path / "pipe.json"
+    os.mkfifo(fifo)
+    big = tmp_path / "big.json"
+    big.write_bytes(b" " * (5 << 20))
+    run = subprocess.run([sys.executable, "-c", NEVER_ENDING, str(fifo), str(big)], capture_output=True,
+                         text=True, timeout=120, cwd=Path(__file__).resolve().parents[1])
+    lines = run.stdout.splitlines()
+    assert run.returncode == 0 and len(lines) == 5, run.stdout + run.stderr
+    assert lines[0] == f"body {fifo}: a named pipe (FIFO), not a regular file: only regular files are read"
+    assert lines[1] == "body /dev/zero: a device, not a regular file: only regular files are read"
+    assert lines[2] == f"body {big}: 5,242,880 bytes; a body file may have at most 4,194,304"
+    assert lines[3] == f"config {fifo}: a named pipe (FIFO), not a regular file: only regular files are read"
+    assert lines[4].startswith(f"checkpoint {fifo}: not a regular file (a FIFO, device or socket)")

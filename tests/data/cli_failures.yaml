@@ -232,3 +232,30 @@
   argv: [render, --model, "models:/walker@champion", --out, episode.gif]
   mlflow: true
   expect: ["models:/walker@champion", "alias champion not found"]
+
+# -- unbounded input: files that never end, counts that never finish (issue 36) -------------------------
+- id: body-file-is-a-device
+  argv: [bodies, show, /dev/zero, --out, body.png]
+  expect: "/dev/zero: a device, not a regular file: only regular files are read"
+
+- id: config-file-is-a-device
+  argv: [train, --config, /dev/zero]
+  expect: "/dev/zero: a device, not a regular file"
+
+- id: evaluate-episodes-beyond-the-maximum
+  argv: [evaluate, --model, zoo:table1-mlp, --episodes, "100000000"]
+  expect: "argument --episodes: must be >= 1 and at most 10,000, got 100,000,000"
+
+- id: render-steps-beyond-the-maximum
+  argv: [render, --out, episode.gif, --steps, "1000000000"]
+  expect: "argument --steps: must be >= 1 and at most 100,000"
+
+- id: generate-per-count-beyond-the-maximum
+  argv: [bodies, generate, --out, ds, --seed, "1", --per-count, "100000000"]
+  expect: "argument --per-count: must be >= 1 and at most 1,000"
+
+- id: config-episodes-beyond-the-maximum
+  argv: [train, --config, x.yaml]
+  files:
+    x.yaml: "service:\n  valid_episodes: 100000000\n"
+  expect: "x.yaml: service.valid_episodes must be at most 10,000 episodes per body, not 100,000,000"
