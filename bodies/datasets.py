@@ -15,7 +15,8 @@ A dataset is a folder:
                                               the segment the legs attach to (`hull_segment`), every sampled
                                               dimension (`params`) and the file's SHA-256
 
-`generate_dataset` makes one. Body (n, k) is drawn from its own generator, `default_rng([seed, n, k])`, so it
+`load_dataset` reads each body from its `file`, which must lie inside the folder, and refuses one whose bytes
+differ from the manifest's SHA-256 (an edited or swapped file). `generate_dataset` makes one. Body (n, k) is drawn from its own generator, `default_rng([seed, n, k])`, so it
 does not depend on which other bodies are generated, and the same arguments give byte-identical files.
 The folder is written next to its final place and renamed into it, so a failed or interrupted run leaves
 no half-written dataset behind.
@@ -42,7 +43,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from bodies.body import Body, dumps_body
-from bodies.loader import load_body, parse_body
+from bodies.loader import MAX_BODY_BYTES, load_body, parse_body
 from bodies.randomizer import family as get_family
 from bodies.text import clean, read_regular_file
 
@@ -65,15 +66,16 @@ def check_options(family: str, segments: Iterable[int], per_count: int, toleranc
                   splits: Mapping[str, Iterable[int]], seed: int) -> tuple[list[int], dict[str, list[int]]]:
     """Validate generator options; the sorted segment counts and the splits restricted to them.
 
-    Every segment count must be in exactly one split; split counts outside `segments` are dropped.
-    Raises ValueError with a message that names the bad option.
+    Every segment count must be in exactly one split, and a split may name only counts in `segments` (a
+    count outside would silently make no bodies). Raises ValueError with a message that names the bad option.
     """
     fam = get_family(family)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer, not {seed!r}")
     if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not 0.0 <= tolerance < 1.0:
         raise ValueError(f"tolerance must be in [0, 1) (a fraction of each canonical dimension), not {tolerance!r}")
-    if isinstance(per_count, bool) or not isinstance(per_count, (int, np.integer)) or not 1 <= per_count <= MAX_PER_COUNT:
+    if (isinstance(per_count, bool) or not isinstance(per_count, (int, np.integer))
+            or not 1 <= per_count <= MAX_PER_COUNT):
         raise ValueError(f"bodies per segment count must be an integer from 1 to {MAX_PER_COUNT}, not {per_count!r}")
     counts = sorted(set(int(n) for n in segments))
     if not counts:
@@ -91,6 +93,10 @@ def check_options(family: str, segments: Iterable[int], per_count: int, toleranc
                 raise ValueError(f"segment count {n} is in two splits ({owner[n]} and {name}); "
                                  "each count belongs to one split")
             owner[n] = name
+    outside = sorted(n for n in owner if n not in counts)
+    if outside:
+        raise ValueError(f"segment count {outside[0]} is in the {owner[outside[0]]} split but not in the segment "
+                         f"counts ({_ranges(counts)}): add it to --segments or take it out of --{owner[outside[0]]}")
     missing = [n for n in counts if n not in owner]
     if missing:
         many = len(missing) > 1
@@ -99,6 +105,25 @@ def check_options(family: str, segments: Iterable[int], per_count: int, toleranc
                          f"--valid or --test (or leave {'them' if many else 'it'} out of --segments)")
     chosen = {name: sorted({n for n in splits.get(name, ()) if n in counts}) for name in SPLITS}
     return counts, chosen
+
+
+def _ranges(counts: Sequence[int]) -> str:
+    """1,2,3,5 -> '1..3,5'."""
+    parts, run = [], [counts[0]]
+    for n in counts[1:]:
+        if n == run[-1] + 1:
+            run.append(n)
+        else:
+            parts.append(run)
+            run = [n]
+    parts.append(run)
+    return ",".join(f"{r[0]}..{r[-1]}" if len(r) > 2 else ",".join(map(str, r)) for r in parts)
+
+
+def default_splits(segments: Iterable[int]) -> dict[str, list[int]]:
+    """The paper's splits restricted to `segments` (what generate uses when no split is given)."""
+    chosen = set(int(n) for n in segments)
+    return {name: [n for n in ns if n in chosen] for name, ns in DEFAULT_SPLITS.items()}
 
 
 def generate_dataset(out: str | os.PathLike[str], seed: int, *, family: str = "bipedal",
@@ -112,8 +137,9 @@ def generate_dataset(out: str | os.PathLike[str], seed: int, *, family: str = "b
     else. `progress(iterable, total)` may wrap the loop over bodies (e.g. a progress bar). Raises ValueError
     for bad options.
     """
+    segments = list(segments)
     counts, chosen = check_options(family, segments, per_count, tolerance,
-                                   DEFAULT_SPLITS if splits is None else splits, seed)
+                                   default_splits(segments) if splits is None else splits, seed)
     given, out = Path(out), Path(out).resolve()
     if out.parent == out:
         raise ValueError(f"{given}: a dataset needs a folder of its own, not the file system's root")
@@ -313,5 +339,26 @@ def load_dataset(name_or_dir: str | os.PathLike[str], splits: Sequence[str] = SP
         if not isinstance(record, dict) or record.get("split") not in SPLITS or not isinstance(record.get("file"), str):
             raise ValueError(f"{path / MANIFEST}: body {i} needs a 'file' and a 'split' ({', '.join(SPLITS)})")
         if record["split"] in splits:
-            loaded[record["split"]].append(load_body(path / record["file"]))
+            loaded[record["split"]].append(_load_record(path, i, record))
     return Dataset(name=path.name, path=path, manifest=manifest, **loaded)
+
+
+def _load_record(path: Path, i: int, record: Mapping[str, Any]) -> Body:
+    """Body `i` of a manifest: its `file` inside the dataset folder (no absolute path, `..` or link out of it),
+    and its bytes those the manifest's `sha256` records (a changed or swapped file is refused, not trained on)."""
+    rel = record["file"]
+    where = f"{path / MANIFEST}: body {i} ({clean(rel, 120)})"
+    root = path.resolve()
+    target = (path / rel).resolve()
+    if Path(rel).is_absolute() or ".." in Path(rel).parts or root not in target.parents:
+        raise ValueError(f"{where}: 'file' must be a path inside the dataset folder {path}")
+    digest = record.get("sha256")
+    if digest is not None:
+        try:
+            data = read_regular_file(target, MAX_BODY_BYTES, "body file")
+        except OSError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+        if hashlib.sha256(data).hexdigest() != digest:
+            raise ValueError(f"{where}: the file's SHA-256 is not the manifest's 'sha256' (the file was changed "
+                             "after the dataset was made); regenerate the dataset or restore the file")
+    return load_body(path / rel)

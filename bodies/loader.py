@@ -49,16 +49,22 @@ WORLD_Y_PX = (0.0, 2000.0)
 DATA_TYPES = ("Fixture", "DynamicBody", "JointMotor", "Linkage")
 
 
+def _json(value: Any, limit: int = 100) -> str:
+    """A value from the file, as JSON (control characters escaped), cut to `limit` characters for a message."""
+    text = json.dumps(value)
+    return text if len(text) <= limit else f"{text[:limit]}..."
+
+
 class BodyError(ValueError):
     """A body file is invalid. `source`, `entry` and `field` say where; the message says what."""
 
     def __init__(self, source: str, message: str, entry: str | None = None, field: str | None = None):
         self.source, self.entry, self.field, self.problem = source, entry, field, message
-        where = source
+        where = clean(source)   # names come from the file: control characters would forge terminal lines
         if entry is not None:
-            where += f": entry '{entry}'"
+            where += f": entry '{clean(entry, 80)}'"
         if field is not None:
-            where += f", field '{field}'"
+            where += f", field '{clean(field, 80)}'"
         super().__init__(f"{where}: {message}")
 
 
@@ -96,7 +102,7 @@ class _Entry:
 
     def _as_number(self, field: str, value: Any) -> float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.error(field, f"must be a number, not {json.dumps(value)}")
+            raise self.error(field, f"must be a number, not {_json(value)}")
         try:
             value = float(value)
         except OverflowError:  # JSON integers may be arbitrarily large
@@ -113,7 +119,7 @@ class _Entry:
         if isinstance(value, float) and value.is_integer():
             value = int(value)
         if isinstance(value, bool) or not isinstance(value, int) or not lo <= value <= hi:
-            raise self.error(field, f"must be an integer in {lo}..{hi}, not {json.dumps(value)}")
+            raise self.error(field, f"must be an integer in {lo}..{hi}, not {_json(value)}")
         return value
 
     def boolean(self, field: str, default: Any = None) -> bool:
@@ -121,28 +127,28 @@ class _Entry:
         if isinstance(value, int) and not isinstance(value, bool) and value in (0, 1):
             value = bool(value)
         if not isinstance(value, bool):
-            raise self.error(field, f"must be true or false, not {json.dumps(value)}")
+            raise self.error(field, f"must be true or false, not {_json(value)}")
         return value
 
     def string(self, field: str) -> str:
         value = self._get(field, _REQUIRED)
         if not isinstance(value, str):
-            raise self.error(field, f"must be a string (an entry name), not {json.dumps(value)}")
+            raise self.error(field, f"must be a string (an entry name), not {_json(value)}")
         return value
 
     def vec2(self, field: str, default: Any = None) -> tuple[float, float]:
         value = self._get(field, _REQUIRED if default is None else default)
         if not isinstance(value, (list, tuple)) or len(value) != 2:
-            raise self.error(field, f"must be a pair [x, y], not {json.dumps(value)}")
+            raise self.error(field, f"must be a pair [x, y], not {_json(value)}")
         return (self._as_number(field, value[0]), self._as_number(field, value[1]))
 
     def color(self, field: str, default: tuple[float, float, float]) -> tuple[float, float, float]:
         value = self._get(field, default)
         if not isinstance(value, (list, tuple)) or len(value) != 3:
-            raise self.error(field, f"must be [r, g, b] with components in [0, 1], not {json.dumps(value)}")
+            raise self.error(field, f"must be [r, g, b] with components in [0, 1], not {_json(value)}")
         rgb = tuple(self._as_number(field, c) for c in value)
         if not all(0.0 <= c <= 1.0 for c in rgb):
-            raise self.error(field, f"components must be in [0, 1], not {json.dumps(value)}")
+            raise self.error(field, f"components must be in [0, 1], not {_json(value)}")
         return rgb  # type: ignore[return-value]
 
 
@@ -190,19 +196,19 @@ def _read_fixture(e: _Entry) -> Fixture:
     if kind == "CircleShape":
         radius = shape.get("Radius")
         if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not _finite(radius):
-            raise e.error("FixtureShape.Radius", f"must be a finite number, not {json.dumps(radius)}")
+            raise e.error("FixtureShape.Radius", f"must be a finite number, not {_json(radius)}")
         if not MIN_RADIUS_PX <= radius <= MAX_REACH_PX:
             raise e.error("FixtureShape.Radius", f"is {radius}: must be in [{MIN_RADIUS_PX}, {MAX_REACH_PX}] px")
         kwargs: dict[str, Any] = {"shape": "circle", "radius": float(radius)}
     elif kind in ("PolygonShape", "EdgeShape"):
         raw = shape.get("Vertices")
         if not isinstance(raw, list):
-            raise e.error("FixtureShape.Vertices", f"must be a list of [x, y] pairs, not {json.dumps(raw)}")
+            raise e.error("FixtureShape.Vertices", f"must be a list of [x, y] pairs, not {_json(raw)}")
         verts = []
         for i, v in enumerate(raw):
             if not (isinstance(v, list) and len(v) == 2 and all(
                     isinstance(c, (int, float)) and not isinstance(c, bool) for c in v)):
-                raise e.error(f"FixtureShape.Vertices[{i}]", f"must be a pair of numbers, not {json.dumps(v)}")
+                raise e.error(f"FixtureShape.Vertices[{i}]", f"must be a pair of numbers, not {_json(v)}")
             if not all(_finite(c) and abs(c) <= MAX_REACH_PX for c in v):
                 raise e.error(f"FixtureShape.Vertices[{i}]", f"is {v}: coordinates must be finite and within "
                                                               f"+-{MAX_REACH_PX} px of the part's origin")
@@ -217,7 +223,7 @@ def _read_fixture(e: _Entry) -> Fixture:
             kwargs = {"shape": "edge", "vertices": tuple(verts)}
             density_check = _non_negative
     else:
-        raise e.error("FixtureShape.Type", f"unknown shape type {json.dumps(kind)} "
+        raise e.error("FixtureShape.Type", f"unknown shape type {_json(kind)} "
                                            "(PolygonShape, CircleShape or EdgeShape)")
     allowed = {"Type", "Radius"} if kind == "CircleShape" else {"Type", "Vertices"}
     unknown = set(shape) - allowed
@@ -242,7 +248,7 @@ def _read_fixture(e: _Entry) -> Fixture:
 def _read_part(e: _Entry, fixtures: Mapping[str, Fixture]) -> Part:
     names = e._get("FixtureNames", _REQUIRED)
     if not isinstance(names, list) or not names or not all(isinstance(n, str) for n in names):
-        raise e.error("FixtureNames", f"must be a non-empty list of fixture names, not {json.dumps(names)}")
+        raise e.error("FixtureNames", f"must be a non-empty list of fixture names, not {_json(names)}")
     for n in names:
         if n not in fixtures:
             raise e.error("FixtureNames", f"'{n}' is not a Fixture entry of this file")
@@ -356,7 +362,7 @@ def parse_body(raw: Any, source: str, name: str = "body") -> Body:
             raise BodyError(source, f"must be a JSON object, not {type(entry).__name__}", key)
         kind = entry.get("DataType")
         if kind not in DATA_TYPES:
-            raise BodyError(source, f"unknown DataType {json.dumps(kind)} (one of {', '.join(DATA_TYPES)})",
+            raise BodyError(source, f"unknown DataType {_json(kind)} (one of {', '.join(DATA_TYPES)})",
                             key, "DataType")
         kinds[key] = kind
 

@@ -29,10 +29,12 @@ A model that cannot be found or read is a ValueError naming it ("no such file, r
 from __future__ import annotations
 
 import os
+import re
 import stat
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from bodies.text import clean, shown
 from learner.config import Config, config_from_dict
 
 if TYPE_CHECKING:
@@ -110,18 +112,55 @@ def episodes_of(ckpt: dict[str, Any] | None) -> tuple[list[float], list[int]]:
     return list(ep.get("returns", [])), list(ep.get("lengths", []))
 
 
-def policy_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "cpu") -> tuple[Policy, Config]:
-    """The trained policy (eval mode) and its config."""
+def check_finite_weights(state: Any, what: str = "checkpoint") -> None:
+    """ValueError naming the first tensor of a state dict holding NaN or infinite values (a diverged or
+    damaged model: scoring it would report garbage as a policy's numbers)."""
+    import torch
+
+    if not isinstance(state, dict):
+        raise ValueError(f"{what}: 'model' is not a state dict of tensors")
+    for name, tensor in state.items():
+        if isinstance(tensor, torch.Tensor) and tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise ValueError(f"{what}: weights {name!r} hold NaN or infinite values (a diverged or damaged model)")
+
+
+def policy_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "cpu",
+                           what: str = "checkpoint") -> tuple[Policy, Config]:
+    """The trained policy (eval mode) and its config. ValueError naming `what` and the key at fault when the
+    config, the model sizes or the weights are not what a jsonwalker checkpoint holds (edited, damaged)."""
+    import dataclasses
+
     from learner.learner import build_policy
     from learner.models import ModelSpec, build_model
 
-    cfg = config_from_dict(ckpt["config"], "checkpoint")
+    cfg = config_from_dict(ckpt["config"], f"{what}: config")
+    check_finite_weights(ckpt["model"], what)
     if "model_spec" in ckpt:
-        spec = ModelSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in ckpt["model_spec"].items()})
-        policy = build_model(cfg.model, spec, cfg.algo.normalize_obs, cfg.algo.normalize_value)
+        raw = ckpt["model_spec"]
+        fields = {f.name: f for f in dataclasses.fields(ModelSpec)}
+        if not isinstance(raw, dict):
+            raise ValueError(f"{what}: model_spec is not a mapping")
+        unknown = sorted(set(raw) - set(fields))
+        if unknown:
+            raise ValueError(f"{what}: model_spec has an unknown key {shown(unknown[0])}")
+        for key in ("obs_dim", "action_dim"):
+            v = raw.get(key)
+            if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 1_000_000:
+                raise ValueError(f"{what}: model_spec.{key} must be a positive integer, not {shown(v)}")
+        try:
+            spec = ModelSpec(**{k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()})
+            policy = build_model(cfg.model, spec, cfg.algo.normalize_obs, cfg.algo.normalize_value)
+        except (TypeError, ValueError, RuntimeError) as exc:
+            raise ValueError(f"{what}: model_spec {shown(raw, 200)} does not build a model: "
+                             f"{clean(str(exc).splitlines()[0] if str(exc) else type(exc).__name__, 200)}") from None
     else:  # checkpoints written before model_spec: sized from the training bodies
         policy = build_policy(cfg)
-    policy.load_state_dict(ckpt["model"])
+    try:
+        policy.load_state_dict(ckpt["model"])
+    except (RuntimeError, TypeError, KeyError) as exc:
+        first = str(exc).replace("\n", " ").replace("\t", " ")
+        raise ValueError(f"{what}: its weights do not fit its config and model_spec (was one edited?): "
+                         f"{clean(first, 240)}") from None
     return policy.to(device).eval(), cfg
 
 
@@ -173,8 +212,13 @@ def resolve_checkpoint(model: str) -> dict[str, Any]:
         return zoo.checkpoint(model[len("zoo:"):])
     from learner import tracking
 
-    if model.startswith(("models:/", "runs:/")) or "://" in model:
+    if model.startswith(("models:/", "runs:/")):
         return tracking.checkpoint_from_model_uri(model)
+    scheme = re.match(r"[A-Za-z][A-Za-z0-9+.-]*:", model)   # no such file: http://, file:///folder, s3:, ...
+    if scheme:
+        raise ValueError(f"{clean(model)}: unsupported model URI scheme {shown(scheme.group(0))} (a model is a "
+                         ".pt file, an MLflow run id, models:/NAME@ALIAS, models:/<model id>, runs:/RUN_ID/PATH "
+                         "or zoo:NAME)")
     if _looks_like_path(model):
         raise ValueError(f"no such file, run or model: {model} (no such file; a model is a .pt file, an MLflow "
                          "run id, models:/NAME@ALIAS or zoo:NAME)")

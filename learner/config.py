@@ -411,6 +411,14 @@ def validate(cfg: Config, source: str = "config") -> None:
             raise ConfigError(f"{source}: {msg}")
 
     need(cfg.model.name in ("mlp", "flatmlp", "cnn", "resnet", "convlstm"), f"unknown model.name '{cfg.model.name}'")
+    m = cfg.model
+    for key, sizes in (("model.hidden", m.hidden), ("model.channels", m.channels)):
+        bad = next((n for n in sizes if n < 1), None)
+        need(bad is None and len(sizes) <= 64 and all(n <= 65536 for n in sizes),
+             f"{key} must be a list of at most 64 layer sizes from 1 to 65,536, not {shown(sizes)}")
+    need(0 <= m.lstm <= 65536, f"model.lstm must be from 0 (feed-forward) to 65,536, not {m.lstm}")
+    need(1 <= m.first_kernel <= 24 and 1 <= m.kernel <= 24,
+         f"model.first_kernel and model.kernel must be from 1 to 24, not {m.first_kernel} and {m.kernel}")
     need(cfg.algo.name in ("ppo", "a2c"), f"unknown algo.name '{cfg.algo.name}' (ppo or a2c)")
     need(cfg.env.obs_mode in ("flat", "grid", "flat+grid"), f"unknown env.obs_mode '{cfg.env.obs_mode}'")
     need(not cfg.env.grid_lidar or cfg.env.obs_mode != "flat", "env.grid_lidar needs a grid env.obs_mode")

@@ -80,8 +80,10 @@ class EvalResult:
         return [{"body": name, **stats} for name, stats in self.per_body.items()]
 
     def write(self, path: str | Path) -> Path:
-        """Per-body table as .csv, or everything (per body, per episode) as .json."""
+        """Per-body table as .csv, or everything (per body, per episode) as .json; ValueError for another suffix."""
         path = Path(path)
+        if path.suffix.lower() not in (".csv", ".json"):
+            raise ValueError(f"{path}: results are written as .csv or .json, not {path.suffix or 'a file without one'}")
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix.lower() == ".json":
             episodes = [{"body": self.body_names[b], "seed": s, "return": r, "length": n}

@@ -70,6 +70,10 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
     if cfg.train.threads:
         torch.set_num_threads(cfg.train.threads)
     ckpt = None
+    if track:
+        from learner.tracking import check_registry_names
+
+        check_registry_names(cfg, serial=True)
     if track and resume:
         from learner.tracking import open_for_resume
 

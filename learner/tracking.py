@@ -14,9 +14,10 @@ Tracking URI: `MLFLOW_TRACKING_URI` when set, else `sqlite:///mlflow.db` in the 
 Failures: every write is retried with backoff; metrics are buffered while the store is unreachable (a locked
 SQLite file, a tracking server's 5xx) and flushed when it answers again, so MLflow is never a reason for
 training to stop. A live job heartbeats (`jsonwalker.driver`, `jsonwalker.heartbeat` tags every 30 s) and
-`--resume` refuses a run that another live driver is writing; the claim on a run is atomic (`claim_run`: a lock
-file beside the store, held with flock from the resume's first read to the run's end). Checkpoint uploads are verified (the stored
-file's SHA-256 against the local one) and `resume_checkpoint` takes the newest intact checkpoint.
+`--resume` refuses a run that another live driver is writing; the claim on a run is atomic (`claim_run`: a
+lock file beside the store, held with flock from the resume's first read to the run's end). Checkpoint
+uploads are verified (the stored file's SHA-256 against the local one) and `resume_checkpoint` takes the
+newest intact checkpoint.
 Each checkpoint is logged twice, on purpose: as a run artifact (`checkpoints/step-<env steps>.pt`, the
 framework-neutral dict of learner.checkpoint, which resume reads) and as an MLflow 3 `LoggedModel`
 (`mlflow.pytorch.log_model`, pickle format, `step=` env steps) carrying the same file under
@@ -40,6 +41,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from bodies.text import clean, shown
 from learner.checkpoint import load_checkpoint, save_checkpoint
 from learner.config import Config, flatten, to_dict
 
@@ -633,7 +635,36 @@ def checkpoint_from_model_uri(uri: str) -> dict[str, Any]:
         found = [local] if local.is_file() else sorted(local.rglob(CHECKPOINT_FILE)) or sorted(local.rglob("*.pt"))
         if not found:
             raise ValueError(f"{uri}: no {CHECKPOINT_FILE} in the model's files")
+        if len(found) > 1:  # a folder of checkpoints: taking the first would be a silent guess
+            raise ValueError(f"{uri}: {len(found)} checkpoint files under it ({found[0].name}, ...); name one, "
+                             "e.g. runs:/RUN_ID/checkpoints/step-N.pt")
         return load_checkpoint(found[0])
+
+
+def check_registry_names(cfg: Config, serial: bool = False) -> None:
+    """Refuse (ValueError naming the key) a name MLflow would refuse only when the job first registers a model,
+    after hours of training: the registered model's name (`tracking.register_as`, else the experiment's; no
+    '/' or ':'), the champion alias (letters, digits, '_' and '-'; not the reserved `latest` or `v<N>`). The
+    rules are MLflow's own validators, so they follow the installed version."""
+    from mlflow.exceptions import MlflowException
+    from mlflow.utils import validation as v
+
+    t = cfg.tracking
+    checks: list[tuple[str, str, Callable[[str], None]]] = [
+        ("tracking.experiment", t.experiment, v._validate_experiment_name)]
+    if t.register_as or not serial:
+        key = "tracking.register_as" if t.register_as else "tracking.experiment (the registered model's name)"
+        checks.append((key, t.register_as or t.experiment, v._validate_model_name))
+    if not serial:
+        alias = cfg.service.champion_alias
+        checks.append(("service.champion_alias", alias,
+                       lambda a: (v._validate_alias_name(a), v._validate_alias_name_reserved(a))))
+    for key, value, check in checks:
+        try:
+            check(value)
+        except MlflowException as exc:
+            message = " ".join(str(getattr(exc, "message", exc)).split())
+            raise ValueError(f"{key} {shown(value)}: MLflow refuses it: {clean(message, 200)}") from None
 
 
 def register_model(model_uri: str, name: str, alias: str | None = None) -> str:

@@ -44,7 +44,7 @@ from pathlib import Path
 from typing import Callable, NoReturn, Sequence
 
 from bodies.datasets import MAX_PER_COUNT
-from bodies.text import shown
+from bodies.text import clean, shown
 from learner.config import MAX_ENVS, MAX_EPISODES, MAX_STEPS, EvalConfig
 
 
@@ -94,8 +94,12 @@ def _segment_counts(option: str, text: str) -> list[int]:
 def _bodies_generate(args: argparse.Namespace) -> int:
     from bodies.datasets import generate_dataset
 
+    from bodies.datasets import default_splits
+
     segments = _segment_counts("--segments", args.segments)
-    splits = {name: _segment_counts(f"--{name}", getattr(args, name)) for name in ("train", "valid", "test")}
+    splits = default_splits(segments)   # a split not given: the paper's, within --segments; one given: as given
+    splits.update({name: _segment_counts(f"--{name}", getattr(args, name)) for name in ("train", "valid", "test")
+                   if getattr(args, name) is not None})
 
     def progress(jobs, total):
         from rich.progress import track
@@ -132,7 +136,7 @@ def _bodies_validate(args: argparse.Namespace) -> int:
             bad += 1
             print(f"error {exc}")
         else:
-            print(f"ok    {path}: {len(b.parts)} parts, {b.action_size} motors, obs {b.obs_size}")
+            print(f"ok    {clean(path)}: {len(b.parts)} parts, {b.action_size} motors, obs {b.obs_size}")
     return 1 if bad else 0
 
 
@@ -155,8 +159,7 @@ def _render(args: argparse.Namespace) -> int:
     import bodies  # noqa: F401  (registers JSONWalker-v0)
     from bodies.video import save_video
 
-    if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
-        raise ValueError(f"--out {args.out}: use a .gif or .mp4 file name")
+    check_output(args.out, (".gif", ".mp4"))
     env = gym.make("bodies:JSONWalker-v0", body=args.body, hardcore=args.hardcore, render_mode="rgb_array",
                    max_episode_steps=args.steps, render_grid=args.grid_overlay)
     obs, _ = env.reset(seed=args.seed)
@@ -184,14 +187,13 @@ def _render(args: argparse.Namespace) -> int:
 def _render_model(args: argparse.Namespace) -> int:
     from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
 
-    if Path(args.out).suffix.lower() not in (".gif", ".mp4"):
-        raise ValueError(f"--out {args.out}: use a .gif or .mp4 file name")
+    check_output(args.out, (".gif", ".mp4"))
     ckpt = resolve_checkpoint(args.model)
     from bodies.video import save_video
     from learner.checkpoint import bodies_for
     from learner.render import record_episode
 
-    policy, cfg = policy_from_checkpoint(ckpt)
+    policy, cfg = policy_from_checkpoint(ckpt, what=args.model)
     body = bodies_for(args.body, ckpt)[0]
     frames, ret = record_episode(policy, body, seed=args.seed, max_episode_steps=args.steps,
                                  hardcore=args.hardcore, obs_mode=cfg.env.obs_mode, grid_overlay=args.grid_overlay)
@@ -243,12 +245,14 @@ def _train_service(args: argparse.Namespace, cfg) -> int:
 
 def _evaluate(args: argparse.Namespace) -> int:
     from rich.console import Console
+    from rich.markup import escape
     from rich.progress import Progress
     from rich.table import Table
 
     from learner.checkpoint import bodies_for, policy_from_checkpoint, resolve_checkpoint
     from learner.envs import resolve_bodies
 
+    check_output(args.out, (".csv", ".json"))   # before the episodes: they may take hours
     ckpt = bodies = None
     if args.bodies is not None:
         try:
@@ -262,7 +266,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     bodies = bodies or bodies_for(args.bodies, ckpt)
     from learner.evaluate import evaluate, evaluation_pairs
 
-    policy, cfg = policy_from_checkpoint(ckpt)
+    policy, cfg = policy_from_checkpoint(ckpt, what=args.model)
     pairs = evaluation_pairs(bodies, args.episodes, args.seed)
     with Progress(transient=True) as bar:
         task = bar.add_task(f"{len(bodies)} bodies x {args.episodes} episodes", total=len(pairs))
@@ -272,7 +276,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     for col in ("body", "mean", "std", "min", "max", "solved (>200)", "success (>=300)"):
         table.add_column(col, justify="left" if col == "body" else "right")
     for name, r in result.per_body.items():
-        table.add_row(name, f"{r['mean']:.1f}", f"{r['std']:.1f}", f"{r['min']:.1f}", f"{r['max']:.1f}",
+        table.add_row(escape(clean(name)), f"{r['mean']:.1f}", f"{r['std']:.1f}", f"{r['min']:.1f}", f"{r['max']:.1f}",
                       "yes" if r["solved"] else "no", f"{r['success_rate']:.2f}")
     console = Console()
     console.print(table)
@@ -280,6 +284,31 @@ def _evaluate(args: argparse.Namespace) -> int:
     out = result.write(args.out)
     console.print(f"wrote {out}")
     return 0
+
+
+def check_output(path: str, suffixes: Sequence[str], option: str = "--out") -> Path:
+    """Refuse (ValueError) an output file that cannot be written, before the work that fills it: an extension
+    it does not write, a folder that is missing or not a folder, one where no file can be created (read-only,
+    no permission: tried with a temporary file, so it holds for root and read-only mounts too)."""
+    out = Path(path)
+    if out.suffix.lower() not in suffixes:
+        raise ValueError(f"{option} {shown(path)}: use a {' or '.join(suffixes)} file name")
+    folder = out.parent
+    if not folder.exists():
+        raise ValueError(f"{option} {shown(path)}: no folder {shown(str(folder))} (create it first)")
+    if not folder.is_dir():
+        raise ValueError(f"{option} {shown(path)}: {shown(str(folder))} is not a folder")
+    if out.is_dir():
+        raise ValueError(f"{option} {shown(path)}: a folder, not a file name")
+    import tempfile
+
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".jsonwalker-write-test-"):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{option} {shown(path)}: cannot write in {shown(str(folder))}: "
+                         f"{exc.strerror or exc}") from None
+    return out
 
 
 def _zoo_list(args: argparse.Namespace) -> int:
@@ -379,12 +408,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", required=True, type=int, help="non-negative integer; the only source of randomness")
     p.add_argument("--family", default="bipedal", help="body family: bipedal (default) or centipede")
     p.add_argument("--segments", default="1..12", metavar="COUNTS", help="segment counts (default 1..12)")
-    p.add_argument("--per-count", type=_count(1, MAX_PER_COUNT), default=10, metavar="K", help="bodies per segment count (default 10)")
+    p.add_argument("--per-count", type=_count(1, MAX_PER_COUNT), default=10, metavar="K",
+                   help="bodies per segment count (default 10)")
     p.add_argument("--tolerance", type=float, default=0.25,
                    help="each dimension drawn within canonical * (1 +- tolerance); in [0, 1) (default 0.25)")
-    p.add_argument("--train", default="1,2,4,6,10,12", metavar="COUNTS", help="segment counts for training")
-    p.add_argument("--valid", default="3,7,8", metavar="COUNTS", help="segment counts for validation")
-    p.add_argument("--test", default="5,9,11", metavar="COUNTS", help="segment counts for testing")
+    p.add_argument("--train", metavar="COUNTS",
+                   help="segment counts for training (default: those of 1,2,4,6,10,12 in --segments)")
+    p.add_argument("--valid", metavar="COUNTS",
+                   help="segment counts for validation (default: those of 3,7,8 in --segments)")
+    p.add_argument("--test", metavar="COUNTS",
+                   help="segment counts for testing (default: those of 5,9,11 in --segments)")
     p.add_argument("--force", action="store_true", help="replace DIR if it exists and is not empty")
     p.set_defaults(run=_bodies_generate)
     p = bsub.add_parser("sheet", help="draw every body of a dataset split in one picture")
@@ -398,7 +431,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = gsub.add_parser("show", help="draw a body with its grid, the grid's channels and the motor cells")
     p.add_argument("body", metavar="BODY", help="bundled name or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
-    p.add_argument("--steps", type=_count(0, MAX_STEPS), default=0, help="random steps before the picture (default 0: at rest)")
+    p.add_argument("--steps", type=_count(0, MAX_STEPS), default=0,
+                   help="random steps before the picture (default 0: at rest)")
     p.add_argument("--seed", type=int, default=0, help="terrain and action seed when --steps > 0")
     p.set_defaults(run=_grid_show)
 
@@ -459,7 +493,7 @@ def _one_line(text: str) -> str:
     if "Traceback (most recent call last)" in text or '\n  File "' in text:
         text = "\n".join(line for line in text.splitlines()
                          if not line.startswith((" ", "\t", "Traceback (most recent call last)")))
-    text = " ".join(text.split())
+    text = clean(" ".join(text.split()), limit=len(text) * 4)   # any other control character escaped
     return text if len(text) <= MAX_MESSAGE else text[:MAX_MESSAGE - 4] + " ..."
 
 

@@ -180,6 +180,7 @@ class Driver:
                 if changed:
                     notes.append(f"resuming with a config that differs from the run's in: {', '.join(changed)}")
         cfg = self.cfg
+        tracking.check_registry_names(cfg)   # else MLflow refuses them at the first champion, hours in
         self.train_spec, self.valid_spec, self.test_spec = split_specs(cfg)
         self.bodies = resolve_bodies(self.train_spec)
         self.body_names = tuple(unique_names(self.bodies))

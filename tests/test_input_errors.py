@@ -292,3 +292,111 @@ def test_a_fifo_a_device_or_a_huge_file_is_refused_unread(tmp_path):
     assert lines[2] == f"body {big}: 5,242,880 bytes; a body file may have at most 4,194,304"
     assert lines[3] == f"config {fifo}: a named pipe (FIFO), not a regular file: only regular files are read"
     assert lines[4].startswith(f"checkpoint {fifo}: not a regular file (a FIFO, device or socket)")
+
+
+# -- checked at once, not after the work (issue 36) ----------------------------------------------------
+
+
+@pytest.fixture
+def zoo_file(tmp_path):
+    """`edit(fn)`: a copy of the shipped table1-mlp checkpoint, edited by fn(ckpt), as a .pt file."""
+    from learner import zoo
+    from learner.checkpoint import save_checkpoint
+
+    def edit(fn) -> str:
+        ckpt = zoo.checkpoint("table1-mlp")
+        fn(ckpt)
+        return str(save_checkpoint(ckpt, tmp_path / "model.pt"))
+
+    return edit
+
+
+def _evaluate_line(capsys, model: str, tmp_path) -> tuple[int, str]:
+    from service.cli import main
+
+    status = main(["evaluate", "--model", model, "--bodies", "bipedal", "--episodes", "1", "--steps", "5",
+                   "--out", str(tmp_path / "r.csv")])
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and not (tmp_path / "r.csv").exists(), err
+    return status, err
+
+
+def test_an_edited_or_diverged_checkpoint_is_refused_by_name(zoo_file, capsys, tmp_path):
+    """Each before: a traceback (RuntimeError from load_state_dict), or NaN weights scored as a policy."""
+    def nan(ckpt):
+        ckpt["model"][next(iter(ckpt["model"]))].view(-1)[0] = float("nan")
+
+    def spec(ckpt):
+        ckpt["model_spec"]["obs_dim"] += 3
+
+    def config(ckpt):
+        ckpt["config"]["model"]["hidden"] = [64, 0]
+
+    def inf(ckpt):
+        name = [k for k, v in ckpt["model"].items() if v.is_floating_point()][-1]
+        ckpt["model"][name].view(-1)[-1] = float("inf")
+
+    for edit, message in ((nan, r"model\.pt: weights '[^']+' hold NaN or infinite values"),
+                          (inf, r"model\.pt: weights '[^']+' hold NaN or infinite values"),
+                          (spec, r"model\.pt: its weights do not fit its config and model_spec \(was one edited\?\)"),
+                          (config, r"model\.pt: config: model\.hidden must be a list of .* not \[64, 0\]")):
+        status, err = _evaluate_line(capsys, zoo_file(edit), tmp_path)
+        assert status == 2 and re.search(message, err), (edit.__name__, err)
+
+
+def test_mlflow_names_are_checked_before_the_run_is_created(mlflow_store):
+    """A '/' in tracking.register_as or a reserved alias (v1, latest) failed when the first model was
+    registered: after the training budget, with the run already made."""
+    import mlflow
+
+    from learner.serial import train_serial
+    from service.driver import Driver
+
+    cfg = load_config(None, ["tracking.register_as=team/walker", "train.total_steps=64", "env.num_envs=2",
+                             "algo.fragment_length=8", "model.hidden=[16]", "model.lstm=0"])
+    with pytest.raises(ValueError, match=r"tracking\.register_as 'team/walker': MLflow refuses it: Invalid model "
+                                         r"name 'team/walker'\. Names cannot contain '/' or ':'"):
+        train_serial(cfg, log=lambda m: None)
+    for alias, why in (("v1", "Version alias name 'v1' is reserved"), ("Latest", "'latest' alias name"),
+                       ("best model", "Invalid alias name")):
+        cfg = load_config(None, [f"service.champion_alias={alias}", "model.hidden=[16]", "model.lstm=0"])
+        with pytest.raises(ValueError, match=rf"service\.champion_alias '{alias}': MLflow refuses it: {why}"):
+            Driver(cfg, progress=False)._prepare()
+    assert mlflow.search_experiments(filter_string="name != 'Default'") == []
+    assert mlflow.MlflowClient().search_runs(["0"]) == []
+
+
+def test_a_manifest_keeps_to_its_folder_and_its_files_hashes(tmp_path):
+    import json
+
+    from bodies.datasets import generate_dataset, load_dataset
+
+    ds = generate_dataset(tmp_path / "ds", 1, segments=[1, 2], splits={"train": [1], "test": [2]}, per_count=1)
+    manifest = json.loads((ds / "manifest.json").read_text())
+    (tmp_path / "outside.json").write_bytes((ds / manifest["bodies"][0]["file"]).read_bytes())
+    for bad, message in (("../outside.json", r"body 0 \(\.\./outside\.json\): 'file' must be a path inside the"),
+                         (str(tmp_path / "outside.json"), r"'file' must be a path inside the dataset folder")):
+        edited = json.loads(json.dumps(manifest))
+        edited["bodies"][0]["file"] = bad
+        (ds / "manifest.json").write_text(json.dumps(edited))
+        with pytest.raises(ValueError, match=message):
+            load_dataset(ds)
+    (ds / "manifest.json").write_text(json.dumps(manifest))
+    body = ds / manifest["bodies"][1]["file"]
+    body.write_text(body.read_text().replace('"Density": ', '"Density": 1', 1))   # still a valid body
+    with pytest.raises(ValueError, match=r"body 1 \(test/bipedal-s02-k0\.json\): the file's SHA-256 is not the "
+                                         r"manifest's 'sha256'"):
+        load_dataset(ds)
+    assert len(load_dataset(ds, splits=["train"]).train) == 1         # the intact split still loads
+
+
+def test_names_from_a_body_file_are_printed_escaped(tmp_path, capsys):
+    """An entry name with ESC and CR printed by `bodies validate` forged a terminal line (here a fake 'ok')."""
+    from service.cli import main
+
+    bad = tmp_path / "b.json"
+    bad.write_text('{"Hull\\u001b[1A\\u001b[2K\\rok    fine.json": {"DataType": "Nope"}}')
+    assert main(["bodies", "validate", str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "\x1b" not in out and "\r" not in out and out.count("\n") == 1
+    assert "entry 'Hull\\x1b[1A\\x1b[2K\\rok    fine.json'" in out

@@ -259,3 +259,45 @@
   files:
     x.yaml: "service:\n  valid_episodes: 100000000\n"
   expect: "x.yaml: service.valid_episodes must be at most 10,000 episodes per body, not 100,000,000"
+
+# -- checked before the work, not after it (issue 36) --------------------------------------------------
+- id: evaluate-out-in-a-missing-folder
+  argv: [evaluate, --model, zoo:table1-mlp, --bodies, bipedal, --episodes, "1", --steps, "5", --out, nosuch/r.csv]
+  expect: "--out 'nosuch/r.csv': no folder 'nosuch' (create it first)"
+
+- id: evaluate-out-in-a-file
+  argv: [evaluate, --model, zoo:table1-mlp, --bodies, bipedal, --episodes, "1", --steps, "5", --out, f/r.csv]
+  files: {f: "not a folder"}
+  expect: "--out 'f/r.csv': 'f' is not a folder"
+
+- id: evaluate-out-of-an-unsupported-kind
+  argv: [evaluate, --model, zoo:table1-mlp, --bodies, bipedal, --episodes, "1", --steps, "5", --out, r.txt]
+  expect: "--out 'r.txt': use a .csv or .json file name"
+
+- id: model-size-not-positive
+  argv: [train, --serial, --config, x.yaml, --set, "model.hidden=[64, 0]"]
+  files: {x.yaml: "train:\n  total_steps: 64\n"}
+  expect: "x.yaml: model.hidden must be a list of at most 64 layer sizes from 1 to 65,536, not [64, 0]"
+
+- id: model-lstm-negative
+  argv: [train, --serial, --config, x.yaml, --set, "model.lstm=-1"]
+  files: {x.yaml: "train:\n  total_steps: 64\n"}
+  expect: "x.yaml: model.lstm must be from 0 (feed-forward) to 65,536, not -1"
+
+- id: model-uri-of-an-unsupported-scheme
+  argv: [evaluate, --model, "http://example.com/model.pt", --bodies, bipedal]
+  expect: "http://example.com/model.pt: unsupported model URI scheme 'http:'"
+
+- id: model-uri-of-a-file-folder
+  argv: [evaluate, --model, "file:///tmp", --bodies, bipedal]
+  mlflow: true
+  expect: "file:///tmp: unsupported model URI scheme 'file:'"
+
+- id: generate-split-outside-the-segments
+  argv: [bodies, generate, --out, ds, --seed, "1", --segments, "1..3", --train, "1,2,5", --valid, "3", --test, ""]
+  expect: "segment count 5 is in the train split but not in the segment counts (1..3): add it to --segments or take it out of --train"
+
+- id: body-entry-name-with-terminal-control-characters
+  argv: [bodies, show, b.json, --out, body.png]
+  files: {b.json: '{"Hull\u001b[2K\rjsonwalker: ok": {"DataType": "Nope"}}'}
+  expect: "b.json: entry 'Hull\\x1b[2K\\rjsonwalker: ok', field 'DataType': unknown DataType \"Nope\""
