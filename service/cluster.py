@@ -122,7 +122,9 @@ def connect_ray() -> bool:
         for k, v in EMBEDDED_ENV.items():
             os.environ.setdefault(k, v)
         with servers_in_own_session():  # a signal to the job's process group reaches the driver only
-            loopback_ray_init(num_cpus=os.cpu_count(), include_dashboard=False)   # listens on 127.0.0.1 only
+            # address="local": a Ray of its own, always. Without it ray.init joins any Ray it finds on the
+            # machine (a `ray start` head, another job's, a stale record of one) and then refuses num_cpus.
+            loopback_ray_init(address="local", num_cpus=os.cpu_count(), include_dashboard=False)   # 127.0.0.1 only
     return True
 
 

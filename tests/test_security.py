@@ -180,6 +180,45 @@ def test_embedded_ray_listens_on_loopback_only(tmp_path):
 
 
 @needs_proc
+def test_the_embedded_ray_is_its_own_beside_a_record_of_another(tmp_path):
+    """Embedded means a Ray of its own (`address="local"`): a record of another cluster on the machine
+    (Ray's `ray_current_cluster` file, written by every `ray start`; here a stale one naming a dead port) is
+    not joined. Before, ray.init found it and refused the job's num_cpus ("When connecting to an existing
+    cluster, num_cpus and num_gpus must not be provided"). The record lives in a temp dir of this test's own
+    (RAY_TMPDIR), so no other Ray on the machine sees it."""
+    import shutil
+    import tempfile
+
+    temp = Path(tempfile.mkdtemp(prefix="rs", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
+    (temp / "ray").mkdir()
+    (temp / "ray" / "ray_current_cluster").write_text("127.0.0.1:1\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
+    env.update(RAY_USAGE_STATS_ENABLED="0", PYTHONUNBUFFERED="1", RAY_TMPDIR=str(temp))
+    with open(tmp_path / "job.log", "w") as log:
+        proc = subprocess.Popen([sys.executable, "-c", JOB], cwd=ROOT, env=env, stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=log, text=True)
+    try:
+        ready, _, _ = select.select([proc.stdout], [], [], 120)
+        line = proc.stdout.readline() if ready else ""
+        assert line.startswith("READY"), f"the job did not start Ray:\n{(tmp_path / 'job.log').read_text()[-4000:]}"
+        assert line.split()[1] != "127.0.0.1:1"
+    finally:
+        started = {pid: _start_time(pid) for pid in _tree(proc.pid)}
+        try:
+            proc.communicate("\n", timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+        for pid, start in started.items():    # what this test started and ray.shutdown() left behind
+            if pid != proc.pid and start is not None and _start_time(pid) == start:
+                try:
+                    os.kill(pid, signal.SIGKILL)
+                except OSError:
+                    pass
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+@needs_proc
 def test_the_tests_ray_listens_on_loopback_only(ray_session):
     """The session's Ray (tests/conftest.py ray_session), started in this process, listens on loopback only."""
     socks = _wait_for_sockets(os.getpid(), RAY_PARTS)
