@@ -1,0 +1,78 @@
+"""An MLflow store that breaks is reported at once, in one line naming its path and the cause (issue 36): a
+garbage file, a read-only one, one locked by another writer, a half-migrated one (a schema migration that
+stopped part-way, e.g. on a full disk). Real SQLite files and MLflow's real schema."""
+
+import shutil
+import sqlite3
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from learner.tracking import check_sqlite_store
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _jsonwalker(argv, cwd, store):
+    import os
+
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "JSONWALKER_DEBUG")}
+    env.update(MLFLOW_TRACKING_URI=f"sqlite:///{store}", MLFLOW_DISABLE_TELEMETRY="true",
+               PYTHONPATH=str(ROOT))
+    t0 = time.monotonic()
+    run = subprocess.run([sys.executable, "-m", "service.cli", *argv], capture_output=True, text=True, cwd=cwd,
+                         env=env, timeout=300)
+    return run, time.monotonic() - t0
+
+
+def test_a_garbage_store_is_one_line_at_once(tmp_path):
+    """Before: 40 s of retries, then MLflow's own message."""
+    store = tmp_path / "mlflow.db"
+    store.write_bytes(b"\x00garbage\xff" * 4000)
+    (tmp_path / "x.yaml").write_text("train:\n  total_steps: 64\n")
+    run, seconds = _jsonwalker(["train", "--serial", "--config", "x.yaml"], tmp_path, store)
+    assert run.returncode == 2 and run.stderr.count("\n") == 1, run.stderr
+    assert run.stderr.startswith(f"jsonwalker: error: MLflow store {store}: not an SQLite database")
+    assert seconds < 30 and store.read_bytes() == b"\x00garbage\xff" * 4000
+
+
+def test_a_half_migrated_store_says_so(tmp_path, new_store):
+    """A store whose recorded schema version lags the columns a later migration adds: MLflow re-runs that
+    migration into 'duplicate column name' on every job, and no message mentioned why."""
+    new_store(tmp_path)
+    store = tmp_path / "mlflow.db"
+    with sqlite3.connect(store) as db:
+        db.execute("UPDATE alembic_version SET version_num = '451aebb31d03'")   # as if stopped after it
+    db.close()
+    with pytest.raises(ValueError, match=rf"MLflow store {store}: half-migrated \(schema version 451aebb31d03, but "
+                                         r"column \w+\.\w+ of a later migration is there already"):
+        check_sqlite_store(str(store))
+    (tmp_path / "x.yaml").write_text("train:\n  total_steps: 64\n")
+    run, _ = _jsonwalker(["train", "--serial", "--config", "x.yaml"], tmp_path, store)
+    assert run.returncode == 2 and "half-migrated" in run.stderr and run.stderr.count("\n") == 1, run.stderr
+
+
+def test_a_read_only_or_locked_store_is_named_with_its_cause(tmp_path, new_store):
+    new_store(tmp_path)
+    store = tmp_path / "mlflow.db"
+    holder = sqlite3.connect(store, isolation_level=None)
+    holder.execute("BEGIN IMMEDIATE")                 # another writer holds the lock
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(ValueError, match=rf"MLflow store {store}: locked by another process for 1 s"):
+            check_sqlite_store(str(store), lock_wait_s=1.0)
+        assert time.monotonic() - t0 < 10
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    check_sqlite_store(str(store))                    # free again: fine
+    if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(store)]).returncode != 0:
+        pytest.skip("no chattr +i here (a read-only file even for root)")
+    try:
+        with pytest.raises(ValueError, match=rf"MLflow store {store}: read-only"):
+            check_sqlite_store(str(store))
+    finally:
+        subprocess.run(["chattr", "-i", str(store)], check=True)
