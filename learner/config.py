@@ -150,6 +150,9 @@ class ServiceConfig:
     final_episodes: int = 100          # the champion's episodes per train and test body at the end
     multitask_bodies: Union[str, list[str]] = "auto"  # the final multitask table's bodies; auto: env.bodies
     eval_chunk: int = 0                # episodes per validation task; 0: one body's episodes
+    stall_warn_s: float = 60.0         # a rollout worker that delivers nothing this long (with its weights there)
+                                       # is warned about and counted in the rollout_stalled metric
+    stall_replace_s: float = 300.0     # ... and this long: killed and replaced as a dead one would be
     champion_alias: str = "champion"   # registered model (tracking.register_as or the experiment) alias
 
 
@@ -455,6 +458,10 @@ def validate(cfg: Config, source: str = "config") -> None:
          "max_policy_lag, eval_chunk >= 0)")
     need(min(sv.rollout_cpus, sv.learner_cpus, sv.validation_cpus) >= 0, "service.*_cpus must be >= 0")
     need(0 <= sv.validation_nice <= 19, f"service.validation_nice must be in 0..19, got {sv.validation_nice}")
+    need(math.isfinite(sv.stall_warn_s) and math.isfinite(sv.stall_replace_s)
+         and 0 < sv.stall_warn_s <= sv.stall_replace_s,
+         f"service.stall_warn_s and service.stall_replace_s must be > 0 with stall_warn_s <= stall_replace_s, not "
+         f"{sv.stall_warn_s} and {sv.stall_replace_s}")
     need(sv.max_validation_backlog >= 0, f"service.max_validation_backlog must be >= 0 (0: never hold), "
                                           f"got {sv.max_validation_backlog}")
     t = cfg.tracking

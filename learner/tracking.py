@@ -334,7 +334,8 @@ RUN_METRICS = (
     "env_steps_per_s", "sampled_steps_per_s", "learner_samples_per_s", "rollout_busy_share",   # throughput
     "learner_cpu_wait_share",
     "policy_lag_mean", "policy_lag_max", "values_reused",                       # 1: lag 0, no value pass
-    "rollout_restarts", "validation_restarts", "learner_restarts", "validation_dropped", "fragments_stale",
+    "rollout_restarts", "rollout_stalled", "validation_restarts", "learner_restarts", "validation_dropped",
+    "fragments_stale",
     "validation_hold_s",                                                        # training held for validation
 )
 SYSTEM_METRICS_INTERVAL_S = 10.0

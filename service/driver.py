@@ -214,13 +214,14 @@ class Driver:
         # all actors start together (each imports torch and builds its envs: seconds)
         self.learner = self._start_learner(ckpt)
         self.restore_point = ckpt                        # what a replacement learner starts from
-        self.learner_restarts = self.validation_dropped = self.logged_validation_restarts = 0
+        self.learner_restarts = self.validation_dropped = self.logged_validation_restarts = self.stalled = 0
         self.hold_since: float | None = None
         self.hold_s = 0.0
         self.version, self.env_steps, self.iteration = (
             (int(ckpt["version"]), int(ckpt["step"]), int(ckpt["iteration"])) if ckpt else (0, 0, 0))
         self.start_iteration = self.iteration
         self.fleet = RolloutFleet(self.config_dict, p, sv.prefetch, self.start_iteration, self.log)
+        self.fleet.weights_ready(self.version)
         self.pool = ValidationPool(cfg, size=p.validation_workers, cpus=p.validation_cpus, chunk=sv.eval_chunk)
         self.weights_ref = self.learner.weights.remote()
         info = ray.get(self.learner.info.remote())
@@ -298,6 +299,7 @@ class Driver:
         self.version, self.env_steps, self.iteration = info["version"], info["env_steps"], info["iteration"]
         self.last_ckpt_version = self.last_state_version = self.version
         self.weights_ref = self.learner.weights.remote()
+        self.fleet.weights_ready(self.version)
         start = "its last checkpoint or resume point" if self.restore_point is not None else "the job's initial state"
         self.log(f"the learner actor died ({type(exc).__name__}) at {died_at} env steps; a new one continues from "
                  f"{start} at {self.env_steps} env steps ({len(lost)} fragment(s) of the update in flight lost)")
@@ -314,6 +316,12 @@ class Driver:
     def _collect_fragments(self) -> None:
         for meta in self.fleet.collect():
             self._accept(meta)
+        sv = self.cfg.service
+        stalled = self.fleet.check_stalls(sv.stall_warn_s, sv.stall_replace_s)
+        if stalled != self.stalled:
+            self.stalled = stalled
+            self.tracker.log_metrics({"rollout_stalled": stalled, "rollout_restarts": self.fleet.restarts},
+                                     step=self.env_steps)
 
     def _accept(self, meta: dict[str, Any]) -> None:
         """A fragment in the buffer: its steps into the throughput window, its finished episodes into the returns."""
@@ -364,6 +372,7 @@ class Driver:
             for tag, _ in fresh:
                 self.fleet.ledger.outcome(tag, "trained")
             self.weights_ref = weights_ref
+            self.fleet.weights_ready(self.version)
             self.version, self.env_steps, self.iteration = int(metrics["version"]), \
                 int(metrics["env_steps_total"]), int(metrics["iteration"])
         metrics = self._log_iteration(metrics)

@@ -16,6 +16,12 @@ the learner trains and fragments do not pile up. A call may carry the weights re
 running: the actor waits inside the call (`ray.get`) and samples the moment the weights exist; if that
 update fails, it samples with the weights it holds (the fragment's tag says which version).
 
+An actor that stops delivering (SIGSTOPped, a hung env, a node that stopped answering) is noticed by
+`check_stalls`: delivering nothing for `warn_s` while its weights exist (counted from its last fragment, its
+first queued call or the last update's weights, whichever is latest) logs a warning and counts in the
+`rollout_stalled` metric; after `replace_s` it is killed and replaced as a dead one would be (an actor yet to
+deliver its first fragment gets `START_GRACE_S` more: it is starting up).
+
 An actor whose call fails with `RayActorError` is replaced (incarnation + 1, a fresh seed) and continues at
 the ledger's next seq; fragments it delivered stay counted, the call it died in never existed. One that dies
 `MAX_FAILURES` times in a row without delivering a fragment is a bug, not bad luck: the job stops.
@@ -23,6 +29,7 @@ the ledger's next seq; fragments it delivered stay counted, the call it died in 
 
 from __future__ import annotations
 
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -33,6 +40,7 @@ from service.cluster import Plan
 from service.rollout import FragmentLedger, FragmentTag, RolloutActor
 
 MAX_FAILURES = 3
+START_GRACE_S = 300.0   # check_stalls: what a new actor may take beyond the bounds before its first fragment
 
 
 @dataclass
@@ -43,6 +51,9 @@ class _Worker:
     pending: deque = field(default_factory=deque)   # (meta_ref, fragment_ref), in submission order
     delivered: int = 0                              # fragments accepted from this incarnation
     failures: int = 0                               # deaths in a row without a fragment delivered
+    versions: deque = field(default_factory=deque)  # the weights version of each pending call
+    waiting_since: float = 0.0                      # monotonic: its last fragment, or its first queued call
+    warned: bool = False                            # its current stall was logged
 
 
 class RolloutFleet:
@@ -54,7 +65,9 @@ class RolloutFleet:
             config_dict, plan, prefetch, start_iteration, log
         self.ledger = FragmentLedger()
         self.buffer: deque[tuple[FragmentTag, Any]] = deque()
-        self.restarts = 0
+        self.restarts = self.stall_replacements = 0
+        self.weights_at: dict[int, float] = {}         # weights version -> when it came to exist (check_stalls)
+        self.latest_version = -1
         self.sampled_steps = self.sampled_bytes = 0
         self.workers = {i: self._start(i, 0) for i in range(plan.rollout_workers)}
 
@@ -79,7 +92,10 @@ class RolloutFleet:
                     continue
                 if not ahead and len(self.buffer) + sum(len(x.pending) for x in self.workers.values()) >= gate:
                     return
+                if not w.pending:
+                    w.waiting_since = time.monotonic()
                 w.pending.append(tuple(w.handle.sample.remote(version, [weights_ref])))
+                w.versions.append(version)
 
     def collect(self) -> list[dict[str, Any]]:
         """The metas of the fragments that arrived since the last call and were accepted (now buffered)."""
@@ -95,12 +111,14 @@ class RolloutFleet:
                 if not ray.wait([meta_ref], timeout=0)[0]:
                     break
                 w.pending.popleft()
+                w.versions.popleft()
                 try:
                     meta = ray.get(meta_ref)
                 except ray.exceptions.RayActorError as exc:
                     self._replace(w, exc)
                     break
                 w.delivered += 1
+                w.waiting_since, w.warned = time.monotonic(), False
                 tag = meta["tag"]
                 if self.ledger.accept(tag):
                     self.buffer.append((tag, frag_ref))
@@ -108,6 +126,34 @@ class RolloutFleet:
                     self.sampled_bytes += tag.nbytes
                     accepted.append(meta)
         return accepted
+
+    def weights_ready(self, version: int) -> None:
+        """Weights `version` exist (an update finished): calls that waited for them start sampling only now."""
+        self.weights_at[version] = time.monotonic()
+        self.latest_version = max(self.latest_version, version)
+        for old in [v for v in self.weights_at if v < version - 100]:
+            del self.weights_at[old]
+
+    def check_stalls(self, warn_s: float, replace_s: float) -> int:
+        """Warn about, and after `replace_s` replace, actors that deliver nothing; the number stalled now."""
+        now, stalled = time.monotonic(), 0
+        for w in list(self.workers.values()):
+            if not w.pending or w.versions[0] > self.latest_version:
+                continue   # its call waits for an update's weights: not its stall
+            quiet = now - max(w.waiting_since, self.weights_at.get(w.versions[0], 0.0))
+            if not w.delivered:
+                quiet -= START_GRACE_S   # a new actor imports torch and builds its envs first
+            if quiet >= replace_s:
+                self.stall_replacements += 1
+                self.log(f"rollout worker {w.id} delivered nothing for {quiet:.0f} s: replacing it")
+                self._replace(w, TimeoutError(f"stalled for {quiet:.0f} s"))
+            elif quiet >= warn_s:
+                stalled += 1
+                if not w.warned:
+                    w.warned = True
+                    self.log(f"warning: rollout worker {w.id} has delivered nothing for {quiet:.0f} s (stopped, "
+                             f"hung or unreachable?); it is replaced at {replace_s:.0f} s")
+        return stalled
 
     def _replace(self, w: _Worker, exc: Exception) -> None:
         try:
@@ -136,6 +182,7 @@ class RolloutFleet:
         self.kill()
         for w in self.workers.values():
             w.pending.clear()
+            w.versions.clear()
         self.workers = {}
         while self.buffer:
             self.ledger.outcome(self.buffer.popleft()[0], "unused")

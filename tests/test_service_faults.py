@@ -332,3 +332,42 @@ def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(r
         assert resumed.final[split].lengths == fresh.lengths
         for j, r, n in kept["splits"][split]["done"]:
             assert (resumed.final[split].returns[j], resumed.final[split].lengths[j]) == (r, n)
+
+
+def test_a_stalled_rollout_actor_is_warned_about_counted_and_replaced(ray_session, mlflow_store, tiny_job):
+    """SIGSTOP one rollout actor: it never dies, so nothing used to notice; training went on at half speed for
+    ever. Now: a warning and the rollout_stalled metric after stall_warn_s, a replacement after
+    stall_replace_s (its fragments before the stop stay counted, the calls it hung in never existed)."""
+    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=1000000", "train.checkpoint_every=0",
+                                          "service.stall_warn_s=2", "service.stall_replace_s=6"])
+    events: dict = {}
+    lines: list[str] = []
+
+    def stall(driver, metrics):
+        if driver.iteration == 2 and "pid" not in events:
+            w = driver.fleet.workers[0]
+            events["pid"] = ray.get(w.handle.info.remote())["pid"]
+            os.kill(events["pid"], signal.SIGSTOP)
+            events["stopped_at"] = time.monotonic()
+        elif "pid" in events and any(t.worker_id == 0 and t.incarnation == 1
+                                     for t in driver.fleet.ledger.tags.values()):
+            driver.cfg.train.total_steps = driver.env_steps     # the replacement delivers: enough, end the job
+        elif "pid" in events and time.monotonic() - events["stopped_at"] > 120:
+            raise AssertionError("the stalled actor was not replaced within 120 s")
+
+    try:
+        result = Driver(cfg, progress=False, on_update=stall, log=lines.append).run()
+    finally:
+        if "pid" in events:
+            try:
+                os.kill(events["pid"], signal.SIGCONT)   # if it still exists (ray.kill should have ended it)
+            except ProcessLookupError:
+                pass
+    assert result.status == "FINISHED" and result.restarts["rollout"] == 1
+    assert any("warning: rollout worker 0 has delivered nothing for" in line for line in lines), lines
+    assert any("rollout worker 0 delivered nothing for" in line and "replacing it" in line for line in lines)
+    result.ledger.check()
+    history = mlflow.MlflowClient().get_metric_history(result.run_id, "rollout_stalled")
+    assert max(m.value for m in history) >= 1 and history[-1].value == 0
+    with pytest.raises(ProcessLookupError):
+        os.kill(events["pid"], 0)                        # the stopped process was killed, not left behind
