@@ -41,7 +41,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from bodies.text import clean, shown
+from bodies.text import clean, read_regular_file, shown
 from learner.checkpoint import load_checkpoint, save_checkpoint
 from learner.config import Config, flatten, to_dict
 
@@ -767,13 +767,52 @@ def latest_checkpoint(run_id: str) -> dict[str, Any]:
     return resume_checkpoint(run_id)[0]
 
 
+def _logged_model_id(uri: str) -> str | None:
+    """The LoggedModel id a models:/ URI names (directly, or through a registered version or alias)."""
+    import mlflow
+
+    rest = uri[len("models:/"):] if uri.startswith("models:/") else None
+    if not rest:
+        return None
+    client = mlflow.MlflowClient()
+    if rest.startswith("m-") and "/" not in rest and "@" not in rest:
+        return rest
+    name, sep, alias = rest.partition("@")
+    if sep:
+        return getattr(client.get_model_version_by_alias(name, alias), "model_id", None)
+    name, _, version = rest.partition("/")
+    return getattr(client.get_model_version(name, version), "model_id", None) if version.isdigit() else None
+
+
+def check_logged_model(uri: str) -> None:
+    """ValueError unless the LoggedModel behind a models:/ URI finished logging (status READY: a log that a full
+    disk or a kill cut short stays PENDING, its files torn)."""
+    import mlflow
+    from mlflow.entities import LoggedModelStatus
+
+    model_id = _logged_model_id(uri)
+    if model_id is None:
+        return
+    model = mlflow.MlflowClient().get_logged_model(model_id)
+    status = getattr(model.status, "value", model.status)
+    if model.status != LoggedModelStatus.READY:
+        raise ValueError(f"{uri}: logged model {model_id} is {status}, not READY: its logging never finished "
+                         "(a full disk, a kill), so its files may be torn; use another checkpoint of its run")
+
+
 def checkpoint_from_model_uri(uri: str) -> dict[str, Any]:
     """The checkpoint inside a logged model: models:/NAME@ALIAS, models:/NAME/VERSION, models:/<id>, runs:/.
-    NotFoundError (a ValueError) naming the URI if the store lacks the run, model, version or alias."""
+    NotFoundError (a ValueError) naming the URI if the store lacks the run, model, version or alias; ValueError
+    for a model whose logging never finished (check_logged_model) or whose checkpoint file is not the one
+    logged (the SHA-256 its metadata records)."""
     store = setup()
     import mlflow
     from mlflow.exceptions import MlflowException
 
+    try:
+        check_logged_model(uri)
+    except MlflowException as exc:
+        raise _mlflow_error(uri, exc, store) from None
     with tempfile.TemporaryDirectory() as tmp:
         try:
             local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
@@ -785,7 +824,26 @@ def checkpoint_from_model_uri(uri: str) -> dict[str, Any]:
         if len(found) > 1:  # a folder of checkpoints: taking the first would be a silent guess
             raise ValueError(f"{uri}: {len(found)} checkpoint files under it ({found[0].name}, ...); name one, "
                              "e.g. runs:/RUN_ID/checkpoints/step-N.pt")
+        recorded = _recorded_sha256(local)
+        if recorded and sha256(found[0]) != recorded:
+            raise ValueError(f"{uri}: its {found[0].name} is not the file logged (SHA-256 differs from the model's "
+                             "metadata: a torn or altered upload); use another checkpoint of its run")
         return load_checkpoint(found[0])
+
+
+def _recorded_sha256(local: Path) -> str | None:
+    """The checkpoint SHA-256 a LoggedModel's MLmodel metadata records (Tracker.log_checkpoint), if any."""
+    mlmodel = local / "MLmodel" if local.is_dir() else None
+    if mlmodel is None or not mlmodel.is_file():
+        return None
+    import yaml
+
+    try:
+        meta = (yaml.safe_load(read_regular_file(mlmodel, 1 << 20, "MLmodel file")) or {}).get("metadata") or {}
+    except (OSError, yaml.YAMLError, AttributeError):
+        return None
+    value = meta.get("sha256") if isinstance(meta, dict) else None
+    return value if isinstance(value, str) else None
 
 
 def check_registry_names(cfg: Config, serial: bool = False) -> None:

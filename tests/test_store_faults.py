@@ -76,3 +76,31 @@ def test_a_read_only_or_locked_store_is_named_with_its_cause(tmp_path, new_store
             check_sqlite_store(str(store))
     finally:
         subprocess.run(["chattr", "-i", str(store)], check=True)
+
+
+def test_a_torn_or_unfinished_logged_model_is_never_offered_as_a_model(mlflow_store, tiny_job, tmp_path):
+    """A disk that fills during log_model leaves the LoggedModel PENDING with a torn file: it was resolved and
+    scored like any model. Now a models:/ URI to a model that is not READY, or whose checkpoint.pt is not the
+    file logged (its SHA-256 in the model's metadata), is one line naming the URI."""
+    from mlflow.entities import LoggedModelStatus
+
+    from learner.checkpoint import resolve_checkpoint
+    from learner.config import load_config
+    from learner.serial import train_serial
+
+    cfg = load_config(ROOT / "configs" / "smoke.yaml", tiny_job + ["train.total_steps=256"])
+    result = train_serial(cfg, log=lambda m: None)
+    uri = f"models:/{result.final_model_id}"
+    assert resolve_checkpoint(uri)["step"] == result.env_steps          # intact: loads
+    (stored,) = [p for p in (tmp_path / "mlruns").rglob("checkpoint.pt") if result.final_model_id in str(p)]
+    data = bytearray(stored.read_bytes())
+    data[len(data) // 2] ^= 0xFF                                          # one byte of the weights changed
+    stored.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match=rf"{uri}: its checkpoint\.pt is not the file logged \(SHA-256 differs"):
+        resolve_checkpoint(uri)
+    with sqlite3.connect(tmp_path / "mlflow.db") as db:                  # as a log cut short leaves it
+        db.execute("UPDATE logged_models SET status = ? WHERE model_id = ?",
+                   (LoggedModelStatus.PENDING.to_int(), result.final_model_id))
+    db.close()
+    with pytest.raises(ValueError, match=rf"{uri}: logged model {result.final_model_id} is PENDING, not READY"):
+        resolve_checkpoint(uri)
