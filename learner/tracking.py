@@ -9,7 +9,8 @@
 
 Tracking URI: `MLFLOW_TRACKING_URI` when set, else `sqlite:///mlflow.db` in the working directory (refused inside
 `ray job submit`, whose working directory is a temporary copy). SQLite stores are switched to WAL journaling, so
-`mlflow ui` reading the file never locks the job out.
+`mlflow ui` reading the file never locks the job out, after `check_sqlite_store` has refused, in one line naming
+the file, one that is garbage, read-only, locked for 30 s or half-migrated.
 
 Failures: every write is retried with backoff; metrics are buffered while the store is unreachable (a locked
 SQLite file, a tracking server's 5xx) and flushed when it answers again, so MLflow is never a reason for
@@ -29,6 +30,7 @@ minutes, not the interval; each stored state (checkpoint or resume point) delete
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import re
@@ -216,7 +218,8 @@ def _check_migrations(con: Any, where: str) -> None:
         raise ValueError(f"{where}: half-made (no schema version recorded: its creation stopped part-way, e.g. on a "
                          "full disk); delete it if it holds nothing, else restore it from a backup")
     added = _columns_added_after(row[0])
-    present = [(t, c) for t, c in added if t in tables and c in {r[1] for r in con.execute(f"PRAGMA table_info('{t}')")}]
+    present = [(t, c) for t, c in added
+               if t in tables and c in {r[1] for r in con.execute(f"PRAGMA table_info('{t}')")}]
     if present:
         t, c = present[0]
         raise ValueError(f"{where}: half-migrated (schema version {row[0]}, but column {t}.{c} of a later migration "
@@ -238,16 +241,22 @@ def _added(node: Any, index: int) -> list[str]:
     return out
 
 
-def _columns_added_after(version: str) -> list[tuple[str, str]]:
-    """(table, column) that MLflow's migrations after `version` add with add_column, read from their source."""
+@functools.lru_cache(maxsize=8)
+def _columns_added_after(version: str) -> tuple[tuple[str, str], ...]:
+    """(table, column) that MLflow's migrations after `version` add with add_column, read from their source
+    (MLflow's head: none; parsed once per process)."""
     import ast
 
     import mlflow.store.db_migrations as migrations
 
     folder = Path(migrations.__file__).parent / "versions"
+    texts = {file: file.read_text(encoding="utf-8") for file in folder.glob("*.py")}
+    downs = {m.group(1) for t in texts.values() for m in re.finditer(r"^down_revision\s*=\s*['\"](\w+)['\"]", t, re.M)}
+    if version not in downs:
+        return ()   # nothing follows it: MLflow's head (the usual case: no parsing)
     graph: dict[str, tuple[str | None, list[tuple[str, str]]]] = {}
-    for file in folder.glob("*.py"):
-        tree = ast.parse(file.read_text(encoding="utf-8"))
+    for text in texts.values():
+        tree = ast.parse(text)
         rev = down = None
         cols: list[tuple[str, str]] = []
         for node in ast.walk(tree):
@@ -277,7 +286,7 @@ def _columns_added_after(version: str) -> list[tuple[str, str]]:
                 seen.add(rev)
                 later += cols
                 changed = True
-    return later
+    return tuple(later)
 
 
 def _transient(exc: BaseException) -> bool:

@@ -111,7 +111,8 @@ def servers_in_own_session() -> Iterator[None]:
 
 def connect_ray() -> bool:
     """Join the cluster of RAY_ADDRESS (set inside `ray job submit`), or start an embedded Ray sized to
-    the machine; nothing if Ray is already up in this process. True if this call started Ray."""
+    the machine, always a new one of its own (never a `ray start` head or a record of one found on the
+    machine); nothing if Ray is already up in this process. True if this call started Ray."""
     for k, v in ENV_DEFAULTS.items():
         os.environ.setdefault(k, v)
     if ray.is_initialized():
