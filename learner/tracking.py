@@ -88,6 +88,7 @@ def setup() -> str:
                              "mlflow.db\"}}', or a tracking server's http:// URI")
         _sqlite_wal(path)
     mlflow.set_tracking_uri(uri)
+    finish_unended()
     return uri
 
 
@@ -573,13 +574,81 @@ class Tracker:
             out = Path(f"jsonwalker-unlogged-{self.run_id}.json").resolve()
             out.write_text(json.dumps([{"step": s, "timestamp_ms": ms, "metrics": m} for s, ms, m in self._pending]))
             self.log(f"MLflow: {len(self._pending)} metric rows could not be stored ({self._outage}); kept in {out}")
-        try:
-            retry(lambda: mlflow.end_run(status=status), f"ending the run as {status}", attempts=3, log=self.log)
+        try:  # the client call, not mlflow.end_run: that pops the active run on its first try, and a retry of it
+            # then "succeeds" as a no-op with the run left RUNNING
+            retry(lambda: mlflow.MlflowClient().set_terminated(self.run_id, status), f"ending the run as {status}",
+                  attempts=3, log=self.log)
         except Exception as exc:
-            self.log(f"MLflow: could not mark run {self.run_id} {status}: {_short(exc)}")
+            where = _record_unended(self.run_id, status)
+            self.log(f"MLflow: could not mark run {self.run_id} {status}: {_short(exc)}; "
+                     + (f"recorded in {where}: the next jsonwalker command on this store sets it"
+                        if where else "it stays RUNNING until --resume ends it"))
             ok = False
+        finally:
+            try:   # off the fluent stack (and MLflow's system metrics thread stopped)
+                active = mlflow.active_run()
+                if active is not None and active.info.run_id == self.run_id:
+                    mlflow.end_run(status=status)
+            except Exception:
+                pass
         release_run(self.run_id)
         return ok
+
+
+UNENDED = ".unended"   # <claims folder>/RUN_ID.unended: the end status a store refused (a full disk, a lock)
+
+
+def _record_unended(run_id: str, status: str) -> Path | None:
+    """Keep the end status the store refused beside it, for `finish_unended`; None if that cannot be written."""
+    try:
+        folder = claims_folder(run_id)
+        if folder is None:
+            return None
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{run_id}{UNENDED}"
+        path.write_text(status)
+        return path
+    except Exception:
+        return None
+
+
+_UNENDED_DONE: set[str] = set()
+
+
+def finish_unended(log: Callable[[str], None] | None = None) -> list[str]:
+    """Set the end status of this store's runs whose own job could not (`Tracker.end` recorded it beside the
+    store): each still RUNNING with no live job holding its claim. Once per process and store, from `setup`;
+    never raises. The runs it ended."""
+    import mlflow
+
+    uri = mlflow.get_tracking_uri()
+    if uri in _UNENDED_DONE or not uri.startswith("sqlite:///"):
+        return []
+    _UNENDED_DONE.add(uri)
+    folder = Path(os.path.abspath(uri[len("sqlite:///"):].split("?")[0])).parent / ".jsonwalker-claims"
+    ended = []
+    for path in sorted(folder.glob(f"*{UNENDED}")) if folder.is_dir() else []:
+        run_id = path.name[:-len(UNENDED)]
+        try:
+            status = path.read_text().strip()
+            client = mlflow.MlflowClient()
+            if client.get_run(run_id).info.status == "RUNNING":
+                held = run_id in _CLAIMS
+                try:
+                    claim = claim_run(run_id)
+                except ValueError:
+                    continue   # a live job writes it (a resume): it ends the run itself
+                try:
+                    client.set_terminated(run_id, status)
+                finally:
+                    if not held:
+                        claim.release()
+                ended.append(run_id)
+                (log or _stderr)(f"MLflow: run {run_id} marked {status}, as its job could not when it ended")
+            path.unlink()
+        except Exception:
+            continue   # the store still refuses: next time
+    return ended
 
 
 def assert_not_live(run_id: str) -> None:

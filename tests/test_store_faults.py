@@ -104,3 +104,28 @@ def test_a_torn_or_unfinished_logged_model_is_never_offered_as_a_model(mlflow_st
     db.close()
     with pytest.raises(ValueError, match=rf"{uri}: logged model {result.final_model_id} is PENDING, not READY"):
         resolve_checkpoint(uri)
+
+
+def test_an_end_status_the_store_refused_is_recorded_when_it_answers(mlflow_store, tmp_path):
+    """A store that refuses the run's end (here: files that refuse writes, as on a full disk) left the run
+    RUNNING for ever. Now the status is kept beside the store and the next command on it sets it."""
+    import mlflow
+
+    from learner import tracking
+    from learner.config import load_config
+
+    tracker = tracking.Tracker.start(load_config(None, ["tracking.experiment=unended"]), log=lambda m: None)
+    files = [str(p) for p in tmp_path.glob("mlflow.db*")]
+    if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", *files]).returncode != 0:
+        pytest.skip("no chattr +i here (files that refuse writes even for root, as a full disk does)")
+    try:
+        assert tracker.end("FAILED") is False                       # the store refuses every write
+    finally:
+        subprocess.run(["chattr", "-i", *files], check=True)
+    client = mlflow.MlflowClient()
+    assert client.get_run(tracker.run_id).info.status == "RUNNING"
+    assert (tmp_path / ".jsonwalker-claims" / f"{tracker.run_id}.unended").read_text() == "FAILED"
+    tracking._UNENDED_DONE.clear()                                   # as in the next jsonwalker command
+    assert tracking.finish_unended(log=lambda m: None) == [tracker.run_id]
+    assert client.get_run(tracker.run_id).info.status == "FAILED"
+    assert not (tmp_path / ".jsonwalker-claims" / f"{tracker.run_id}.unended").exists()
