@@ -22,6 +22,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union
 
+from bodies.text import FileReadError, read_regular_file, shown
+
 
 @dataclass
 class EnvConfig:
@@ -156,6 +158,9 @@ class ServiceConfig:
     final_episodes: int = 100          # the champion's episodes per train and test body at the end
     multitask_bodies: Union[str, list[str]] = "auto"  # the final multitask table's bodies; auto: env.bodies
     eval_chunk: int = 0                # episodes per validation task; 0: one body's episodes
+    stall_warn_s: float = 60.0         # a rollout worker that delivers nothing this long (with its weights there)
+                                       # is warned about and counted in the rollout_stalled metric
+    stall_replace_s: float = 300.0     # ... and this long: killed and replaced as a dead one would be
     champion_alias: str = "champion"   # registered model (tracking.register_as or the experiment) alias
 
 
@@ -182,10 +187,10 @@ def _check(value: Any, tp: Any, where: str) -> Any:
                 return _check(value, option, where)
             except ConfigError:
                 pass
-        raise ConfigError(f"{where}: expected {_name(tp)}, got {value!r}")
+        raise ConfigError(f"{where}: expected {_name(tp)}, got {shown(value)}")
     if origin is list:
         if not isinstance(value, list):
-            raise ConfigError(f"{where}: expected a list, got {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {shown(value)}")
         (item,) = typing.get_args(tp)
         return [_check(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
     if tp is float and isinstance(value, (int, float)) and not isinstance(value, bool):
@@ -197,7 +202,7 @@ def _check(value: Any, tp: Any, where: str) -> Any:
             pass
     if tp in (int, str, bool) and isinstance(value, tp) and not (tp is int and isinstance(value, bool)):
         return value
-    raise ConfigError(f"{where}: expected {_name(tp)}, got {value!r}")
+    raise ConfigError(f"{where}: expected {_name(tp)}, got {shown(value)}")
 
 
 def _name(tp: Any) -> str:
@@ -206,7 +211,7 @@ def _name(tp: Any) -> str:
 
 def _build(cls: type, data: Any, source: str, prefix: str) -> Any:
     if not isinstance(data, dict):
-        raise ConfigError(f"{source}: '{prefix or 'config'}' must be a mapping, got {data!r}")
+        raise ConfigError(f"{source}: '{prefix or 'config'}' must be a mapping, got {shown(data)}")
     hints = typing.get_type_hints(cls)
     names = {f.name for f in dataclasses.fields(cls)}
     for key in data:
@@ -239,11 +244,57 @@ def _strict_loader() -> type:
 
         class StrictLoader(yaml.SafeLoader):
             def construct_document(self, node: yaml.Node) -> Any:
+                _refuse_alias_bombs(node)
                 _refuse_duplicate_keys(node, "", set())
                 return super().construct_document(node)
 
         _STRICT_LOADER = StrictLoader
     return _STRICT_LOADER
+
+
+MAX_EPISODES = 10_000       # per body, in any evaluation: more is a typo that would run for days
+MAX_STEPS = 100_000         # an episode's step limit (the paper's is 1,600)
+MAX_ENVS = 1024             # envs stepped together by one sampler
+MAX_CONFIG_BYTES = 1 << 20    # a preset is a few KB; a FIFO or device is refused unread
+MAX_YAML_VALUES = 100_000   # scalars, lists and mappings in a document, each alias counted as what it expands to
+
+
+def _refuse_alias_bombs(root: Any) -> None:
+    """Refuse a document whose aliases expand beyond MAX_YAML_VALUES values, or refer to themselves.
+
+    A 1.7 KB "billion laughs" (each anchor a list of ten aliases of the one before) is a few hundred nodes
+    but billions of values once expanded: anything that walks the config (a check, an error message, the
+    MLflow params) then runs for minutes and takes gigabytes. The expanded size is counted per node, once.
+    """
+    import yaml
+
+    size: dict[int, int] = {}
+    busy: set[int] = set()
+    stack: list[tuple[Any, bool]] = [(root, False)]
+    while stack:  # post-order, without recursion: deep nesting is no RecursionError here
+        node, done = stack.pop()
+        key = id(node)
+        if done:
+            busy.discard(key)
+            children = (node.value if isinstance(node, yaml.SequenceNode) else
+                        [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else [])
+            size[key] = 1 + sum(size[id(c)] for c in children)
+            if size[key] > MAX_YAML_VALUES and size[key] > len(size):   # more than its distinct nodes: aliases
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"the document expands to more than {MAX_YAML_VALUES:,} values (YAML aliases "
+                                "repeating others: an alias bomb?); write the values out", node.start_mark)
+            continue
+        if key in size:
+            continue
+        if key in busy:
+            raise yaml.constructor.ConstructorError(None, None, "a YAML alias refers to a node that contains it",
+                                                    node.start_mark)
+        busy.add(key)
+        stack.append((node, True))
+        if isinstance(node, yaml.SequenceNode):
+            stack.extend((c, False) for c in node.value if id(c) not in size)
+        elif isinstance(node, yaml.MappingNode):
+            stack.extend((c, False) for pair in node.value for c in pair if id(c) not in size)
 
 
 def _refuse_duplicate_keys(node: Any, prefix: str, seen_nodes: set[int]) -> None:
@@ -328,7 +379,7 @@ def _apply_override(data: dict[str, Any], keys: list[str], value: Any, text: str
         if child is None:
             child = node[key] = {}
         elif not isinstance(child, dict):
-            raise ConfigError(f"{source}: '{dotted}' must be a mapping, got {child!r}")
+            raise ConfigError(f"{source}: '{dotted}' must be a mapping, got {shown(child)}")
         node, cls = child, tp
 
 
@@ -346,13 +397,9 @@ def load_config(path: str | Path | None = None, overrides: list[str] = (), base:
     if path is not None:
         source = str(path)
         try:
-            raw = Path(path).read_bytes()
-        except FileNotFoundError:
-            raise ConfigError(f"{source}: no such config file") from None
-        except IsADirectoryError:
-            raise ConfigError(f"{source}: a folder, not a config file") from None
-        except OSError as exc:
-            raise ConfigError(f"{source}: cannot read: {exc.strerror or exc}") from None
+            raw = read_regular_file(path, MAX_CONFIG_BYTES, "config file")
+        except FileReadError as exc:
+            raise ConfigError(f"{source}: {'no such config file' if str(exc) == 'no such file' else exc}") from None
         try:
             text = raw.decode("utf-8-sig")
         except UnicodeDecodeError as exc:
@@ -376,6 +423,14 @@ def validate(cfg: Config, source: str = "config") -> None:
 
     need(cfg.model.name in ("mlp", "flatmlp", "cnn", "resnet", "convlstm", "transformer"),
          f"unknown model.name '{cfg.model.name}'")
+    m = cfg.model
+    for key, sizes in (("model.hidden", m.hidden), ("model.channels", m.channels)):
+        bad = next((n for n in sizes if n < 1), None)
+        need(bad is None and len(sizes) <= 64 and all(n <= 65536 for n in sizes),
+             f"{key} must be a list of at most 64 layer sizes from 1 to 65,536, not {shown(sizes)}")
+    need(0 <= m.lstm <= 65536, f"model.lstm must be from 0 (feed-forward) to 65,536, not {m.lstm}")
+    need(1 <= m.first_kernel <= 24 and 1 <= m.kernel <= 24,
+         f"model.first_kernel and model.kernel must be from 1 to 24, not {m.first_kernel} and {m.kernel}")
     need(cfg.algo.name in ("ppo", "a2c"), f"unknown algo.name '{cfg.algo.name}' (ppo or a2c)")
     need(cfg.env.obs_mode in ("flat", "grid", "flat+grid", "tokens"), f"unknown env.obs_mode '{cfg.env.obs_mode}'")
     need((cfg.model.name == "transformer") == (cfg.env.obs_mode == "tokens"),
@@ -407,7 +462,12 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(math.isfinite(cfg.algo.lr) and cfg.algo.lr > 0, f"algo.lr must be a finite number > 0, not {cfg.algo.lr}")
     need(math.isfinite(cfg.train.resume_point_minutes) and cfg.train.resume_point_minutes >= 0,
          f"train.resume_point_minutes must be >= 0 (0: no resume points), not {cfg.train.resume_point_minutes}")
-    need(cfg.env.max_episode_steps > 0, f"env.max_episode_steps must be > 0, not {cfg.env.max_episode_steps}")
+    need(0 < cfg.env.max_episode_steps <= MAX_STEPS,
+         f"env.max_episode_steps must be > 0 and at most {MAX_STEPS:,}, not {cfg.env.max_episode_steps:,}")
+    need(cfg.env.num_envs <= MAX_ENVS, f"env.num_envs must be at most {MAX_ENVS:,}, not {cfg.env.num_envs:,}")
+    for key, n in (("eval.episodes", cfg.eval.episodes), ("service.valid_episodes", cfg.service.valid_episodes),
+                   ("service.final_episodes", cfg.service.final_episodes)):
+        need(n <= MAX_EPISODES, f"{key} must be at most {MAX_EPISODES:,} episodes per body, not {n:,}")
     need(cfg.train.checkpoint_every >= 0,
          f"train.checkpoint_every must be >= 0 (0: only at the end), not {cfg.train.checkpoint_every}")
     need(cfg.env.num_envs >= 1 and cfg.algo.fragment_length >= 1, "env.num_envs and algo.fragment_length must be >= 1")
@@ -421,6 +481,10 @@ def validate(cfg: Config, source: str = "config") -> None:
          "max_policy_lag, eval_chunk >= 0)")
     need(min(sv.rollout_cpus, sv.learner_cpus, sv.validation_cpus) >= 0, "service.*_cpus must be >= 0")
     need(0 <= sv.validation_nice <= 19, f"service.validation_nice must be in 0..19, got {sv.validation_nice}")
+    need(math.isfinite(sv.stall_warn_s) and math.isfinite(sv.stall_replace_s)
+         and 0 < sv.stall_warn_s <= sv.stall_replace_s,
+         f"service.stall_warn_s and service.stall_replace_s must be > 0 with stall_warn_s <= stall_replace_s, not "
+         f"{sv.stall_warn_s} and {sv.stall_replace_s}")
     need(sv.max_validation_backlog >= 0, f"service.max_validation_backlog must be >= 0 (0: never hold), "
                                           f"got {sv.max_validation_backlog}")
     t = cfg.tracking

@@ -3,6 +3,7 @@
     pairs = evaluation_pairs(bodies, episodes=100, seed=1_000_000)   # the same terrains for every checkpoint
     result = evaluate(policy, bodies, pairs, max_episode_steps=1600, num_envs=16)
     result.per_body["bipedal"]   # {"mean", "std", "min", "max", "episodes", "solved", "success_rate"}
+                                 # keyed by bodies.body.unique_names: the name, or the path where names repeat
     result.returns               # one return per pair, in pair order
     result.write("eval.csv")     # or .json
 
@@ -25,6 +26,7 @@ import numpy as np
 import torch
 
 from bodies import Body
+from bodies.body import unique_names
 from bodies.grid_observations import GridObservations
 from bodies.tokens import TokenObservations, tokens_bound
 from learner.envs import EnvSizes, grid_spec, make_env, policy_env_config
@@ -49,6 +51,10 @@ class EvalResult:
     per_body: dict[str, dict[str, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if len(set(self.body_names)) != len(self.body_names):  # a shared key would merge two bodies' rows
+            twice = next(n for n in self.body_names if self.body_names.count(n) > 1)
+            raise ValueError(f"two bodies share the key {twice!r}: per-body results need unique keys "
+                             "(bodies.body.unique_names)")
         r = np.asarray(self.returns, float)
         ids = np.asarray([b for b, _ in self.pairs])
         for i, name in enumerate(self.body_names):
@@ -75,8 +81,10 @@ class EvalResult:
         return [{"body": name, **stats} for name, stats in self.per_body.items()]
 
     def write(self, path: str | Path) -> Path:
-        """Per-body table as .csv, or everything (per body, per episode) as .json."""
+        """Per-body table as .csv, or everything (per body, per episode) as .json; ValueError for another suffix."""
         path = Path(path)
+        if path.suffix.lower() not in (".csv", ".json"):
+            raise ValueError(f"{path}: results are written as .csv or .json, not {path.suffix or 'a file without one'}")
         path.parent.mkdir(parents=True, exist_ok=True)
         if path.suffix.lower() == ".json":
             episodes = [{"body": self.body_names[b], "seed": s, "return": r, "length": n}
@@ -186,4 +194,4 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
                 flat[i] = o
     for env in envs:
         env.close()
-    return EvalResult([b.name for b in bodies], list(pairs), returns, lengths)
+    return EvalResult(unique_names(bodies), list(pairs), returns, lengths)

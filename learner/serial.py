@@ -61,6 +61,10 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+        if track and resume:   # a resume that failed before its run reopened gives its claim back
+            from learner.tracking import release_run
+
+            release_run(resume)
 
 
 def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
@@ -69,6 +73,10 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
         torch.set_num_threads(cfg.train.threads)
     ckpt = predecessor = None
     reopen = resume
+    if track:
+        from learner.tracking import check_registry_names
+
+        check_registry_names(cfg, serial=True)
     if track and resume:
         from learner.tracking import is_state_file, open_for_resume, open_state_file
 

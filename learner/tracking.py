@@ -10,13 +10,16 @@
 
 Tracking URI: `MLFLOW_TRACKING_URI` when set, else `sqlite:///mlflow.db` in the working directory (refused inside
 `ray job submit`, whose working directory is a temporary copy). SQLite stores are switched to WAL journaling, so
-`mlflow ui` reading the file never locks the job out.
+`mlflow ui` reading the file never locks the job out, after `check_sqlite_store` has refused, in one line naming
+the file, one that is garbage, read-only, locked for 30 s or half-migrated.
 
 Failures: every write is retried with backoff; metrics are buffered while the store is unreachable (a locked
 SQLite file, a tracking server's 5xx) and flushed when it answers again, so MLflow is never a reason for
 training to stop. A live job heartbeats (`jsonwalker.driver`, `jsonwalker.heartbeat` tags every 30 s) and
-`--resume` refuses a run that another live driver is writing. Checkpoint uploads are verified (the stored
-file's SHA-256 against the local one) and `resume_checkpoint` takes the newest intact checkpoint.
+`--resume` refuses a run that another live driver is writing; the claim on a run is atomic (`claim_run`: a
+lock file beside the store, held with flock from the resume's first read to the run's end). Checkpoint
+uploads are verified (the stored file's SHA-256 against the local one) and `resume_checkpoint` takes the
+newest intact checkpoint.
 Each checkpoint is logged twice, on purpose: as a run artifact (`checkpoints/step-<env steps>.pt`, the
 framework-neutral dict of learner.checkpoint, which resume reads) and as an MLflow 3 `LoggedModel`
 (`mlflow.pytorch.log_model`, pickle format, `step=` env steps) carrying the same file under
@@ -44,6 +47,7 @@ Metric keys: `METRIC_NAMES` (code name -> MLflow key, grouped by prefix: `Train/
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
 import re
@@ -56,6 +60,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from bodies.text import clean, read_regular_file, shown
 from learner.checkpoint import load_checkpoint, save_checkpoint
 from learner.config import Config, body_splits, flatten, to_dict
 
@@ -101,6 +106,7 @@ def setup() -> str:
                              "mlflow.db\"}}', or a tracking server's http:// URI")
         _sqlite_wal(path)
     mlflow.set_tracking_uri(uri)
+    finish_unended()
     return uri
 
 
@@ -133,15 +139,20 @@ def in_ray_job() -> bool:
 _WAL_DONE: set[str] = set()
 
 
+STORE_LOCK_WAIT_S = 30.0     # how long a locked SQLite store is waited for at the start before it is reported
+
+
 def _sqlite_wal(path: str) -> None:
-    """Put the SQLite store in WAL mode (persistent, once per file): readers then never block the writer."""
+    """Check a SQLite store once per file (`check_sqlite_store`), then put it in WAL mode (persistent): readers
+    then never block the writer."""
     import sqlite3
 
     full = os.path.abspath(path)
     if full in _WAL_DONE or path.startswith(":memory:"):
         return
+    check_sqlite_store(full)
     _WAL_DONE.add(full)
-    if not os.path.isdir(os.path.dirname(full)):
+    if not os.path.isfile(full):
         return
     try:
         con = sqlite3.connect(full, timeout=30)
@@ -150,12 +161,160 @@ def _sqlite_wal(path: str) -> None:
         finally:
             con.close()
     except sqlite3.Error:
-        pass  # a store MLflow cannot open either reports itself on first use
+        pass  # check_sqlite_store found it writable a moment ago; MLflow's own error names anything newer
+
+
+SQLITE_HEADER = b"SQLite format 3\x00"
+
+
+def check_sqlite_store(path: str, lock_wait_s: float = STORE_LOCK_WAIT_S) -> None:
+    """ValueError, one line naming the store's path and the cause, for a SQLite store MLflow could only fail
+    on slowly (retries with backoff: 40 s for a garbage file) or obscurely: a missing folder, not a file, not
+    an SQLite database (garbage, a truncated copy), read-only, locked by another writer for `lock_wait_s`, or
+    half-migrated (a schema migration stopped part-way, e.g. on a full disk: every later job then fails with
+    `duplicate column name`). A missing file is fine: MLflow creates it."""
+    import sqlite3
+
+    where = f"MLflow store {path}"
+    folder = os.path.dirname(path)
+    if not os.path.exists(path):
+        if not os.path.isdir(folder):
+            raise ValueError(f"{where}: no folder {folder} to create it in")
+        return
+    if not os.path.isfile(path):
+        raise ValueError(f"{where}: not a file (a folder or device); MLFLOW_TRACKING_URI must name an SQLite file")
+    try:
+        with open(path, "rb") as f:
+            head = f.read(len(SQLITE_HEADER))
+    except OSError as exc:
+        raise ValueError(f"{where}: cannot read it: {exc.strerror or exc}") from None
+    if head and head != SQLITE_HEADER:
+        raise ValueError(f"{where}: not an SQLite database (its first bytes are not SQLite's header: garbage or "
+                         "another kind of file); restore it from a backup, or point MLFLOW_TRACKING_URI elsewhere")
+    try:
+        con = sqlite3.connect(path, timeout=lock_wait_s, isolation_level=None)
+    except sqlite3.Error as exc:
+        raise ValueError(f"{where}: cannot open it: {exc}") from None
+    try:
+        try:
+            con.execute("BEGIN IMMEDIATE")   # the write lock, at once or within lock_wait_s; released below
+            version = con.execute("PRAGMA user_version").fetchone()[0]
+            con.execute(f"PRAGMA user_version = {int(version)}")   # a write (of the same value): read-only fails
+            con.execute("ROLLBACK")
+        except sqlite3.OperationalError as exc:
+            text = str(exc).lower()
+            if "readonly" in text or "read-only" in text:
+                raise ValueError(f"{where}: read-only (the file or its folder cannot be written); a job needs to "
+                                 "write its runs there") from None
+            if "locked" in text or "busy" in text:
+                raise ValueError(f"{where}: locked by another process for {lock_wait_s:.0f} s (a writer that "
+                                 "holds it: another job, a hung tool); stop it or wait") from None
+            raise ValueError(f"{where}: {exc}") from None
+        except sqlite3.DatabaseError as exc:
+            raise ValueError(f"{where}: not a usable SQLite database ({exc}); restore it from a backup") from None
+        _check_migrations(con, where)
+    finally:
+        con.close()
+
+
+def _check_migrations(con: Any, where: str) -> None:
+    """Refuse a store whose recorded schema version lags columns that a later migration adds (the migration
+    ran part-way and its version was never recorded): MLflow would re-run it into `duplicate column name`."""
+    import sqlite3
+
+    try:
+        tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if "alembic_version" not in tables:
+            if tables & {"experiments", "runs"}:
+                raise ValueError(f"{where}: half-made (MLflow's tables without their schema version: its creation "
+                                 "stopped part-way, e.g. on a full disk); delete it if it holds nothing, else "
+                                 "restore it from a backup")
+            return
+        row = con.execute("SELECT version_num FROM alembic_version").fetchone()
+    except sqlite3.DatabaseError as exc:
+        raise ValueError(f"{where}: not a usable SQLite database ({exc}); restore it from a backup") from None
+    if row is None:
+        raise ValueError(f"{where}: half-made (no schema version recorded: its creation stopped part-way, e.g. on a "
+                         "full disk); delete it if it holds nothing, else restore it from a backup")
+    added = _columns_added_after(row[0])
+    present = [(t, c) for t, c in added
+               if t in tables and c in {r[1] for r in con.execute(f"PRAGMA table_info('{t}')")}]
+    if present:
+        t, c = present[0]
+        raise ValueError(f"{where}: half-migrated (schema version {row[0]}, but column {t}.{c} of a later migration "
+                         "is there already: a migration stopped part-way, e.g. on a full disk, and every job would "
+                         "fail with 'duplicate column name'); restore it from a backup made before the upgrade")
+
+
+def _added(node: Any, index: int) -> list[str]:
+    """Column names of the add_column calls at or under `node` (the Column is argument `index`)."""
+    import ast
+
+    out = []
+    for call in ast.walk(node):
+        if (isinstance(call, ast.Call) and isinstance(call.func, ast.Attribute) and call.func.attr == "add_column"
+                and len(call.args) > index):
+            col = call.args[index]
+            if isinstance(col, ast.Call) and col.args and isinstance(col.args[0], ast.Constant):
+                out.append(col.args[0].value)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _columns_added_after(version: str) -> tuple[tuple[str, str], ...]:
+    """(table, column) that MLflow's migrations after `version` add with add_column, read from their source
+    (MLflow's head: none; parsed once per process)."""
+    import ast
+
+    import mlflow.store.db_migrations as migrations
+
+    folder = Path(migrations.__file__).parent / "versions"
+    texts = {file: file.read_text(encoding="utf-8") for file in folder.glob("*.py")}
+    downs = {m.group(1) for t in texts.values() for m in re.finditer(r"^down_revision\s*=\s*['\"](\w+)['\"]", t, re.M)}
+    if version not in downs:
+        return ()   # nothing follows it: MLflow's head (the usual case: no parsing)
+    graph: dict[str, tuple[str | None, list[tuple[str, str]]]] = {}
+    for text in texts.values():
+        tree = ast.parse(text)
+        rev = down = None
+        cols: list[tuple[str, str]] = []
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
+                name = node.targets[0].id
+                if name in ("revision", "down_revision") and isinstance(node.value, ast.Constant):
+                    rev, down = (node.value.value, down) if name == "revision" else (rev, node.value.value)
+            if isinstance(node, ast.With):   # with op.batch_alter_table("runs") as batch_op: batch_op.add_column(...)
+                for item in node.items:
+                    call = item.context_expr
+                    if (isinstance(call, ast.Call) and isinstance(call.func, ast.Attribute)
+                            and call.func.attr == "batch_alter_table" and call.args
+                            and isinstance(call.args[0], ast.Constant)):
+                        cols += [(call.args[0].value, c) for c in _added(node, 0)]
+            elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and node.func.attr == "add_column" and len(node.args) >= 2
+                    and isinstance(node.args[0], ast.Constant)):
+                cols += [(node.args[0].value, c) for c in _added(node, 1)]
+        if rev:
+            graph[rev] = (down, cols)
+    later, seen = [], {version}
+    changed = True
+    while changed:  # every revision whose chain of down_revisions reaches `version`
+        changed = False
+        for rev, (down, cols) in graph.items():
+            if rev not in seen and down in seen:
+                seen.add(rev)
+                later += cols
+                changed = True
+    return tuple(later)
 
 
 def _transient(exc: BaseException) -> bool:
     """An MLflow failure worth retrying: anything but a request the store refused on its merits."""
     code = getattr(exc, "error_code", "")
+    text = str(exc).lower()
+    if any(s in text for s in ("out-of-date database schema", "duplicate column name", "file is not a database",
+                               "readonly database", "no such table")):
+        return False   # the store itself is broken or old: waiting does not mend it
     return code not in ("INVALID_PARAMETER_VALUE", "RESOURCE_DOES_NOT_EXIST", "RESOURCE_ALREADY_EXISTS",
                         "BAD_REQUEST", "PERMISSION_DENIED", "UNAUTHENTICATED")
 
@@ -217,6 +376,7 @@ METRIC_NAMES = {
     "validation_hold_s": "time/validation_hold_s",                              # training held for validation
     "policy_lag_mean": "service/policy_lag_mean", "policy_lag_max": "service/policy_lag_max",
     "rollout_restarts": "service/rollout_restarts", "validation_restarts": "service/validation_restarts",
+    "rollout_stalled": "service/rollout_stalled",                               # quiet past stall_warn_s
     "learner_restarts": "service/learner_restarts", "validation_dropped": "service/validation_dropped",
     "fragments_stale": "service/fragments_stale",
 }
@@ -362,6 +522,7 @@ class Tracker:
                   "jsonwalker.heartbeat": f"{time.time():.0f}"}
         system = _system_metrics()
         if resume_run_id:
+            claim_run(resume_run_id)   # held already when open_for_resume came first
             run = retry(lambda: mlflow.start_run(run_id=resume_run_id, log_system_metrics=system), "reopening the run",
                         log=log)
             retry(lambda: mlflow.set_tags(driver), "tagging the run", log=log)
@@ -393,6 +554,8 @@ class Tracker:
 
             retry(lambda: mlflow.log_text(yaml.safe_dump(to_dict(cfg), sort_keys=False), "config.yaml"),
                   "logging config.yaml", log=log)
+        if not resume_run_id:
+            claim_run(run.info.run_id)   # a new run's id is new: a --resume of it while this job runs is refused
         tracker = cls(run.info.run_id, run.info.experiment_id, log)
         if resume_run_id:
             lineage = run.data.tags.get(LINEAGE_TAG, "")
@@ -560,12 +723,81 @@ class Tracker:
             out = Path(f"jsonwalker-unlogged-{self.run_id}.json").resolve()
             out.write_text(json.dumps([{"step": s, "timestamp_ms": ms, "metrics": m} for s, ms, m in self._pending]))
             self.log(f"MLflow: {len(self._pending)} metric rows could not be stored ({self._outage}); kept in {out}")
-        try:
-            retry(lambda: mlflow.end_run(status=status), f"ending the run as {status}", attempts=3, log=self.log)
+        try:  # the client call, not mlflow.end_run: that pops the active run on its first try, and a retry of it
+            # then "succeeds" as a no-op with the run left RUNNING
+            retry(lambda: mlflow.MlflowClient().set_terminated(self.run_id, status), f"ending the run as {status}",
+                  attempts=3, log=self.log)
         except Exception as exc:
-            self.log(f"MLflow: could not mark run {self.run_id} {status}: {_short(exc)}")
+            where = _record_unended(self.run_id, status)
+            self.log(f"MLflow: could not mark run {self.run_id} {status}: {_short(exc)}; "
+                     + (f"recorded in {where}: the next jsonwalker command on this store sets it"
+                        if where else "it stays RUNNING until --resume ends it"))
             ok = False
+        finally:
+            try:   # off the fluent stack (and MLflow's system metrics thread stopped)
+                active = mlflow.active_run()
+                if active is not None and active.info.run_id == self.run_id:
+                    mlflow.end_run(status=status)
+            except Exception:
+                pass
+        release_run(self.run_id)
         return ok
+
+
+UNENDED = ".unended"   # <claims folder>/RUN_ID.unended: the end status a store refused (a full disk, a lock)
+
+
+def _record_unended(run_id: str, status: str) -> Path | None:
+    """Keep the end status the store refused beside it, for `finish_unended`; None if that cannot be written."""
+    try:
+        folder = claims_folder(run_id)
+        if folder is None:
+            return None
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f"{run_id}{UNENDED}"
+        path.write_text(status)
+        return path
+    except Exception:
+        return None
+
+
+_UNENDED_DONE: set[str] = set()
+
+
+def finish_unended(log: Callable[[str], None] | None = None) -> list[str]:
+    """Set the end status of this store's runs whose own job could not (`Tracker.end` recorded it beside the
+    store): each still RUNNING with no live job holding its claim. Once per process and store, from `setup`;
+    never raises. The runs it ended."""
+    import mlflow
+
+    uri = mlflow.get_tracking_uri()
+    if uri in _UNENDED_DONE or not uri.startswith("sqlite:///"):
+        return []
+    _UNENDED_DONE.add(uri)
+    folder = Path(os.path.abspath(uri[len("sqlite:///"):].split("?")[0])).parent / ".jsonwalker-claims"
+    ended = []
+    for path in sorted(folder.glob(f"*{UNENDED}")) if folder.is_dir() else []:
+        run_id = path.name[:-len(UNENDED)]
+        try:
+            status = path.read_text().strip()
+            client = mlflow.MlflowClient()
+            if client.get_run(run_id).info.status == "RUNNING":
+                held = run_id in _CLAIMS
+                try:
+                    claim = claim_run(run_id)
+                except ValueError:
+                    continue   # a live job writes it (a resume): it ends the run itself
+                try:
+                    client.set_terminated(run_id, status)
+                finally:
+                    if not held:
+                        claim.release()
+                ended.append(run_id)
+                (log or _stderr)(f"MLflow: run {run_id} marked {status}, as its job could not when it ended")
+            path.unlink()
+        except Exception:
+            continue   # the store still refuses: next time
+    return ended
 
 
 def assert_not_live(run_id: str) -> None:
@@ -592,6 +824,90 @@ def assert_not_live(run_id: str) -> None:
     if live:
         raise ValueError(f"run {run_id} is being written by a live job ({driver}, heartbeat {age:.0f} s ago): "
                          "stop it first (Ctrl-C, `kill PID` or `ray job stop`), then resume")
+
+
+class RunClaim:
+    """This process's exclusive claim on one run: an open lock file held with `flock` (see `claim_run`)."""
+
+    def __init__(self, run_id: str, path: Path | None, fd: int | None):
+        self.run_id, self.path, self._fd = run_id, path, fd
+
+    def release(self) -> None:
+        _CLAIMS.pop(self.run_id, None)
+        if self._fd is not None:
+            os.close(self._fd)   # closing drops the flock; the file stays (unlinking it would race a claimer)
+            self._fd = None
+
+
+_CLAIMS: dict[str, RunClaim] = {}
+
+
+def claims_folder(run_id: str) -> Path | None:
+    """Where the lock files of a store's runs live: beside a SQLite store's file, or in a local artifact root;
+    None for a tracking server whose artifacts this host cannot see as files."""
+    import mlflow
+
+    uri = mlflow.get_tracking_uri()
+    if uri.startswith("sqlite:///"):
+        return Path(os.path.abspath(uri[len("sqlite:///"):].split("?")[0])).parent / ".jsonwalker-claims"
+    try:
+        artifacts = mlflow.MlflowClient().get_run(run_id).info.artifact_uri
+    except Exception:
+        return None
+    if artifacts.startswith("file://"):
+        artifacts = artifacts[len("file://"):]
+    if "://" in artifacts or ":" in artifacts.split("/")[0]:
+        return None
+    return Path(artifacts).parent.parent / ".jsonwalker-claims"   # .../EXPERIMENT/RUN/artifacts -> the root
+
+
+def claim_run(run_id: str) -> RunClaim:
+    """Claim `run_id` for this process (idempotent); ValueError naming the holder if another process has it.
+
+    The claim is an exclusive, non-blocking `flock` on `<claims folder>/RUN_ID.lock`, which records the
+    holder's host:pid. The kernel takes the lock atomically (of two `--resume RUN` started at once exactly
+    one wins) and drops it when the holder exits however it ends (SIGKILL included), so a claim is never
+    stale on its host. Across hosts that share a SQLite store or artifact root on a network file system, the
+    lock is as good as that file system's (NFSv4 and Linux's NFSv3 client with lockd make flock a lock on
+    the server; a file system without locking makes it per host). A tracking server whose artifacts are not
+    files here gives no folder to lock in: there only the heartbeat check of `assert_not_live` applies,
+    which is not atomic (two resumes started within seconds of each other can both pass it).
+    """
+    import fcntl
+
+    held = _CLAIMS.get(run_id)
+    if held is not None:
+        return held
+    folder = claims_folder(run_id)
+    if folder is None:
+        claim = RunClaim(run_id, None, None)
+        _CLAIMS[run_id] = claim
+        return claim
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{run_id}.lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process (starting)"
+        os.close(fd)
+        raise ValueError(f"run {run_id} is being written by a live job ({holder}; claim {path}): stop it first "
+                         "(Ctrl-C, `kill PID` or `ray job stop`), then resume") from None
+    except BaseException:
+        os.close(fd)
+        raise
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{socket.gethostname()}:{os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode(), 0)
+    claim = RunClaim(run_id, path, fd)
+    _CLAIMS[run_id] = claim
+    return claim
+
+
+def release_run(run_id: str) -> None:
+    """Give up this process's claim on `run_id`, if it holds one."""
+    claim = _CLAIMS.get(run_id)
+    if claim is not None:
+        claim.release()
 
 
 def _alive(pid: int) -> bool:
@@ -629,9 +945,16 @@ def _mlflow_error(what: str, exc: Exception, store: str) -> ValueError:
 
 def open_for_resume(run_id: str) -> tuple[dict[str, Any], list[str]]:
     """What `--resume RUN_ID` continues from: the run's newest intact checkpoint, and lines saying which one and
-    which newer ones were skipped. ValueError if a live job is writing the run (assert_not_live)."""
-    assert_not_live(run_id)
-    ckpt, source, skipped = resume_checkpoint(run_id)
+    which newer ones were skipped. ValueError if another job holds the run's claim (claim_run; the claim is
+    this process's from here to Tracker.end) or a live job is writing it (assert_not_live)."""
+    setup()
+    claim = claim_run(run_id)
+    try:
+        assert_not_live(run_id)
+        ckpt, source, skipped = resume_checkpoint(run_id)
+    except BaseException:
+        claim.release()
+        raise
     return ckpt, [f"skipped checkpoint {s}: not intact" for s in skipped] + [f"resuming from {source}"]
 
 
@@ -691,13 +1014,52 @@ def latest_checkpoint(run_id: str) -> dict[str, Any]:
     return resume_checkpoint(run_id)[0]
 
 
+def _logged_model_id(uri: str) -> str | None:
+    """The LoggedModel id a models:/ URI names (directly, or through a registered version or alias)."""
+    import mlflow
+
+    rest = uri[len("models:/"):] if uri.startswith("models:/") else None
+    if not rest:
+        return None
+    client = mlflow.MlflowClient()
+    if rest.startswith("m-") and "/" not in rest and "@" not in rest:
+        return rest
+    name, sep, alias = rest.partition("@")
+    if sep:
+        return getattr(client.get_model_version_by_alias(name, alias), "model_id", None)
+    name, _, version = rest.partition("/")
+    return getattr(client.get_model_version(name, version), "model_id", None) if version.isdigit() else None
+
+
+def check_logged_model(uri: str) -> None:
+    """ValueError unless the LoggedModel behind a models:/ URI finished logging (status READY: a log that a full
+    disk or a kill cut short stays PENDING, its files torn)."""
+    import mlflow
+    from mlflow.entities import LoggedModelStatus
+
+    model_id = _logged_model_id(uri)
+    if model_id is None:
+        return
+    model = mlflow.MlflowClient().get_logged_model(model_id)
+    status = getattr(model.status, "value", model.status)
+    if model.status != LoggedModelStatus.READY:
+        raise ValueError(f"{uri}: logged model {model_id} is {status}, not READY: its logging never finished "
+                         "(a full disk, a kill), so its files may be torn; use another checkpoint of its run")
+
+
 def checkpoint_from_model_uri(uri: str) -> dict[str, Any]:
     """The checkpoint inside a logged model: models:/NAME@ALIAS, models:/NAME/VERSION, models:/<id>, runs:/.
-    NotFoundError (a ValueError) naming the URI if the store lacks the run, model, version or alias."""
+    NotFoundError (a ValueError) naming the URI if the store lacks the run, model, version or alias; ValueError
+    for a model whose logging never finished (check_logged_model) or whose checkpoint file is not the one
+    logged (the SHA-256 its metadata records)."""
     store = setup()
     import mlflow
     from mlflow.exceptions import MlflowException
 
+    try:
+        check_logged_model(uri)
+    except MlflowException as exc:
+        raise _mlflow_error(uri, exc, store) from None
     with tempfile.TemporaryDirectory() as tmp:
         try:
             local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
@@ -706,7 +1068,55 @@ def checkpoint_from_model_uri(uri: str) -> dict[str, Any]:
         found = [local] if local.is_file() else sorted(local.rglob(CHECKPOINT_FILE)) or sorted(local.rglob("*.pt"))
         if not found:
             raise ValueError(f"{uri}: no {CHECKPOINT_FILE} in the model's files")
+        if len(found) > 1:  # a folder of checkpoints: taking the first would be a silent guess
+            raise ValueError(f"{uri}: {len(found)} checkpoint files under it ({found[0].name}, ...); name one, "
+                             "e.g. runs:/RUN_ID/checkpoints/step-N.pt")
+        recorded = _recorded_sha256(local)
+        if recorded and sha256(found[0]) != recorded:
+            raise ValueError(f"{uri}: its {found[0].name} is not the file logged (SHA-256 differs from the model's "
+                             "metadata: a torn or altered upload); use another checkpoint of its run")
         return load_checkpoint(found[0])
+
+
+def _recorded_sha256(local: Path) -> str | None:
+    """The checkpoint SHA-256 a LoggedModel's MLmodel metadata records (Tracker.log_checkpoint), if any."""
+    mlmodel = local / "MLmodel" if local.is_dir() else None
+    if mlmodel is None or not mlmodel.is_file():
+        return None
+    import yaml
+
+    try:
+        meta = (yaml.safe_load(read_regular_file(mlmodel, 1 << 20, "MLmodel file")) or {}).get("metadata") or {}
+    except (OSError, yaml.YAMLError, AttributeError):
+        return None
+    value = meta.get("sha256") if isinstance(meta, dict) else None
+    return value if isinstance(value, str) else None
+
+
+def check_registry_names(cfg: Config, serial: bool = False) -> None:
+    """Refuse (ValueError naming the key) a name MLflow would refuse only when the job first registers a model,
+    after hours of training: the registered model's name (`tracking.register_as`, else the experiment's; no
+    '/' or ':'), the champion alias (letters, digits, '_' and '-'; not the reserved `latest` or `v<N>`). The
+    rules are MLflow's own validators, so they follow the installed version."""
+    from mlflow.exceptions import MlflowException
+    from mlflow.utils import validation as v
+
+    t = cfg.tracking
+    checks: list[tuple[str, str, Callable[[str], None]]] = [
+        ("tracking.experiment", t.experiment, v._validate_experiment_name)]
+    if t.register_as or not serial:
+        key = "tracking.register_as" if t.register_as else "tracking.experiment (the registered model's name)"
+        checks.append((key, t.register_as or t.experiment, v._validate_model_name))
+    if not serial:
+        alias = cfg.service.champion_alias
+        checks.append(("service.champion_alias", alias,
+                       lambda a: (v._validate_alias_name(a), v._validate_alias_name_reserved(a))))
+    for key, value, check in checks:
+        try:
+            check(value)
+        except MlflowException as exc:
+            message = " ".join(str(getattr(exc, "message", exc)).split())
+            raise ValueError(f"{key} {shown(value)}: MLflow refuses it: {clean(message, 200)}") from None
 
 
 def register_model(model_uri: str, name: str, alias: str | None = None) -> str:

@@ -111,7 +111,8 @@ def servers_in_own_session() -> Iterator[None]:
 
 def connect_ray() -> bool:
     """Join the cluster of RAY_ADDRESS (set inside `ray job submit`), or start an embedded Ray sized to
-    the machine; nothing if Ray is already up in this process. True if this call started Ray."""
+    the machine, always a new one of its own (never a `ray start` head or a record of one found on the
+    machine); nothing if Ray is already up in this process. True if this call started Ray."""
     for k, v in ENV_DEFAULTS.items():
         os.environ.setdefault(k, v)
     if ray.is_initialized():
@@ -122,7 +123,9 @@ def connect_ray() -> bool:
         for k, v in EMBEDDED_ENV.items():
             os.environ.setdefault(k, v)
         with servers_in_own_session():  # a signal to the job's process group reaches the driver only
-            loopback_ray_init(num_cpus=os.cpu_count(), include_dashboard=False)   # listens on 127.0.0.1 only
+            # address="local": a Ray of its own, always. Without it ray.init joins any Ray it finds on the
+            # machine (a `ray start` head, another job's, a stale record of one) and then refuses num_cpus.
+            loopback_ray_init(address="local", num_cpus=os.cpu_count(), include_dashboard=False)   # 127.0.0.1 only
     return True
 
 

@@ -81,6 +81,7 @@ import numpy as np
 import ray
 import torch
 
+from bodies.body import unique_names
 from learner import tracking
 from learner.checkpoint import episodes_of, with_episodes
 from learner.config import Config, body_splits, config_from_dict, flatten, to_dict
@@ -169,7 +170,16 @@ class Driver:
     def _prepare(self) -> tuple[dict[str, Any] | None, list[str]]:
         """Everything that can fail on the user's input, before any MLflow run is created or reopened: the
         checkpoint to resume (newest intact, not a run a live job writes) and the config against it; the
-        train, validation, test and multitask bodies against the policy's sizes."""
+        train, validation, test and multitask bodies against the policy's sizes. A refused resume releases
+        the run's claim (tracking.claim_run)."""
+        try:
+            return self._check_input()
+        except BaseException:
+            if self.resume:   # refused: the run's claim goes back with it
+                tracking.release_run(self.resume)
+            raise
+
+    def _check_input(self) -> tuple[dict[str, Any] | None, list[str]]:
         from learner.evaluate import check_fits
         from learner.learner import restored_learner
 
@@ -188,9 +198,10 @@ class Driver:
                 if changed:
                     notes.append(f"resuming with a config that differs from the run's in: {', '.join(changed)}")
         cfg = self.cfg = resolved_config(self.cfg)
+        tracking.check_registry_names(cfg)   # else MLflow refuses them at the first champion, hours in
         self.train_spec, self.valid_spec, self.test_spec = split_specs(cfg)
         self.bodies = resolve_bodies(self.train_spec)
-        self.body_names = tuple(b.name for b in self.bodies)
+        self.body_names = tuple(unique_names(self.bodies))
         if ckpt is not None:  # the learner actor restores the same way: a mismatch is an error now, not a FAILED run
             restored_learner(cfg, ckpt, self.resume, device="cpu", bodies=self.bodies)
         self.policy = build_policy(cfg, self.bodies)       # the driver's copy, for logging LoggedModels
@@ -226,13 +237,14 @@ class Driver:
         # all actors start together (each imports torch and builds its envs: seconds)
         self.learner = self._start_learner(ckpt)
         self.restore_point = ckpt                        # what a replacement learner starts from
-        self.learner_restarts = self.validation_dropped = self.logged_validation_restarts = 0
+        self.learner_restarts = self.validation_dropped = self.logged_validation_restarts = self.stalled = 0
         self.hold_since: float | None = None
         self.hold_s = 0.0
         self.version, self.env_steps, self.iteration = (
             (int(ckpt["version"]), int(ckpt["step"]), int(ckpt["iteration"])) if ckpt else (0, 0, 0))
         self.start_iteration = self.iteration
         self.fleet = RolloutFleet(self.config_dict, p, sv.prefetch, self.start_iteration, self.log)
+        self.fleet.weights_ready(self.version)
         self.pool = ValidationPool(cfg, size=p.validation_workers, cpus=p.validation_cpus, chunk=sv.eval_chunk)
         self.weights_ref = self.learner.weights.remote()
         info = ray.get(self.learner.info.remote())
@@ -316,6 +328,7 @@ class Driver:
         self.version, self.env_steps, self.iteration = info["version"], info["env_steps"], info["iteration"]
         self.last_ckpt_version = self.last_state_version = self.version
         self.weights_ref = self.learner.weights.remote()
+        self.fleet.weights_ready(self.version)
         start = "its last checkpoint or resume point" if self.restore_point is not None else "the job's initial state"
         self.log(f"the learner actor died ({type(exc).__name__}) at {died_at} env steps; a new one continues from "
                  f"{start} at {self.env_steps} env steps ({len(lost)} fragment(s) of the update in flight lost)")
@@ -332,6 +345,12 @@ class Driver:
     def _collect_fragments(self) -> None:
         for meta in self.fleet.collect():
             self._accept(meta)
+        sv = self.cfg.service
+        stalled = self.fleet.check_stalls(sv.stall_warn_s, sv.stall_replace_s)
+        if stalled != self.stalled:
+            self.stalled = stalled
+            self.tracker.log_metrics({"rollout_stalled": stalled, "rollout_restarts": self.fleet.restarts},
+                                     step=self.env_steps)
 
     def _accept(self, meta: dict[str, Any]) -> None:
         """A fragment in the buffer: its steps into the throughput window, its finished episodes into the returns."""
@@ -383,6 +402,7 @@ class Driver:
             for tag, _ in fresh:
                 self.fleet.ledger.outcome(tag, "trained")
             self.weights_ref = weights_ref
+            self.fleet.weights_ready(self.version)
             self.version, self.env_steps, self.iteration = int(metrics["version"]), \
                 int(metrics["env_steps_total"]), int(metrics["iteration"])
         metrics = self._log_iteration(metrics)
@@ -714,7 +734,9 @@ class Driver:
         finally:
             for what, close in (("ending the MLflow run", lambda: self.tracker.end(status) if hasattr(self, "tracker")
                                  else None), ("stopping the actors", self._shutdown),
-                                ("stopping Ray", ray.shutdown if started else lambda: None)):
+                                ("stopping Ray", ray.shutdown if started else lambda: None),
+                                ("releasing the run", lambda: tracking.release_run(self.resume) if self.resume
+                                 else None)):
                 try:  # each step runs, and none hides the error that got us here
                     close()
                 except Exception as exc:
