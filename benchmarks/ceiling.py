@@ -41,6 +41,8 @@ DATASET = ROOT / "bodies" / "data" / "datasets" / "paper-bipedal"
 # three 2-segment train bodies and two other end-heavy bodies that no Table 1 row (6M) solves
 DEFAULT_BODIES = ("bipedal-s02-k0", "bipedal-s02-k4", "bipedal-s02-k6", "bipedal-s12-k2", "bipedal-s10-k1")
 FIELDS = ("body", "split", "segments", "leg_position", "mean", "std", "solved", "env_steps", "runs", "commit")
+NOTES = {("bipedal-s02-k0", 3006464): "its 2M run (the schedule to zero at 2M) continued to 3M, the linear schedule "
+                                      "restarted over the last 1M (lr 1e-4 to 0)"}
 ROW_LABEL = {"mlp": "MLP (+LSTM)", "flatmlp": "FlatMLP", "convlstm": "ConvLSTM", "canonical-mlp": "Canonical MLP",
              "transformer": "Transformer"}
 
@@ -194,6 +196,9 @@ def report() -> None:
         lines.append(f"| {s['body']} | {s['split']} | {s['segments']} | {float(s['leg_position']):.2f} | {s['mean']} | "
                      f"{'yes' if s['solved'] == 'True' else 'no'} | {int(s['env_steps']):,} | "
                      + " | ".join(row_means) + " |")
+    notes = [f"- {b}, {n:,} env steps: {text}." for (b, n), text in NOTES.items()
+             if any(r["body"] == b and int(r["env_steps"]) == n for r in specialists)]
+    lines += ["", "The rows' columns: their mean return (100 episodes) on the body, by the 6M champions.", *notes]
     (OUT / "ceiling.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT / 'ceiling.md'} and {OUT / 'solved_by_leg_position.png'}")
 
