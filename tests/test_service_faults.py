@@ -20,6 +20,7 @@ import torch
 
 from learner.checkpoint import load_checkpoint
 from learner.config import load_config
+from learner.tracking import metric_history
 from service.driver import Driver
 from service.selection import logged_models, model_metrics
 
@@ -378,7 +379,7 @@ def test_a_stalled_rollout_actor_is_warned_about_counted_and_replaced(ray_sessio
     assert any("warning: rollout worker 0 has delivered nothing for" in line for line in lines), lines
     assert any("rollout worker 0 delivered nothing for" in line and "replacing it" in line for line in lines)
     result.ledger.check()
-    history = mlflow.MlflowClient().get_metric_history(result.run_id, "rollout_stalled")
+    history = metric_history(mlflow.MlflowClient(), result.run_id, "rollout_stalled")
     assert max(m.value for m in history) >= 1 and history[-1].value == 0
     with pytest.raises(ProcessLookupError):
         os.kill(events["pid"], 0)                        # the stopped process was killed, not left behind
