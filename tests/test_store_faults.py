@@ -115,7 +115,9 @@ def test_an_end_status_the_store_refused_is_recorded_when_it_answers(mlflow_stor
     from learner.config import load_config
 
     tracker = tracking.Tracker.start(load_config(None, ["tracking.experiment=unended"]), log=lambda m: None)
-    files = [str(p) for p in tmp_path.glob("mlflow.db*")]
+    # the database and its write-ahead log refuse writes; not the -shm index, which SQLite maps into memory
+    # (a write fault on a mapped immutable page is SIGBUS, which would end the test process, not the write)
+    files = [str(p) for p in tmp_path.glob("mlflow.db*") if not p.name.endswith("-shm")]
     if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", *files]).returncode != 0:
         pytest.skip("no chattr +i here (files that refuse writes even for root, as a full disk does)")
     try:
