@@ -165,18 +165,23 @@ def test_embedded_ray_listens_on_loopback_only(tmp_path):
         assert not public, f"listening beyond loopback:\n{_show(public)}"
         assert _loopback(line.split()[1].rsplit(":", 1)[0].strip("[]"))       # the GCS address jobs are told
     finally:
-        started = {pid: _start_time(pid) for pid in _tree(proc.pid)}
-        try:
-            proc.communicate("\n", timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        for pid, start in started.items():    # what this test started and ray.shutdown() left behind
-            if pid != proc.pid and start is not None and _start_time(pid) == start:
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except OSError:
-                    pass
+        _stop_job(proc)
+
+
+def _stop_job(proc: subprocess.Popen) -> None:
+    """End the JOB program (a line on its stdin) and kill what it started that ray.shutdown() left behind."""
+    started = {pid: _start_time(pid) for pid in _tree(proc.pid)}
+    try:
+        proc.communicate("\n", timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    for pid, start in started.items():    # what this test started and ray.shutdown() left behind
+        if pid != proc.pid and start is not None and _start_time(pid) == start:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
 
 
 @needs_proc
@@ -203,18 +208,7 @@ def test_the_embedded_ray_is_its_own_beside_a_record_of_another(tmp_path):
         assert line.startswith("READY"), f"the job did not start Ray:\n{(tmp_path / 'job.log').read_text()[-4000:]}"
         assert line.split()[1] != "127.0.0.1:1"
     finally:
-        started = {pid: _start_time(pid) for pid in _tree(proc.pid)}
-        try:
-            proc.communicate("\n", timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        for pid, start in started.items():    # what this test started and ray.shutdown() left behind
-            if pid != proc.pid and start is not None and _start_time(pid) == start:
-                try:
-                    os.kill(pid, signal.SIGKILL)
-                except OSError:
-                    pass
+        _stop_job(proc)
         shutil.rmtree(temp, ignore_errors=True)
 
 
