@@ -147,15 +147,8 @@ ray.shutdown()
 def test_embedded_ray_listens_on_loopback_only(tmp_path):
     """A job's embedded Ray (service.cluster.connect_ray, no RAY_ADDRESS): every TCP socket its processes
     listen on is bound to 127.0.0.1 / ::1, none to 0.0.0.0 / :: or the machine's address."""
-    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
-    env.update(RAY_USAGE_STATS_ENABLED="0", PYTHONUNBUFFERED="1")
-    with open(tmp_path / "job.log", "w") as log:
-        proc = subprocess.Popen([sys.executable, "-c", JOB], cwd=ROOT, env=env, stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=log, text=True)
+    proc, line = _start_job(tmp_path)
     try:
-        ready, _, _ = select.select([proc.stdout], [], [], 120)
-        line = proc.stdout.readline() if ready else ""
-        assert line.startswith("READY"), f"the job did not start Ray:\n{(tmp_path / 'job.log').read_text()[-4000:]}"
         socks = _wait_for_sockets(proc.pid, RAY_PARTS)
         print(f"GCS {line.split()[1]}; listening sockets of the job's Ray:\n{_show(socks)}")
         names = {name for _, name, _, _ in socks}
@@ -166,6 +159,21 @@ def test_embedded_ray_listens_on_loopback_only(tmp_path):
         assert _loopback(line.split()[1].rsplit(":", 1)[0].strip("[]"))       # the GCS address jobs are told
     finally:
         _stop_job(proc)
+
+
+def _start_job(tmp_path: Path, **env_extra: str) -> tuple[subprocess.Popen, str]:
+    """Start the JOB program (an embedded Ray, no RAY_ADDRESS); the process and its READY line (asserted)."""
+    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
+    env.update(RAY_USAGE_STATS_ENABLED="0", PYTHONUNBUFFERED="1", **env_extra)
+    with open(tmp_path / "job.log", "w") as log:
+        proc = subprocess.Popen([sys.executable, "-c", JOB], cwd=ROOT, env=env, stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=log, text=True)
+    ready, _, _ = select.select([proc.stdout], [], [], 120)
+    line = proc.stdout.readline() if ready else ""
+    if not line.startswith("READY"):
+        _stop_job(proc)
+    assert line.startswith("READY"), f"the job did not start Ray:\n{(tmp_path / 'job.log').read_text()[-4000:]}"
+    return proc, line
 
 
 def _stop_job(proc: subprocess.Popen) -> None:
@@ -197,15 +205,8 @@ def test_the_embedded_ray_is_its_own_beside_a_record_of_another(tmp_path):
     temp = Path(tempfile.mkdtemp(prefix="rs", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
     (temp / "ray").mkdir()
     (temp / "ray" / "ray_current_cluster").write_text("127.0.0.1:1\n")
-    env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
-    env.update(RAY_USAGE_STATS_ENABLED="0", PYTHONUNBUFFERED="1", RAY_TMPDIR=str(temp))
-    with open(tmp_path / "job.log", "w") as log:
-        proc = subprocess.Popen([sys.executable, "-c", JOB], cwd=ROOT, env=env, stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=log, text=True)
+    proc, line = _start_job(tmp_path, RAY_TMPDIR=str(temp))
     try:
-        ready, _, _ = select.select([proc.stdout], [], [], 120)
-        line = proc.stdout.readline() if ready else ""
-        assert line.startswith("READY"), f"the job did not start Ray:\n{(tmp_path / 'job.log').read_text()[-4000:]}"
         assert line.split()[1] != "127.0.0.1:1"
     finally:
         _stop_job(proc)
