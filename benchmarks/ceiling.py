@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import subprocess
 import sys
 import time
@@ -35,6 +34,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from table1 import LABEL  # noqa: E402  (the rows' names, as Table 1 prints them)
 
 OUT = ROOT / "results" / "table1" / "ceiling"
 DATASET = ROOT / "bodies" / "data" / "datasets" / "paper-bipedal"
@@ -43,12 +45,12 @@ DEFAULT_BODIES = ("bipedal-s02-k0", "bipedal-s02-k4", "bipedal-s02-k6", "bipedal
 FIELDS = ("body", "split", "segments", "leg_position", "mean", "std", "solved", "env_steps", "runs", "commit")
 NOTES = {("bipedal-s02-k0", 3006464): "its 2M run (the schedule to zero at 2M) continued to 3M, the linear schedule "
                                       "restarted over the last 1M (lr 1e-4 to 0)"}
-ROW_LABEL = {"mlp": "MLP (+LSTM)", "flatmlp": "FlatMLP", "convlstm": "ConvLSTM", "canonical-mlp": "Canonical MLP",
-             "transformer": "Transformer"}
 
 
 def manifest() -> dict[str, dict]:
-    return {r["name"]: r for r in json.loads((DATASET / "manifest.json").read_text())["bodies"]}
+    from bodies.datasets import read_manifest
+
+    return {r["name"]: r for r in read_manifest(DATASET)["bodies"]}
 
 
 def leg_position(record: dict) -> float:
@@ -158,7 +160,7 @@ def report() -> None:
     records = manifest()
     per_body = list(csv.DictReader((ROOT / "results/table1/per_body.csv").open()))
     specialists = _rows()
-    models = [m for m in ROW_LABEL if any(r["model"] == m for r in per_body)]
+    models = [m for m in LABEL if any(r["model"] == m for r in per_body)]
     bins = [(0.0, 0.0001), (0.0001, 0.2), (0.2, 0.6001), (0.6001, 0.9999), (0.9999, 1.0)]
     names = ["0 (rear end)", "(0, 0.2)", "[0.2, 0.6]", "(0.6, 1)", "1 (front end)"]
     fig, ax = plt.subplots(figsize=(8, 4.2))
@@ -170,7 +172,7 @@ def report() -> None:
                     and int(records[r["body"]]["segments"]) > 1]
             fr.append(np.mean([r["solved"] == "True" for r in rows]) if rows else np.nan)
             counts.append(len(rows))
-        ax.bar(np.arange(len(bins)) + (i - (len(models) - 1) / 2) * width, fr, width, label=ROW_LABEL[m])
+        ax.bar(np.arange(len(bins)) + (i - (len(models) - 1) / 2) * width, fr, width, label=LABEL[m])
     largest = _done()
     for s in (s for s in specialists if int(s["env_steps"]) == largest[s["body"]]):
         x = next(j for j, (lo, hi) in enumerate(bins) if lo <= float(s["leg_position"]) <= hi)
@@ -188,7 +190,7 @@ def report() -> None:
              "Made by `python benchmarks/ceiling.py report` from `specialists.csv` (written by `ceiling.py train`)"
              " and `../per_body.csv`.", "",
              "| body | split | segments | leg position | specialist mean (100 ep.) | solved | env steps | "
-             + " | ".join(ROW_LABEL[m] for m in models) + " |",
+             + " | ".join(LABEL[m] for m in models) + " |",
              "|" + "---|" * (7 + len(models))]
     for s in specialists:
         row_means = [next((f"{float(r['mean']):.0f}" for r in per_body if r["model"] == m and r["body"] == s["body"]),

@@ -126,8 +126,7 @@ def joined_parts(client, row: str, run, out_dir: Path) -> list[dict]:
         except MlflowException:
             if not file.is_file():
                 raise SystemExit(f"row {row}: part {run_id} of the lineage is neither in this MLflow store nor in "
-                                 f"{file.relative_to(out_dir.parent.parent) if out_dir == OUT else file}: "
-                                 f"export it with --export-part {row}={run_id} where its store is") from None
+                                 f"{file}: export it with --export-part {row}={run_id} where its store is") from None
             parts.append(json.loads(file.read_text()))
     for p, successor in zip(parts, parts[1:]):
         p["curves"] = [c for c in p["curves"] if c[1] <= successor["start_step"]]
@@ -323,6 +322,14 @@ def by_segments(out: Path, per_body: list[dict], found: list[str]) -> None:
     plt.close(fig)
 
 
+def _row_run(option: str, item: str) -> tuple[str, str]:
+    """ROW=RUN_ID as (row, run id); SystemExit naming `option` and the rows when it is not one."""
+    row, _, run_id = item.partition("=")
+    if row not in ROWS or not run_id:
+        raise SystemExit(f"{option} {item}: use ROW=RUN_ID with ROW one of {', '.join(ROWS)}")
+    return row, run_id
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--export", nargs="*", default=[], metavar="ROW=RUN_ID", help=f"rows: {', '.join(ROWS)}")
@@ -334,17 +341,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--notes", default="", help="how the run went (resumes, changes), kept in meta.json and the table")
     p.add_argument("--out", type=Path, default=OUT, help=f"results folder (default {OUT.relative_to(ROOT)})")
     args = p.parse_args(argv)
-    for item in args.export_part:
-        row, _, run_id = item.partition("=")
-        if row not in ROWS or not run_id:
-            raise SystemExit(f"--export-part {item}: use ROW=RUN_ID with ROW one of {', '.join(ROWS)}")
+    for row, run_id in (_row_run("--export-part", item) for item in args.export_part):
         export_part(row, run_id, args.out)
     if args.export_part and not args.export:
         return 0
-    for item in args.export:
-        row, _, run_id = item.partition("=")
-        if row not in ROWS or not run_id:
-            raise SystemExit(f"--export {item}: use ROW=RUN_ID with ROW one of {', '.join(ROWS)}")
+    for row, run_id in (_row_run("--export", item) for item in args.export):
         export(row, run_id, args.command or f"jsonwalker train --config configs/table1/{row}.yaml", args.commit,
                zoo=not args.no_zoo, out_dir=args.out, notes=args.notes)
     gather(args.out)
