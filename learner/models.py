@@ -172,7 +172,7 @@ class LSTMStack(nn.Module):
     The T axis is cut at every step where some env starts an episode; each piece runs through the fused
     `nn.LSTM` with the state zeroed for the envs that start there (exactly the step-by-step cell with
     resets, several times faster on a CPU than a Python loop over `nn.LSTMCell`). A single step (`act`) runs
-    the fused cell (`torch._VF.lstm_cell`, the same weights): on a CPU nn.LSTM's set-up of a one-step
+    the fused cell (`torch.lstm_cell`, the same weights): on a CPU nn.LSTM's set-up of a one-step
     sequence costs more than the step (act 1.6x faster for 16 envs; the same function within float rounding).
     """
 
@@ -199,7 +199,7 @@ class LSTMStack(nn.Module):
         """One step of the layer for N envs (x N x inputs, starts N): the state zeroed where an episode starts."""
         keep = (1.0 - starts.to(x.dtype)).unsqueeze(-1)
         m = self.lstm
-        return torch._VF.lstm_cell(x, (state["h"] * keep, state["c"] * keep), m.weight_ih_l0, m.weight_hh_l0,
+        return torch.lstm_cell(x, (state["h"] * keep, state["c"] * keep), m.weight_ih_l0, m.weight_hh_l0,
                                    m.bias_ih_l0, m.bias_hh_l0)
 
     def step_states(self, x: torch.Tensor, state: State, starts: torch.Tensor) -> list[State]:

@@ -93,9 +93,7 @@ def _segment_counts(option: str, text: str) -> list[int]:
 
 
 def _bodies_generate(args: argparse.Namespace) -> int:
-    from bodies.datasets import generate_dataset
-
-    from bodies.datasets import default_splits
+    from bodies.datasets import default_splits, generate_dataset
 
     segments = _segment_counts("--segments", args.segments)
     splits = default_splits(segments)   # a split not given: the paper's, within --segments; one given: as given
