@@ -48,7 +48,7 @@ NOTES = {("bipedal-s02-k0", 3006464): "its 2M run (the schedule to zero at 2M) c
 
 
 def manifest() -> dict[str, dict]:
-    from bodies.datasets import read_manifest
+    from jsonwalker.bodies.datasets import read_manifest
 
     return {r["name"]: r for r in read_manifest(DATASET)["bodies"]}
 
@@ -86,7 +86,7 @@ def train_one(name: str, steps: int, minutes: float) -> dict | None:
     one; a specialist finished at a smaller budget goes on from its final state, its linear learning-rate
     schedule restarted over the new remainder); its row once it has `steps` env steps and is evaluated, else
     None (the state file holds where it is)."""
-    from learner.checkpoint import load_checkpoint
+    from jsonwalker.learner.checkpoint import load_checkpoint
 
     record = manifest()[name]
     body = DATASET / record["file"]

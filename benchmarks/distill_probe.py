@@ -42,17 +42,17 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bodies.grid_layout import entries_bound  # noqa: E402
-from bodies.grid_observations import GridObservations  # noqa: E402
-from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint, save_checkpoint  # noqa: E402
-from learner.config import load_config  # noqa: E402
-from learner.envs import EnvSizes, grid_spec, make_env, policy_env_config, resolve_bodies  # noqa: E402
-from learner.evaluate import EvalResult, evaluate, evaluation_pairs  # noqa: E402
-from learner.learner import Learner  # noqa: E402
-from learner.models import Policy, State  # noqa: E402
-from learner.observations import obs_to_torch, with_flat_size  # noqa: E402
-from learner.sampler_pool import make_sampler  # noqa: E402
-from learner.zoo import slim  # noqa: E402
+from jsonwalker.bodies.grid_layout import entries_bound  # noqa: E402
+from jsonwalker.bodies.grid_observations import GridObservations  # noqa: E402
+from jsonwalker.learner.checkpoint import policy_from_checkpoint, resolve_checkpoint, save_checkpoint  # noqa: E402
+from jsonwalker.learner.config import load_config  # noqa: E402
+from jsonwalker.learner.envs import EnvSizes, grid_spec, make_env, policy_env_config, resolve_bodies  # noqa: E402
+from jsonwalker.learner.evaluate import EvalResult, evaluate, evaluation_pairs  # noqa: E402
+from jsonwalker.learner.learner import Learner  # noqa: E402
+from jsonwalker.learner.models import Policy, State  # noqa: E402
+from jsonwalker.learner.observations import obs_to_torch, with_flat_size  # noqa: E402
+from jsonwalker.learner.sampler_pool import make_sampler  # noqa: E402
+from jsonwalker.learner.zoo import slim  # noqa: E402
 
 EVAL_SEED = 3_000_000
 

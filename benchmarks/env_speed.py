@@ -20,8 +20,8 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-import bodies  # noqa: F401  (registers JSONWalker-v0)
-from bodies.randomizer import bipedal
+from jsonwalker import bodies  # noqa: F401  (registers jsonwalker/JSONWalker-v0)
+from jsonwalker.bodies.randomizer import bipedal
 
 
 def steps_per_second(env: gym.Env, actions: np.ndarray, seed: int) -> float:
@@ -38,9 +38,9 @@ def candidates() -> dict[str, Callable[[], gym.Env]]:
     segmented = {n: bipedal(np.random.default_rng(n), n_segments=n, tolerance=0.25)[0] for n in (4, 12)}
     return {
         "BipedalWalker-v3": lambda: gym.make("BipedalWalker-v3"),
-        "JSONWalker bipedal": lambda: gym.make("bodies:JSONWalker-v0", body="bipedal"),
-        "JSONWalker 4 segments": lambda: gym.make("bodies:JSONWalker-v0", body=segmented[4]),
-        "JSONWalker 12 segments": lambda: gym.make("bodies:JSONWalker-v0", body=segmented[12]),
+        "JSONWalker bipedal": lambda: gym.make("jsonwalker/JSONWalker-v0", body="bipedal"),
+        "JSONWalker 4 segments": lambda: gym.make("jsonwalker/JSONWalker-v0", body=segmented[4]),
+        "JSONWalker 12 segments": lambda: gym.make("jsonwalker/JSONWalker-v0", body=segmented[12]),
     }
 
 

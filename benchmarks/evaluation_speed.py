@@ -29,9 +29,9 @@ WORKER = r"""
 import json, sys, time, torch
 args = json.loads(sys.argv[1])
 torch.set_num_threads(args["threads"])
-from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
-from learner.envs import resolve_bodies
-from learner.evaluate import evaluate, evaluation_pairs
+from jsonwalker.learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
+from jsonwalker.learner.envs import resolve_bodies
+from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
 policy, cfg = policy_from_checkpoint(resolve_checkpoint("zoo:" + args["model"]))
 bodies = resolve_bodies(args["bodies"])
 pairs = evaluation_pairs(bodies, args["episodes"], args["seed"])
@@ -71,7 +71,7 @@ def main() -> None:
                        capture_output=True)
         trees = {a.against: tmp / "tree", "this tree": ROOT}
     sys.path.insert(0, str(ROOT))
-    from bodies.catalog import bundled_path
+    from jsonwalker.bodies.catalog import bundled_path
 
     files = ",".join(str(bundled_path(b.strip()) or b.strip()) for b in a.bodies.split(","))  # any tree reads files
     try:

@@ -31,13 +31,13 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from bodies import load_body
-from bodies.grid_layout import entries_bound
-from bodies.grid_sparse import to_sparse
-from bodies.datasets import load_dataset
-from bodies.randomizer import bipedal
-from bodies.walker import JSONWalker
-from bodies.grid_observations import GridObservations
+from jsonwalker.bodies import load_body
+from jsonwalker.bodies.grid_layout import entries_bound
+from jsonwalker.bodies.grid_sparse import to_sparse
+from jsonwalker.bodies.datasets import load_dataset
+from jsonwalker.bodies.randomizer import bipedal
+from jsonwalker.bodies.walker import JSONWalker
+from jsonwalker.bodies.grid_observations import GridObservations
 
 
 def bodies_to_measure(n_envs: int) -> dict[str, list]:

@@ -36,11 +36,11 @@ import torch  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from learner.config import load_config, to_dict  # noqa: E402
-from learner.sampler import Sampler  # noqa: E402
-from service.cluster import connect_ray  # noqa: E402
-from service.learner_actor import CentralLearner, LearnerActor  # noqa: E402
-from service.rollout import FragmentTag, Packed, pack  # noqa: E402
+from jsonwalker.learner.config import load_config, to_dict  # noqa: E402
+from jsonwalker.learner.sampler import Sampler  # noqa: E402
+from jsonwalker.service.cluster import connect_ray  # noqa: E402
+from jsonwalker.service.learner_actor import CentralLearner, LearnerActor  # noqa: E402
+from jsonwalker.service.rollout import FragmentTag, Packed, pack  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 CANDIDATES = ("no Ray", "Ray up, in this process", "Ray up, learner actor")

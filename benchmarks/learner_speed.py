@@ -42,13 +42,13 @@ import torch
 from rich.console import Console
 from rich.table import Table
 
-from learner import convnets
-from learner.config import load_config
-from learner.convnets import ConvLSTMCell, ConvLSTMPolicy, GridPolicy
-from learner.learner import Learner
-from learner.models import Policy
-from learner.sampler import Sampler
-from learner.sparse_conv import _scatter_plan
+from jsonwalker.learner import convnets
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.convnets import ConvLSTMCell, ConvLSTMPolicy, GridPolicy
+from jsonwalker.learner.learner import Learner
+from jsonwalker.learner.models import Policy
+from jsonwalker.learner.sampler import Sampler
+from jsonwalker.learner.sparse_conv import _scatter_plan
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -49,12 +49,12 @@ def main() -> int:
     os.chdir(runs)  # sqlite:///mlflow.db and ./mlruns artifacts land here
     os.environ.setdefault("MLFLOW_TRACKING_URI", f"sqlite:///{runs / 'mlflow.db'}")
 
-    from learner.config import load_config
-    from learner.envs import resolve_bodies
-    from learner.evaluate import evaluate, evaluation_pairs
-    from learner.serial import train_serial
-    from learner.tracking import Tracker, latest_checkpoint
-    from learner.checkpoint import policy_from_checkpoint
+    from jsonwalker.learner.config import load_config
+    from jsonwalker.learner.envs import resolve_bodies
+    from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
+    from jsonwalker.learner.serial import train_serial
+    from jsonwalker.learner.tracking import Tracker, latest_checkpoint
+    from jsonwalker.learner.checkpoint import policy_from_checkpoint
 
     cfg = load_config(args.config, ["eval.episodes=100", *args.set])
     start = time.perf_counter()
@@ -114,7 +114,7 @@ def plot_runs(runs: dict[str, str], out: Path, target: float = 300.0) -> None:
     import matplotlib.pyplot as plt
     from mlflow import MlflowClient
 
-    from learner.tracking import metric_history
+    from jsonwalker.learner.tracking import metric_history
 
     client = MlflowClient()
     fig, (by_steps, by_time) = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)

@@ -47,7 +47,7 @@ OURS = ("ours-serial", "ours-serial-1", "ours-service", "ours-service-alternate"
 
 
 def _ours_cfg(extra: list[str], preset: str = "canonical-mlp"):
-    from learner.config import load_config
+    from jsonwalker.learner.config import load_config
 
     s = SETTINGS
     return load_config(ROOT / "configs" / f"{preset}.yaml",
@@ -58,8 +58,8 @@ def _ours_cfg(extra: list[str], preset: str = "canonical-mlp"):
 
 def _serial(cfg, updates: int) -> tuple[int, float]:
     """The serial loop (sample, update, new weights) as `learner.serial` runs it, without tracking."""
-    from learner.learner import Learner
-    from learner.sampler_pool import make_sampler
+    from jsonwalker.learner.learner import Learner
+    from jsonwalker.learner.sampler_pool import make_sampler
 
     learner, sampler = Learner(cfg), make_sampler(cfg, seed=0)
     steps, t0 = 0, 0.0
@@ -127,14 +127,14 @@ def run_one(name: str, updates: int, threads: int) -> dict[str, float]:
         return dict(zip(("env_steps", "seconds"), _serial(_ours_cfg(
             [f"train.threads={threads}", f"train.sampler_workers={threads}"]), updates)))
     if name == "ours-convlstm":
-        from learner.config import load_config
+        from jsonwalker.learner.config import load_config
 
         cfg = load_config(ROOT / "configs" / "paper-convlstm-cpu.yaml",
                           [*RECIPE, "env.bodies=paper-bipedal:train", "env.num_envs=32", "algo.fragment_length=64",
                            f"train.threads={threads}"])
         return dict(zip(("env_steps", "seconds"), _serial(cfg, 1)))
     if name in ("ours-service", "ours-service-alternate"):
-        from service.driver import Driver
+        from jsonwalker.service.driver import Driver
 
         cfg = _ours_cfg(["model.lstm=0", "env.num_envs=16", "algo.fragment_length=256",
                          f"algo.minibatches={s['batch'] // s['minibatch']}",

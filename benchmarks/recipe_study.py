@@ -79,7 +79,7 @@ def parse_run(text: str) -> Run:
 
 def read_row(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tuple[int, float]]], int]:
     """read_run of a committed row folder: its curves.csv, and its preset's config (meta.json's command)."""
-    from learner.config import flatten, load_config
+    from jsonwalker.learner.config import flatten, load_config
 
     folder = Path(run.run_id)
     try:
@@ -140,8 +140,8 @@ def read_run(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
         return read_study(run, until)
     import mlflow
 
-    from learner.config import config_from_dict, flatten
-    from learner.tracking import metric_history
+    from jsonwalker.learner.config import config_from_dict, flatten
+    from jsonwalker.learner.tracking import metric_history
 
     client = mlflow.MlflowClient(tracking_uri=run.store)
     try:

@@ -50,10 +50,10 @@ import torch  # noqa: E402
 from rich.console import Console  # noqa: E402
 from rich.table import Table  # noqa: E402
 
-from learner.config import load_config, to_dict  # noqa: E402
-from learner.learner import Learner  # noqa: E402
-from learner.sampler import Sampler  # noqa: E402
-from service.rollout import RolloutActor  # noqa: E402
+from jsonwalker.learner.config import load_config, to_dict  # noqa: E402
+from jsonwalker.learner.learner import Learner  # noqa: E402
+from jsonwalker.learner.sampler import Sampler  # noqa: E402
+from jsonwalker.service.rollout import RolloutActor  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -127,7 +127,7 @@ def _with(cfg, sample_while_learning: bool):
 
 def serial_run(cfg) -> dict[str, float]:
     """train_serial's env steps/s from the end of its first update (the log line each iteration marks)."""
-    from learner.serial import train_serial
+    from jsonwalker.learner.serial import train_serial
 
     marks: list[tuple[float, int]] = []
     learner: list[float] = []
@@ -148,7 +148,7 @@ def serial_run(cfg) -> dict[str, float]:
 
 
 def service_run(cfg) -> dict[str, float]:
-    from service.driver import Driver
+    from jsonwalker.service.driver import Driver
 
     metrics: list[dict[str, float]] = []
     with tempfile.TemporaryDirectory() as tmp:

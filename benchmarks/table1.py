@@ -56,7 +56,7 @@ def bootstrap(solved: np.ndarray, samples: int = 10_000, seed: int = 0) -> tuple
 
 
 def segments() -> dict[str, int]:
-    import bodies
+    from jsonwalker import bodies
 
     return {r["name"]: int(r["segments"]) for r in bodies.load_dataset("paper-bipedal").records()}
 
@@ -84,7 +84,7 @@ def _start_step(run) -> int:
 
 def part(client, run_id: str) -> dict:
     """One run of a row: its curves, where it started and ended, the minutes its jobs ran, its commit."""
-    from learner import tracking
+    from jsonwalker.learner import tracking
 
     run = client.get_run(run_id)
     curves = [[curve, int(m.step), float(m.value)] for key, curve in CURVES.items()
@@ -99,7 +99,7 @@ def export_part(row: str, run_id: str, out_dir: Path = OUT) -> Path:
     """Commit one part of a row trained across stores (`rows/ROW/parts/RUN_ID.json`), finished or not."""
     import mlflow
 
-    from learner import tracking
+    from jsonwalker.learner import tracking
 
     tracking.setup()
     path = out_dir / "rows" / row / "parts" / f"{run_id}.json"
@@ -138,7 +138,7 @@ def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, o
            zoo_dir: Path | None = None, notes: str = "") -> Path:
     import mlflow
 
-    from learner import tracking, zoo as zoo_mod
+    from jsonwalker.learner import tracking, zoo as zoo_mod
 
     tracking.setup()
     client = mlflow.MlflowClient()

@@ -1,6 +1,6 @@
 """Datasets of randomized bodies, split by segment count: generated from a seed, bundled, loaded by name.
 
-    from bodies import load_dataset
+    from jsonwalker.bodies import load_dataset
     ds = load_dataset("paper-bipedal")        # a bundled dataset, or the path of a generated folder
     ds.train, ds.valid, ds.test               # lists of validated Body objects
     ds.manifest["bodies"][0]                  # file, split, segments, hull_segment, params, sha256
@@ -42,10 +42,10 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from bodies.body import Body, dumps_body
-from bodies.loader import MAX_BODY_BYTES, load_body, parse_body
-from bodies.randomizer import family as get_family
-from bodies.text import clean, read_regular_file
+from jsonwalker.bodies.body import Body, dumps_body
+from jsonwalker.bodies.loader import MAX_BODY_BYTES, load_body, parse_body
+from jsonwalker.bodies.randomizer import family as get_family
+from jsonwalker.bodies.text import clean, read_regular_file
 
 GENERATOR_VERSION = 1
 SPLITS = ("train", "valid", "test")

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from bodies.body import Body
-from bodies.geometry import circle_outline, transform
+from jsonwalker.bodies.body import Body
+from jsonwalker.bodies.geometry import circle_outline, transform
 
 
 def part_outlines(body: Body) -> dict[str, list[list[tuple[float, float]]]]:

@@ -30,10 +30,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from bodies.grid import LIDAR_RAYS, GridSpec
-from bodies.grid_layout import (BodyGrid, coordinate_table, entry_values, lidar_positions, positions,
+from jsonwalker.bodies.grid import LIDAR_RAYS, GridSpec
+from jsonwalker.bodies.grid_layout import (BodyGrid, coordinate_table, entry_values, lidar_positions, positions,
                                 rotation_coordinates)
-from bodies.grid_sparse import SparseGrids, index_dtype
+from jsonwalker.bodies.grid_sparse import SparseGrids, index_dtype
 
 
 class GridBatch:

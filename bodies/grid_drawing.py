@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from bodies.body import Body
-from bodies.grid import CHANNELS, SCALE, GridSpec
-from bodies.grid_layout import BodyGrid
+from jsonwalker.bodies.body import Body
+from jsonwalker.bodies.grid import CHANNELS, SCALE, GridSpec
+from jsonwalker.bodies.grid_layout import BodyGrid
 
 DEPTH_COLORS = ((0.12, 0.47, 0.71), (1.0, 0.5, 0.05))  # depth group 0 (front) blue, 1 (back) orange
 MOTOR_COLOR = (0.84, 0.15, 0.16)
@@ -86,7 +86,7 @@ def grid_state(body: Body, spec: GridSpec, steps: int = 0, seed: int = 0) -> tup
         q = layout.rest_poses()
         grid, motors = layout.encode(q, layout.rest_features())
         return body, layout, q, grid, motors
-    from bodies.walker import JSONWalker
+    from jsonwalker.bodies.walker import JSONWalker
 
     env = JSONWalker(body=body, grid=spec, render_grid=True)
     env.reset(seed=seed)
@@ -124,7 +124,7 @@ def save_grid_picture(body: Body, out: str | Path, spec: GridSpec | None = None,
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
-    from bodies.drawing import draw_body
+    from jsonwalker.bodies.drawing import draw_body
 
     spec = GridSpec.of(spec)
     posed, layout, q, grid, motors = grid_state(body, spec, steps, seed)

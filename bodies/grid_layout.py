@@ -18,8 +18,8 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from Box2D import _Box2D
 
-from bodies.body import Body
-from bodies.grid import (_REACH, BODY_CHANNELS, GROUP, JOINT_A_CHANNELS, JOINT_B_CHANNELS, LIDAR_RAYS, OCCUPANCY,
+from jsonwalker.bodies.body import Body
+from jsonwalker.bodies.grid import (_REACH, BODY_CHANNELS, GROUP, JOINT_A_CHANNELS, JOINT_B_CHANNELS, LIDAR_RAYS, OCCUPANCY,
                          SCALE, GridSpec, cell_of)
 
 

@@ -20,10 +20,10 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from bodies.grid_batch import GridBatch
-from bodies.grid_layout import BodyGrid
-from bodies.grid_sparse import SparseGrids, densify
-from bodies.walker import LIDAR_RAYS
+from jsonwalker.bodies.grid_batch import GridBatch
+from jsonwalker.bodies.grid_layout import BodyGrid
+from jsonwalker.bodies.grid_sparse import SparseGrids, densify
+from jsonwalker.bodies.walker import LIDAR_RAYS
 
 GRID_KEYS = ("body_grid.index", "body_grid.values", "body_grid.count")
 

@@ -35,9 +35,9 @@ from collections import deque
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from bodies.body import Body, Fixture, Hinge, Part, Weld
-from bodies.geometry import circle_outline, polygon_problem, transform
-from bodies.text import FileReadError, clean, read_regular_file
+from jsonwalker.bodies.body import Body, Fixture, Hinge, Part, Weld
+from jsonwalker.bodies.geometry import circle_outline, polygon_problem, transform
+from jsonwalker.bodies.text import FileReadError, clean, read_regular_file
 
 MAX_BODY_BYTES = 4 << 20  # 4 MiB: a body file is kilobytes; the reads stop there (a FIFO or device is refused)
 MAX_ABS_PX = 10_000.0
@@ -427,7 +427,7 @@ def load_body(source: "str | os.PathLike[str] | Mapping[str, Any] | Body") -> Bo
 
     Raises `BodyError` (a ValueError) naming the file, entry and field at fault, also for a source of another type.
     """
-    from bodies.catalog import bundled_path
+    from jsonwalker.bodies.catalog import bundled_path
 
     if isinstance(source, Body):
         return source
@@ -445,7 +445,7 @@ def load_body(source: "str | os.PathLike[str] | Mapping[str, Any] | Body") -> Bo
         text = read_regular_file(path, MAX_BODY_BYTES, "body file").decode("utf-8")
     except FileReadError as exc:
         if str(exc) == "no such file":
-            from bodies.catalog import list_bodies
+            from jsonwalker.bodies.catalog import list_bodies
 
             raise BodyError(label, f"no such file, not a bundled body ({', '.join(list_bodies())}) and not a body of "
                                    "a bundled dataset (names as `jsonwalker bodies sheet DATASET` shows them, e.g. "

@@ -30,8 +30,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from bodies.body import Vec2
-from bodies.geometry import transform
+from jsonwalker.bodies.body import Vec2
+from jsonwalker.bodies.geometry import transform
 
 GROUND_Y_PX = 100.0  # the start pad: BipedalWalker's TERRAIN_HEIGHT (VIEWPORT_H / SCALE / 4 m) in pixels
 CLEARANCE_PX = 8.0  # the canonical walker's feet start this far above the pad

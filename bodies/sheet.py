@@ -16,9 +16,9 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from bodies.body import Body
-from bodies.drawing import draw_body, part_outlines
-from bodies.randomizer import GROUND_Y_PX
+from jsonwalker.bodies.body import Body
+from jsonwalker.bodies.drawing import draw_body, part_outlines
+from jsonwalker.bodies.randomizer import GROUND_Y_PX
 
 CELL_INCHES = 1.45
 LEGEND = ("dark purple: the Hull", "light purple: the other segments", "red dots: motors",
@@ -27,8 +27,8 @@ LEGEND = ("dark purple: the Hull", "light purple: the other segments", "red dots
 
 def _cells(source: str | os.PathLike[str], split: str) -> tuple[str, list[list[tuple[str, Body]]]]:
     """The sheet's title and its rows of (label, body)."""
-    from bodies.datasets import MANIFEST, load_dataset
-    from bodies.loader import load_body
+    from jsonwalker.bodies.datasets import MANIFEST, load_dataset
+    from jsonwalker.bodies.loader import load_body
 
     path = Path(source)
     if path.is_dir() and not (path / MANIFEST).exists():
@@ -122,7 +122,7 @@ def _wrap_items(items: tuple[str, ...], width: int) -> list[str]:
 
 def _mark_joints(ax: Any, body: Body) -> None:
     """Small joint markers (draw_body's are sized for one big picture): motors red, passive hinges grey."""
-    from bodies.geometry import transform
+    from jsonwalker.bodies.geometry import transform
 
     parts = {p.name: p for p in body.parts}
     for motor in (False, True):

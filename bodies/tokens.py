@@ -42,8 +42,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from bodies.body import Body, Part
-from bodies.grid import LIDAR_RAYS, SCALE
+from jsonwalker.bodies.body import Body, Part
+from jsonwalker.bodies.grid import LIDAR_RAYS, SCALE
 
 TOKEN_READINGS = 7                    # part angle, angular velocity, vx, vy, contact; joint angle, speed
 TOKEN_STATIC = 15

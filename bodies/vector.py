@@ -1,6 +1,6 @@
 """JSONWalker's vector environment: gymnasium's SyncVectorEnv, with the grids of all envs encoded at once.
 
-    envs = gymnasium.make_vec("bodies:JSONWalker-v0", num_envs=16, body="dog", obs_mode="grid")
+    envs = gymnasium.make_vec("jsonwalker/JSONWalker-v0", num_envs=16, body="dog", obs_mode="grid")
     obs, info = envs.reset(seed=0)          # obs["body_grid"]: (16, 20, 24, 24) float32
     # grid=GridSpec(lidar=True) (or {"lidar": True}), for every env: (16, 21, 24, 24), the lidar channel last
     obs, rewards, terminated, truncated, info = envs.step(envs.action_space.sample())
@@ -24,12 +24,12 @@ import numpy as np
 from gymnasium.vector import SyncVectorEnv, VectorObservationWrapper
 from gymnasium.vector.utils import batch_space
 
-from bodies.grid import GridSpec
-from bodies.grid_observations import GridObservations
-from bodies.tokens import TokenObservations, tokens_bound
-from bodies.walker import OBS_MODES, observation_space
+from jsonwalker.bodies.grid import GridSpec
+from jsonwalker.bodies.grid_observations import GridObservations
+from jsonwalker.bodies.tokens import TokenObservations, tokens_bound
+from jsonwalker.bodies.walker import OBS_MODES, observation_space
 
-ENV_ID = "JSONWalker-v0"
+ENV_ID = "jsonwalker/JSONWalker-v0"
 
 
 class GridVectorEnv(VectorObservationWrapper):

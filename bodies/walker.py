@@ -1,7 +1,7 @@
 """JSONWalker: Gymnasium's BipedalWalker with the robot read from a JSON body file.
 
     import gymnasium as gym
-    env = gym.make("bodies:JSONWalker-v0", body="bipedal", hardcore=False, render_mode=None)
+    env = gym.make("jsonwalker/JSONWalker-v0", body="bipedal", hardcore=False, render_mode=None)
     obs, info = env.reset(seed=0, options={"body": "dog"})   # the body can change at any reset
 
 ## The world
@@ -100,12 +100,12 @@ from gymnasium.envs.box2d.bipedal_walker import (
 )
 from gymnasium.utils import EzPickle
 
-from bodies.body import Body, Fixture
-from bodies.geometry import is_centred_box
-from bodies.grid import LIDAR_RAYS, GridSpec, grid_spaces
-from bodies.grid_layout import BodyGrid
-from bodies.loader import load_body
-from bodies.tokens import BodyTokens, token_spaces
+from jsonwalker.bodies.body import Body, Fixture
+from jsonwalker.bodies.geometry import is_centred_box
+from jsonwalker.bodies.grid import LIDAR_RAYS, GridSpec, grid_spaces
+from jsonwalker.bodies.grid_layout import BodyGrid
+from jsonwalker.bodies.loader import load_body
+from jsonwalker.bodies.tokens import BodyTokens, token_spaces
 
 FINISH_X = (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP
 _RAY_DX = [math.sin(1.5 * i / 10.0) * LIDAR_RANGE for i in range(LIDAR_RAYS)]
@@ -476,7 +476,7 @@ class JSONWalker(BipedalWalker):
     def render(self):
         frame = super().render()
         if self.render_grid and frame is not None and self.hull is not None:
-            from bodies.grid_drawing import overlay_grid
+            from jsonwalker.bodies.grid_drawing import overlay_grid
 
             grid, motors = self.encode_grid()
             x, y = self.hull.position  # v3's frames: the last VIEWPORT_W columns of a surface scrolled by `scroll`

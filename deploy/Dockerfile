@@ -28,6 +28,7 @@ COPY pyproject.toml README.md ./
 COPY bodies/ bodies/
 COPY learner/ learner/
 COPY service/ service/
+COPY jsonwalker/ jsonwalker/
 COPY configs/ configs/
 RUN chown -R ray:users /app
 USER ray

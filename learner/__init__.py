@@ -1,4 +1,4 @@
-"""Policies, losses and the learner step (PyTorch). Imports `bodies`, never `service` (nor ray).
+"""Policies, losses and the learner step (PyTorch). Imports `jsonwalker.bodies`, never `jsonwalker.service` (nor ray).
 
 One transition's path, module by module:
 
@@ -15,8 +15,9 @@ One transition's path, module by module:
     checkpoint.py   the checkpoint dict on disk; resolve a model URI / run id / file to one
     tracking.py     MLflow runs, metrics, checkpoints as LoggedModels, registry aliases
     evaluate.py     deterministic episodes on fixed (body, seed) pairs; solved / success rates
+    agent.py        a trained policy in one's own loop (jsonwalker.load_policy)
     render.py       an episode of a policy as video frames (optional grid overlay)
     serial.py       the one-process training loop (`jsonwalker train --serial`)
 
-Nothing is imported here, so `import learner.config` stays light (no torch, no mlflow).
+Nothing is imported here, so `import jsonwalker.learner.config` stays light (no torch, no mlflow).
 """

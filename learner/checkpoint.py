@@ -34,13 +34,13 @@ import stat
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bodies.text import clean, shown
-from learner.config import Config, config_from_dict
+from jsonwalker.bodies.text import clean, shown
+from jsonwalker.learner.config import Config, config_from_dict
 
 if TYPE_CHECKING:
     import torch
 
-    from learner.models import Policy
+    from jsonwalker.learner.models import Policy
 
 CHECKPOINT_KEYS_NEEDED = ("config", "model")
 TORCH_FILE_STARTS = (b"PK\x03\x04", b"\x80")  # torch.save's zip archive, or its legacy pickle format
@@ -82,7 +82,7 @@ def load_checkpoint(path: str | os.PathLike[str], map_location: str | torch.devi
 
     import torch
 
-    from learner.learner import CHECKPOINT_FORMAT
+    from jsonwalker.learner.learner import CHECKPOINT_FORMAT
 
     try:
         with warnings.catch_warnings():  # torch warns about pickle protocols of files it then refuses
@@ -130,8 +130,8 @@ def policy_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "c
     config, the model sizes or the weights are not what a jsonwalker checkpoint holds (edited, damaged)."""
     import dataclasses
 
-    from learner.learner import build_policy
-    from learner.models import ModelSpec, build_model
+    from jsonwalker.learner.learner import build_policy
+    from jsonwalker.learner.models import ModelSpec, build_model
 
     cfg = config_from_dict(ckpt["config"], f"{what}: config")
     check_finite_weights(ckpt["model"], what)
@@ -166,7 +166,7 @@ def policy_from_checkpoint(ckpt: dict[str, Any], device: str | torch.device = "c
 
 def checkpoint_bodies(ckpt: dict[str, Any]) -> list[Any]:
     """The bodies a checkpoint was trained on, rebuilt from the definitions it carries."""
-    from bodies.loader import parse_body
+    from jsonwalker.bodies.loader import parse_body
 
     return [parse_body(d, f"checkpoint body '{n}'", name=n) for n, d in (ckpt.get("bodies") or {}).items()]
 
@@ -175,7 +175,7 @@ def bodies_for(spec: str | None, ckpt: dict[str, Any]) -> list[Any]:
     """The bodies of `spec` (learner.envs.resolve_bodies); None: those the checkpoint trained on. A name or file
     that is not on disk but names a body the checkpoint carries (by name or file stem) comes from the checkpoint,
     so a model evaluates and renders after its training body files are gone."""
-    from learner.envs import resolve_bodies
+    from jsonwalker.learner.envs import resolve_bodies
 
     carried = {b.name: b for b in checkpoint_bodies(ckpt)}
     if spec is None:
@@ -207,10 +207,10 @@ def resolve_checkpoint(model: str) -> dict[str, Any]:
     if Path(model).exists():
         return load_checkpoint(model)
     if model.startswith("zoo:"):
-        from learner import zoo
+        from jsonwalker.learner import zoo
 
         return zoo.checkpoint(model[len("zoo:"):])
-    from learner import tracking
+    from jsonwalker.learner import tracking
 
     if model.startswith(("models:/", "runs:/")):
         return tracking.checkpoint_from_model_uri(model)

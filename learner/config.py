@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union
 
-from bodies.text import FileReadError, read_regular_file, shown
+from jsonwalker.bodies.text import FileReadError, read_regular_file, shown
 
 
 @dataclass

@@ -38,11 +38,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from learner.config import ModelConfig
-from learner.grids import gather_motors, masked_mean, motor_value
-from learner.models import ModelSpec, Policy, State
-from learner.normalizer import RunningNorm
-from learner.sparse_conv import occupied_conv2d
+from jsonwalker.learner.config import ModelConfig
+from jsonwalker.learner.grids import gather_motors, masked_mean, motor_value
+from jsonwalker.learner.models import ModelSpec, Policy, State
+from jsonwalker.learner.normalizer import RunningNorm
+from jsonwalker.learner.sparse_conv import occupied_conv2d
 
 
 class GridNorm(RunningNorm):

@@ -18,14 +18,14 @@ from typing import TYPE_CHECKING, Any, Sequence
 
 import gymnasium as gym
 
-import bodies as bodies_pkg
-from bodies import Body, load_body
-from bodies.datasets import dataset_path
-from bodies.grid import GridSpec
-from learner.config import EnvConfig
+from jsonwalker import bodies as bodies_pkg
+from jsonwalker.bodies import Body, load_body
+from jsonwalker.bodies.datasets import dataset_path
+from jsonwalker.bodies.grid import GridSpec
+from jsonwalker.learner.config import EnvConfig
 
 if TYPE_CHECKING:
-    from learner.models import ModelSpec
+    from jsonwalker.learner.models import ModelSpec
 
 
 SPEC_SPLITS = ("train", "valid", "test", "all")
@@ -65,7 +65,7 @@ def resolve_bodies(spec: str | Sequence[str | Body]) -> list[Body]:
 
 def _dataset_body(spec: str) -> bool:
     """`DATASET:NAME` names one body of a bundled dataset (bodies.catalog.bundled_path)."""
-    from bodies.catalog import bundled_path
+    from jsonwalker.bodies.catalog import bundled_path
 
     try:
         return bundled_path(spec) is not None
@@ -127,15 +127,15 @@ def make_env(cfg: EnvConfig, body: Body, sizes: EnvSizes, render_mode: str | Non
         kw.pop("obs_mode", None)
     if render_grid:
         kw["render_grid"] = True
-    return gym.make("bodies:JSONWalker-v0", body=body, max_episode_steps=cfg.max_episode_steps,
+    return gym.make("jsonwalker/JSONWalker-v0", body=body, max_episode_steps=cfg.max_episode_steps,
                     disable_env_checker=True, render_mode=render_mode, **kw)
 
 
 def model_spec(cfg: EnvConfig, sizes: EnvSizes) -> ModelSpec:
-    from learner.models import ModelSpec  # here, so resolving bodies does not import torch
+    from jsonwalker.learner.models import ModelSpec  # here, so resolving bodies does not import torch
 
     if cfg.obs_mode in ("flat", "tokens"):
         return ModelSpec(obs_dim=sizes.obs, action_dim=sizes.action, tokens=cfg.obs_mode == "tokens")
-    from learner import observations
+    from jsonwalker.learner import observations
 
     return observations.grid_model_spec(cfg, sizes)

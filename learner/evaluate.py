@@ -25,13 +25,13 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from bodies import Body
-from bodies.body import unique_names
-from bodies.grid_observations import GridObservations
-from bodies.tokens import TokenObservations, tokens_bound
-from learner.envs import EnvSizes, grid_spec, make_env, policy_env_config
-from learner.models import Policy
-from learner.observations import obs_to_torch, with_flat_size
+from jsonwalker.bodies import Body
+from jsonwalker.bodies.body import unique_names
+from jsonwalker.bodies.grid_observations import GridObservations
+from jsonwalker.bodies.tokens import TokenObservations, tokens_bound
+from jsonwalker.learner.envs import EnvSizes, grid_spec, make_env, policy_env_config
+from jsonwalker.learner.models import Policy
+from jsonwalker.learner.observations import obs_to_torch, with_flat_size
 
 SOLVED = 200.0
 SUCCESS = 300.0
@@ -140,7 +140,7 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     grids = None  # grid modes: all envs' grids encoded in one batch, as the sampler does (the same grids)
     tokens = TokenObservations([e.unwrapped for e in envs], tokens_bound(bodies)) if obs_mode == "tokens" else None
     if obs_mode in ("grid", "flat+grid"):
-        from bodies.grid_layout import entries_bound
+        from jsonwalker.bodies.grid_layout import entries_bound
 
         grids = GridObservations([e.unwrapped for e in envs], obs_mode, entries_bound(bodies, grid_spec(env_cfg)))
     returns = [0.0] * len(pairs)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from bodies.grid_sparse import SparseGrids, index_dtype
+from jsonwalker.bodies.grid_sparse import SparseGrids, index_dtype
 
 _INT_VIEW = {1: torch.uint8, 2: torch.int16, 4: torch.int32, 8: torch.int64}
 

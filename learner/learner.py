@@ -30,13 +30,13 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from bodies.body import unique_names
-from learner.config import Config, config_from_dict, to_dict
-from learner.envs import EnvSizes, model_spec, resolve_bodies
-from learner.fragments import Fragment, concat
-from learner.models import ModelSpec, Policy, build_model
-from learner.observations import obs_to_torch
-from learner.ppo import Batch, chunked, ppo_update
+from jsonwalker.bodies.body import unique_names
+from jsonwalker.learner.config import Config, config_from_dict, to_dict
+from jsonwalker.learner.envs import EnvSizes, model_spec, resolve_bodies
+from jsonwalker.learner.fragments import Fragment, concat
+from jsonwalker.learner.models import ModelSpec, Policy, build_model
+from jsonwalker.learner.observations import obs_to_torch
+from jsonwalker.learner.ppo import Batch, chunked, ppo_update
 
 CHECKPOINT_FORMAT = "jsonwalker-checkpoint/1"
 

@@ -42,8 +42,8 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from learner.config import ModelConfig
-from learner.normalizer import PaddedNorm, RunningNorm
+from jsonwalker.learner.config import ModelConfig
+from jsonwalker.learner.normalizer import PaddedNorm, RunningNorm
 
 State = dict[str, torch.Tensor]
 
@@ -315,11 +315,11 @@ def build_model(cfg: ModelConfig, spec: ModelSpec, normalize_obs: bool = True,
     if cfg.name == "flatmlp":
         return FlatMLPPolicy(cfg, spec, **kw)
     if cfg.name in ("cnn", "resnet", "convlstm"):
-        from learner.convnets import build_grid_model
+        from jsonwalker.learner.convnets import build_grid_model
 
         return build_grid_model(cfg, spec, **kw)
     if cfg.name == "transformer":
-        from learner.transformer import TransformerPolicy
+        from jsonwalker.learner.transformer import TransformerPolicy
 
         return TransformerPolicy(cfg, spec, **kw)
     raise ValueError(f"unknown model '{cfg.name}' (mlp, flatmlp, cnn, resnet, convlstm, transformer)")

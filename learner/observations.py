@@ -38,7 +38,7 @@ def compact(obs: dict[str, np.ndarray], width: int) -> dict[str, np.ndarray]:
     out = {k: (v.astype(np.int16) if k == "motor_cells" else v) for k, v in obs.items() if k != GRID}
     if GRID not in obs:
         return out
-    from bodies.grid_sparse import to_sparse
+    from jsonwalker.bodies.grid_sparse import to_sparse
 
     sparse = to_sparse(obs[GRID], 3, width=width)
     out[_PARTS[0]], out[_PARTS[1]], out[_PARTS[2]] = sparse.index, sparse.values, sparse.count
@@ -52,8 +52,8 @@ def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device | str = "cpu",
     if _PARTS[0] in obs:
         if not grid_shape or not grid_shape[0]:
             raise ValueError("densifying a compact body grid needs the grid's shape")
-        from bodies.grid_sparse import SparseGrids
-        from learner.grids import densify
+        from jsonwalker.bodies.grid_sparse import SparseGrids
+        from jsonwalker.learner.grids import densify
 
         out[GRID] = densify(SparseGrids(*(obs[k] for k in _PARTS), tuple(grid_shape)), device)
     return out
@@ -62,8 +62,8 @@ def obs_to_torch(obs: dict[str, np.ndarray], device: torch.device | str = "cpu",
 def grid_model_spec(cfg, sizes):
     """ModelSpec for the grid observation modes: the config's grid (`learner.envs.grid_spec`: 24 x 24 x 20,
     or x 21 with `env.grid_lidar`) -> 23 x 23 x 2."""
-    from learner.envs import grid_spec
-    from learner.models import ModelSpec
+    from jsonwalker.learner.envs import grid_spec
+    from jsonwalker.learner.models import ModelSpec
 
     gs = grid_spec(cfg)
     return ModelSpec(obs_dim=sizes.obs, action_dim=sizes.action, grid_shape=gs.shape, motor_shape=gs.motor_shape,

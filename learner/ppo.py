@@ -32,8 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from learner.config import AlgoConfig
-from learner.models import Policy, State
+from jsonwalker.learner.config import AlgoConfig
+from jsonwalker.learner.models import Policy, State
 
 
 def gae(rewards: torch.Tensor, values: torch.Tensor, next_value: torch.Tensor, bootstrap_values: torch.Tensor,

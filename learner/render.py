@@ -1,7 +1,7 @@
 """Episodes of a trained policy as frames, optionally with the body grid drawn over the robot.
 
     frames, ret = record_episode(policy, "dog", seed=0, grid_overlay=True, obs_mode=cfg.env.obs_mode)
-    bodies.video.save_video(frames, "episode.mp4")
+    jsonwalker.bodies.video.save_video(frames, "episode.mp4")
 
 The overlay is JSONWalker's own (`render_grid=True`): the occupied body-grid cells and the motor cells,
 recomputed each frame as the body moves.
@@ -10,17 +10,12 @@ recomputed each frame as the body moves.
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from bodies import Body, load_body
-from bodies.tokens import TokenObservations, tokens_bound
-from learner.envs import make_env, policy_env_config
-from learner.evaluate import policy_sizes
-from learner.models import Policy
-from learner.observations import obs_to_torch, with_flat_size
+from jsonwalker.bodies import Body, load_body
+from jsonwalker.learner.agent import Agent
+from jsonwalker.learner.models import Policy
 
 
-@torch.no_grad()
 def caption(frame: np.ndarray, text: str) -> np.ndarray:
     """The frame with `text` in white on a black band across its top (PIL's built-in font)."""
     from PIL import Image, ImageDraw
@@ -39,15 +34,11 @@ def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_
     padded, and its grid laid out (lidar channel or not), as the policy was built (`policy.spec`). With
     `label` (e.g. the checkpoint's step name) each frame says `BODY | LABEL | return R` (R so far)."""
     body = load_body(body)
-    spec = policy.spec
-    sizes = policy_sizes(spec, [body])
-    env_cfg = policy_env_config(spec, hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode)
-    env = make_env(env_cfg, body, sizes, render_mode="rgb_array", render_grid=grid_overlay)
+    agent = Agent(policy, obs_mode)
+    env = agent.make_env(body, hardcore=hardcore, max_episode_steps=max_episode_steps, render_mode="rgb_array",
+                         render_grid=grid_overlay)
     obs, _ = env.reset(seed=seed)
-    tokens = TokenObservations([env.unwrapped], tokens_bound([body])) if obs_mode == "tokens" else None
-    state = policy.initial_state(1)
-    mask = torch.as_tensor(np.arange(sizes.action)[None] < body.action_size)
-    starts = torch.ones(1, dtype=torch.bool)
+    agent.reset(env)
 
     def shot(ret: float) -> np.ndarray:
         frame = env.render()
@@ -55,14 +46,7 @@ def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_
 
     frames, ret, done = [shot(0.0)], 0.0, False
     while not done:
-        if tokens is not None:
-            obs_t = obs_to_torch(tokens.observe(np.asarray(obs)[None]))
-        else:
-            o = obs if isinstance(obs, dict) else {"flat": obs}
-            obs_t = obs_to_torch(with_flat_size({k: np.asarray(v)[None] for k, v in o.items()}, body.obs_size))
-        step = policy.act(obs_t, state, starts, mask, deterministic=deterministic)
-        state, starts = step.state, torch.zeros(1, dtype=torch.bool)
-        obs, reward, terminated, truncated, _ = env.step(np.clip(step.actions[0].numpy(), -1, 1))
+        obs, reward, terminated, truncated, _ = env.step(agent.act(obs, deterministic))
         ret += float(reward)
         done = terminated or truncated
         frames.append(shot(ret))

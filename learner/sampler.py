@@ -33,16 +33,16 @@ import time
 import numpy as np
 import torch
 
-from bodies.grid_observations import GridObservations
-from bodies.body import unique_names
-from bodies.tokens import TokenObservations, tokens_bound
-from learner.body_sampling import BodyChooser
-from learner.config import Config
-from learner.envs import EnvSizes, grid_spec, make_env, model_spec, resolve_bodies
-from learner.fragments import Fragment
-from learner.models import Policy, build_model
-from learner.observations import compact, obs_to_torch, with_flat_size
-from learner.ppo import chunked
+from jsonwalker.bodies.grid_observations import GridObservations
+from jsonwalker.bodies.body import unique_names
+from jsonwalker.bodies.tokens import TokenObservations, tokens_bound
+from jsonwalker.learner.body_sampling import BodyChooser
+from jsonwalker.learner.config import Config
+from jsonwalker.learner.envs import EnvSizes, grid_spec, make_env, model_spec, resolve_bodies
+from jsonwalker.learner.fragments import Fragment
+from jsonwalker.learner.models import Policy, build_model
+from jsonwalker.learner.observations import compact, obs_to_torch, with_flat_size
+from jsonwalker.learner.ppo import chunked
 
 
 class Sampler:
@@ -74,7 +74,7 @@ class Sampler:
         if cfg.env.obs_mode == "tokens":
             self.tokens = TokenObservations([e.unwrapped for e in self.envs], tokens_bound(self.bodies))
         elif cfg.env.obs_mode != "flat":
-            from bodies.grid_layout import entries_bound
+            from jsonwalker.bodies.grid_layout import entries_bound
 
             self.grid_width = entries_bound(self.bodies, grid_spec(cfg.env))
             self.grids = GridObservations([e.unwrapped for e in self.envs], cfg.env.obs_mode, self.grid_width)

@@ -23,11 +23,11 @@ import signal
 import traceback
 from typing import TYPE_CHECKING, Any
 
-from learner.config import Config
-from learner.fragments import Fragment, concat
+from jsonwalker.learner.config import Config
+from jsonwalker.learner.fragments import Fragment, concat
 
 if TYPE_CHECKING:
-    from learner.sampler import Sampler
+    from jsonwalker.learner.sampler import Sampler
 
 SEED_STRIDE = 104729
 
@@ -40,7 +40,7 @@ def shares(n: int, workers: int) -> list[int]:
 def _worker(conn: Any, cfg: Config, seed: int) -> None:
     import torch
 
-    from learner.sampler import Sampler
+    from jsonwalker.learner.sampler import Sampler
 
     torch.set_num_threads(1)
     torch.manual_seed(seed)
@@ -70,7 +70,7 @@ def _worker(conn: Any, cfg: Config, seed: int) -> None:
 
 def make_sampler(cfg: Config, seed: int) -> "Sampler | SamplerPool":
     """The serial loop's sampler: a `Sampler` in this process, or a pool of `cfg.train.sampler_workers`."""
-    from learner.sampler import Sampler
+    from jsonwalker.learner.sampler import Sampler
 
     workers = cfg.train.sampler_workers
     return Sampler(cfg, seed=seed) if workers == 1 else SamplerPool(cfg, seed, workers)

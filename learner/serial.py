@@ -31,12 +31,12 @@ from typing import Callable
 import numpy as np
 import torch
 
-from learner.checkpoint import episodes_of, with_episodes
-from learner.config import Config
-from learner.envs import resolve_bodies
-from learner.learner import Learner, restored_learner
-from learner.sampler_pool import make_sampler
-from learner.tracking import RUN_METRICS
+from jsonwalker.learner.checkpoint import episodes_of, with_episodes
+from jsonwalker.learner.config import Config
+from jsonwalker.learner.envs import resolve_bodies
+from jsonwalker.learner.learner import Learner, restored_learner
+from jsonwalker.learner.sampler_pool import make_sampler
+from jsonwalker.learner.tracking import RUN_METRICS
 
 
 @dataclass
@@ -62,7 +62,7 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
         if track and resume:   # a resume that failed before its run reopened gives its claim back
-            from learner.tracking import release_run
+            from jsonwalker.learner.tracking import release_run
 
             release_run(resume)
 
@@ -74,11 +74,11 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
     ckpt = predecessor = None
     reopen = resume
     if track:
-        from learner.tracking import check_registry_names
+        from jsonwalker.learner.tracking import check_registry_names
 
         check_registry_names(cfg, serial=True)
     if track and resume:
-        from learner.tracking import is_state_file, open_for_resume, open_state_file
+        from jsonwalker.learner.tracking import is_state_file, open_for_resume, open_state_file
 
         if is_state_file(resume):
             ckpt, notes, predecessor = open_state_file(resume)
@@ -117,7 +117,7 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
     try:  # from the run's creation on, any stop or failure ends it (KILLED, FAILED) and closes the sampler
         sampler = make_sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
         if track:
-            from learner.tracking import Tracker
+            from jsonwalker.learner.tracking import Tracker
 
             tracker = Tracker.start(cfg, resume_run_id=reopen, log=log, predecessor=predecessor,
                                     state_file=state_file)
@@ -162,7 +162,7 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
                 checkpoint(resume_point=True)
         checkpoint()
         if tracker and cfg.tracking.register_as and model_id:
-            from learner.tracking import register_model
+            from jsonwalker.learner.tracking import register_model
 
             register_model(f"models:/{model_id}", cfg.tracking.register_as, alias="latest-serial")
         status = "FINISHED"
@@ -209,7 +209,7 @@ def _on_sigterm_interrupt():
 
 
 def _evaluate(cfg: Config, learner: Learner, bodies):
-    from learner.evaluate import evaluate, evaluation_pairs
+    from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
 
     pairs = evaluation_pairs(bodies, cfg.eval.episodes, cfg.eval.seed)
     return evaluate(learner.policy, bodies, pairs, cfg.env.max_episode_steps, cfg.env.hardcore,

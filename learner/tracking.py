@@ -60,9 +60,9 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from bodies.text import clean, read_regular_file, shown
-from learner.checkpoint import load_checkpoint, save_checkpoint
-from learner.config import Config, body_splits, flatten, to_dict
+from jsonwalker.bodies.text import clean, read_regular_file, shown
+from jsonwalker.learner.checkpoint import load_checkpoint, save_checkpoint
+from jsonwalker.learner.config import Config, body_splits, flatten, to_dict
 
 CHECKPOINT_DIR = "checkpoints"
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -459,7 +459,7 @@ def experiment_description(cfg: Config) -> str:
 
 def bodies_text(spec: str | list[str]) -> str:
     """A body spec as resolved, for people: `paper-bipedal:valid` (30 bodies), or the bodies' names."""
-    from learner.envs import resolve_bodies
+    from jsonwalker.learner.envs import resolve_bodies
 
     try:
         names = [b.name for b in resolve_bodies(spec)]

@@ -36,11 +36,11 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from bodies.tokens import HULL_FEATURES, HULL_READINGS, TOKEN_FEATURES, TOKEN_READINGS
-from learner.config import ModelConfig
-from learner.grids import masked_mean
-from learner.models import LSTMStack, ModelSpec, Policy, State, _init
-from learner.normalizer import RunningNorm
+from jsonwalker.bodies.tokens import HULL_FEATURES, HULL_READINGS, TOKEN_FEATURES, TOKEN_READINGS
+from jsonwalker.learner.config import ModelConfig
+from jsonwalker.learner.grids import masked_mean
+from jsonwalker.learner.models import LSTMStack, ModelSpec, Policy, State, _init
+from jsonwalker.learner.normalizer import RunningNorm
 
 
 class TokenNorm(nn.Module):

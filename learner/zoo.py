@@ -2,7 +2,7 @@
 
     jsonwalker zoo list                                                  # each champion and its numbers
     jsonwalker evaluate --model zoo:table1-mlp --bodies paper-bipedal:test --episodes 100
-    ckpt = learner.zoo.checkpoint("table1-mlp")                         # a checkpoint dict (learner.checkpoint)
+    ckpt = jsonwalker.learner.zoo.checkpoint("table1-mlp")                         # a checkpoint dict (learner.checkpoint)
 
 A zoo entry is a checkpoint file `learner/data/zoo/NAME.pt` (weights, config, model sizes and the training
 bodies' definitions; no optimizer state, so a few MB at most) and its record in `index.json`: what it
@@ -64,7 +64,7 @@ def entry(name: str, zoo_dir: Path = ZOO_DIR) -> ZooEntry:
 
 
 def checkpoint(name: str, zoo_dir: Path = ZOO_DIR) -> dict[str, Any]:
-    from learner.checkpoint import load_checkpoint
+    from jsonwalker.learner.checkpoint import load_checkpoint
 
     return load_checkpoint(zoo_dir / entry(name, zoo_dir).file)
 
@@ -74,10 +74,10 @@ def slim(ckpt: dict[str, Any]) -> dict[str, Any]:
     checkpoint predates them (from its config's bodies)."""
     out = {k: ckpt[k] for k in CHECKPOINT_KEYS if k in ckpt}
     if "model_spec" not in out or "bodies" not in out:
-        from bodies.body import unique_names
-        from learner.config import config_from_dict
-        from learner.envs import EnvSizes, model_spec, resolve_bodies
-        from learner.learner import model_spec_dict
+        from jsonwalker.bodies.body import unique_names
+        from jsonwalker.learner.config import config_from_dict
+        from jsonwalker.learner.envs import EnvSizes, model_spec, resolve_bodies
+        from jsonwalker.learner.learner import model_spec_dict
 
         cfg = config_from_dict(ckpt["config"], "checkpoint")
         bodies = resolve_bodies(cfg.env.bodies)
@@ -92,9 +92,9 @@ def check_episodes(ckpt: dict[str, Any], pairs: list[tuple[str, str, int]], envs
     (e.g. ("paper-bipedal:test", "bipedal-s05-k0", 2000000))."""
     import torch
 
-    from learner.checkpoint import policy_from_checkpoint
-    from learner.envs import resolve_bodies
-    from learner.evaluate import evaluate
+    from jsonwalker.learner.checkpoint import policy_from_checkpoint
+    from jsonwalker.learner.envs import resolve_bodies
+    from jsonwalker.learner.evaluate import evaluate
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
@@ -118,7 +118,7 @@ def check_episodes(ckpt: dict[str, Any], pairs: list[tuple[str, str, int]], envs
 def export(ckpt: dict[str, Any], record: dict[str, Any], check: list[tuple[str, str, int]],
            zoo_dir: Path = ZOO_DIR, check_envs: int = 4) -> ZooEntry:
     """Write NAME.pt and its index record (`record`: ZooEntry's fields but file and check)."""
-    from learner.checkpoint import save_checkpoint
+    from jsonwalker.learner.checkpoint import save_checkpoint
 
     zoo_dir.mkdir(parents=True, exist_ok=True)
     name = record["name"]

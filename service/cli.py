@@ -44,13 +44,13 @@ import sys
 from pathlib import Path
 from typing import Callable, NoReturn, Sequence
 
-from bodies.datasets import MAX_PER_COUNT
-from bodies.text import clean, shown
-from learner.config import MAX_ENVS, MAX_EPISODES, MAX_STEPS, EvalConfig
+from jsonwalker.bodies.datasets import MAX_PER_COUNT
+from jsonwalker.bodies.text import clean, shown
+from jsonwalker.learner.config import MAX_ENVS, MAX_EPISODES, MAX_STEPS, EvalConfig
 
 
 def _bodies_list(args: argparse.Namespace) -> int:
-    from bodies import list_bodies, load_body
+    from jsonwalker.bodies import list_bodies, load_body
 
     print(f"{'body':<16} {'parts':>5} {'motors':>6} {'obs':>4}")
     for name in list_bodies():
@@ -61,7 +61,7 @@ def _bodies_list(args: argparse.Namespace) -> int:
 
 
 def _print_datasets() -> None:
-    from bodies.datasets import list_datasets, read_manifest
+    from jsonwalker.bodies.datasets import list_datasets, read_manifest
 
     names = list_datasets()
     if not names:
@@ -93,7 +93,7 @@ def _segment_counts(option: str, text: str) -> list[int]:
 
 
 def _bodies_generate(args: argparse.Namespace) -> int:
-    from bodies.datasets import default_splits, generate_dataset
+    from jsonwalker.bodies.datasets import default_splits, generate_dataset
 
     segments = _segment_counts("--segments", args.segments)
     splits = default_splits(segments)   # a split not given: the paper's, within --segments; one given: as given
@@ -108,7 +108,7 @@ def _bodies_generate(args: argparse.Namespace) -> int:
 
     out = generate_dataset(args.out, args.seed, family=args.family, segments=segments, per_count=args.per_count,
                            tolerance=args.tolerance, splits=splits, force=args.force, progress=progress)
-    from bodies.datasets import read_manifest
+    from jsonwalker.bodies.datasets import read_manifest
 
     m = read_manifest(out)
     sizes = ", ".join(f"{s} {m['sizes'][s]}" for s in ("train", "valid", "test"))
@@ -117,7 +117,7 @@ def _bodies_generate(args: argparse.Namespace) -> int:
 
 
 def _bodies_sheet(args: argparse.Namespace) -> int:
-    from bodies.sheet import save_sheet
+    from jsonwalker.bodies.sheet import save_sheet
 
     out = save_sheet(args.dataset, args.out, split=args.split)
     print(f"wrote {out}")
@@ -125,7 +125,7 @@ def _bodies_sheet(args: argparse.Namespace) -> int:
 
 
 def _bodies_validate(args: argparse.Namespace) -> int:
-    from bodies import BodyError, load_body
+    from jsonwalker.bodies import BodyError, load_body
 
     bad = 0
     for path in args.paths:
@@ -140,8 +140,8 @@ def _bodies_validate(args: argparse.Namespace) -> int:
 
 
 def _bodies_show(args: argparse.Namespace) -> int:
-    from bodies import load_body
-    from bodies.drawing import save_body_picture
+    from jsonwalker.bodies import load_body
+    from jsonwalker.bodies.drawing import save_body_picture
 
     out = save_body_picture(load_body(args.body), args.out)
     print(f"wrote {out}")
@@ -154,17 +154,17 @@ def _render(args: argparse.Namespace) -> int:
     import gymnasium as gym
     import numpy as np
 
-    import bodies  # noqa: F401  (registers JSONWalker-v0)
-    from bodies.video import save_video
-    from learner.envs import resolve_bodies
+    from jsonwalker import bodies  # noqa: F401  (registers jsonwalker/JSONWalker-v0)
+    from jsonwalker.bodies.video import save_video
+    from jsonwalker.learner.envs import resolve_bodies
 
     check_output(args.out, (".gif", ".mp4"))
     body = _one_body(args.body or "bipedal", resolve_bodies(args.body or "bipedal"))
-    env = gym.make("bodies:JSONWalker-v0", body=body, hardcore=args.hardcore, render_mode="rgb_array",
+    env = gym.make("jsonwalker/JSONWalker-v0", body=body, hardcore=args.hardcore, render_mode="rgb_array",
                    max_episode_steps=args.steps, render_grid=args.grid_overlay)
     obs, _ = env.reset(seed=args.seed)
     if args.policy == "heuristic":
-        from bodies.heuristic import HeuristicPolicy
+        from jsonwalker.bodies.heuristic import HeuristicPolicy
 
         policy: Callable = HeuristicPolicy(env.unwrapped.obs_names)
     elif args.policy == "zero":
@@ -192,13 +192,13 @@ def _one_body(spec: str, found: list) -> "object":
 
 
 def _render_model(args: argparse.Namespace) -> int:
-    from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
+    from jsonwalker.learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
 
     check_output(args.out, (".gif", ".mp4"))
     ckpt = resolve_checkpoint(args.model)
-    from bodies.video import save_video
-    from learner.checkpoint import bodies_for
-    from learner.render import record_episode
+    from jsonwalker.bodies.video import save_video
+    from jsonwalker.learner.checkpoint import bodies_for
+    from jsonwalker.learner.render import record_episode
 
     policy, cfg = policy_from_checkpoint(ckpt, what=args.model)
     body = _one_body(args.body or "the model's training bodies", bodies_for(args.body, ckpt))
@@ -210,12 +210,12 @@ def _render_model(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace) -> int:
-    from learner.config import load_config
+    from jsonwalker.learner.config import load_config
 
     if args.config is not None:
         cfg = load_config(args.config, args.set)
     elif args.resume:  # the run's own config, from its newest checkpoint, with the --set overrides on top
-        from learner.tracking import is_state_file, open_state_file, resume_checkpoint
+        from jsonwalker.learner.tracking import is_state_file, open_state_file, resume_checkpoint
 
         if is_state_file(args.resume):
             cfg = load_config(None, args.set, base=open_state_file(args.resume)[0]["config"],
@@ -226,12 +226,12 @@ def _train(args: argparse.Namespace) -> int:
     else:
         raise ValueError("train needs --config PRESET (or --resume RUN_ID: a run goes on with its own config)")
     if cfg.train.device != "auto" and (args.serial or not os.environ.get("RAY_ADDRESS")):
-        from learner.learner import pick_device
+        from jsonwalker.learner.learner import pick_device
 
         pick_device(cfg.train.device)  # the learner runs on this machine: a missing GPU is an error now, not later
     if not args.serial:
         return _train_service(args, cfg)
-    from learner.serial import train_serial
+    from jsonwalker.learner.serial import train_serial
 
     result = train_serial(cfg, resume=args.resume, max_seconds=args.max_minutes * 60, state_file=args.state_file)
     print(f"{'done' if result.status == 'FINISHED' else result.status.lower()}: {result.env_steps} env steps, "
@@ -243,7 +243,7 @@ def _train(args: argparse.Namespace) -> int:
 def _train_service(args: argparse.Namespace, cfg) -> int:
     """The distributed job (service.driver): joins RAY_ADDRESS's cluster (`ray job submit`) or starts an
     embedded Ray sized to the machine; live progress; Ctrl-C stops with a final checkpoint."""
-    from service.driver import train
+    from jsonwalker.service.driver import train
 
     result = train(cfg, resume=args.resume, max_seconds=args.max_minutes * 60, state_file=args.state_file)
     champion = result.champion
@@ -263,8 +263,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     from rich.progress import Progress
     from rich.table import Table
 
-    from learner.checkpoint import bodies_for, policy_from_checkpoint, resolve_checkpoint
-    from learner.envs import resolve_bodies
+    from jsonwalker.learner.checkpoint import bodies_for, policy_from_checkpoint, resolve_checkpoint
+    from jsonwalker.learner.envs import resolve_bodies
 
     check_output(args.out, (".csv", ".json"))   # before the episodes: they may take hours
     ckpt = bodies = None
@@ -278,7 +278,7 @@ def _evaluate(args: argparse.Namespace) -> int:
                 raise bad from None
     ckpt = ckpt or resolve_checkpoint(args.model)
     bodies = bodies or bodies_for(args.bodies, ckpt)
-    from learner.evaluate import evaluate, evaluation_pairs
+    from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
 
     policy, cfg = policy_from_checkpoint(ckpt, what=args.model)
     pairs = evaluation_pairs(bodies, args.episodes, args.seed)
@@ -329,7 +329,7 @@ def _zoo_list(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from learner import zoo
+    from jsonwalker.learner import zoo
 
     items = zoo.entries()
     if not items:
@@ -356,8 +356,8 @@ def _zoo_list(args: argparse.Namespace) -> int:
 
 
 def _grid_show(args: argparse.Namespace) -> int:
-    from bodies import load_body
-    from bodies.grid_drawing import save_grid_picture
+    from jsonwalker.bodies import load_body
+    from jsonwalker.bodies.grid_drawing import save_grid_picture
 
     out = save_grid_picture(load_body(args.body), args.out, steps=args.steps, seed=args.seed)
     print(f"wrote {out}")

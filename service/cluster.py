@@ -59,7 +59,7 @@ from typing import Iterator
 
 import ray
 
-from learner.config import Config
+from jsonwalker.learner.config import Config
 
 ENV_DEFAULTS = {"RAY_USAGE_STATS_ENABLED": "0", "MLFLOW_DISABLE_TELEMETRY": "true"}
 EMBEDDED_ENV = {

@@ -81,24 +81,24 @@ import numpy as np
 import ray
 import torch
 
-from bodies.body import unique_names
-from learner import tracking
-from learner.checkpoint import episodes_of, with_episodes
-from learner.config import Config, body_splits, config_from_dict, flatten, to_dict
-from learner.envs import resolve_bodies
-from learner.evaluate import EvalResult
-from learner.learner import build_policy
-from service.cluster import connect_ray, plan_resources
-from service.final_evaluation import FinalEvaluation
-from service.fleet import MAX_FAILURES, RolloutFleet
-from service.interrupts import raise_if_signalled, signals_deferred, stop_on_signals
-from service.learner_actor import LearnerActor
-from service.media import JobMedia
-from service.progress import Progress
-from service.report import write_report
-from service.rollout import FragmentLedger
-from service.selection import ModelSelection, prepare_experiment, validation_protocol
-from service.validation import Finished, ValidationPool
+from jsonwalker.bodies.body import unique_names
+from jsonwalker.learner import tracking
+from jsonwalker.learner.checkpoint import episodes_of, with_episodes
+from jsonwalker.learner.config import Config, body_splits, config_from_dict, flatten, to_dict
+from jsonwalker.learner.envs import resolve_bodies
+from jsonwalker.learner.evaluate import EvalResult
+from jsonwalker.learner.learner import build_policy
+from jsonwalker.service.cluster import connect_ray, plan_resources
+from jsonwalker.service.final_evaluation import FinalEvaluation
+from jsonwalker.service.fleet import MAX_FAILURES, RolloutFleet
+from jsonwalker.service.interrupts import raise_if_signalled, signals_deferred, stop_on_signals
+from jsonwalker.service.learner_actor import LearnerActor
+from jsonwalker.service.media import JobMedia
+from jsonwalker.service.progress import Progress
+from jsonwalker.service.report import write_report
+from jsonwalker.service.rollout import FragmentLedger
+from jsonwalker.service.selection import ModelSelection, prepare_experiment, validation_protocol
+from jsonwalker.service.validation import Finished, ValidationPool
 
 
 def resolved_config(cfg: Config) -> Config:
@@ -180,8 +180,8 @@ class Driver:
             raise
 
     def _check_input(self) -> tuple[dict[str, Any] | None, list[str]]:
-        from learner.evaluate import check_fits
-        from learner.learner import restored_learner
+        from jsonwalker.learner.evaluate import check_fits
+        from jsonwalker.learner.learner import restored_learner
 
         ckpt, notes = None, []
         if self.resume:
@@ -272,7 +272,7 @@ class Driver:
         self.tracker.set_tags({"jsonwalker.mode": "service", "jsonwalker.rollout_workers": str(p.rollout_workers),
                                "jsonwalker.learner_device": info["device"]})
         if self.reopen:  # champion so far; checkpoints the killed job never validated are validated now
-            from learner.tracking import checkpoint_from_model_uri
+            from jsonwalker.learner.tracking import checkpoint_from_model_uri
 
             self.checkpoints, todo = self.selection.restore(self.run_id)
             if not any(c["step"] == self.env_steps for c in self.checkpoints):   # resumed from a resume point
@@ -629,7 +629,7 @@ class Driver:
             return {}
         weights = self.champion.get("weights")
         if weights is None:  # a champion of the run's earlier (resumed) part
-            from learner.tracking import checkpoint_from_model_uri
+            from jsonwalker.learner.tracking import checkpoint_from_model_uri
 
             weights = ray.put(checkpoint_from_model_uri(f"models:/{self.champion['model_id']}")["model"])
         episodes, seed = self.cfg.service.final_episodes, self.cfg.eval.final_seed

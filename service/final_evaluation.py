@@ -19,8 +19,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from learner.evaluate import EvalResult
-from service.validation import Finished, ValidationPool
+from jsonwalker.learner.evaluate import EvalResult
+from jsonwalker.service.validation import Finished, ValidationPool
 
 PARTIAL = "evaluation/final-partial.json"
 

@@ -36,8 +36,8 @@ from typing import Any, Callable
 
 import ray
 
-from service.cluster import Plan
-from service.rollout import FragmentLedger, FragmentTag, RolloutActor
+from jsonwalker.service.cluster import Plan
+from jsonwalker.service.rollout import FragmentLedger, FragmentTag, RolloutActor
 
 MAX_FAILURES = 3
 START_GRACE_S = 300.0   # check_stalls: what a new actor may take beyond the bounds before its first fragment

@@ -22,9 +22,9 @@ from typing import Any, Sequence
 import ray
 import torch
 
-from learner.config import config_from_dict
-from learner.learner import Learner
-from service.rollout import Packed, unpack
+from jsonwalker.learner.config import config_from_dict
+from jsonwalker.learner.learner import Learner
+from jsonwalker.service.rollout import Packed, unpack
 
 
 class CentralLearner:

@@ -16,9 +16,9 @@ from typing import Any, Callable
 
 import ray
 
-from learner.config import TrackingConfig
-from learner.tracking import Tracker
-from service.validation import ValidationPool
+from jsonwalker.learner.config import TrackingConfig
+from jsonwalker.learner.tracking import Tracker
+from jsonwalker.service.validation import ValidationPool
 
 
 class JobMedia:
@@ -84,7 +84,7 @@ class JobMedia:
     def _tag_model(self, model_id: str, path: str) -> None:
         import mlflow
 
-        from learner.tracking import retry
+        from jsonwalker.learner.tracking import retry
 
         try:
             retry(lambda: mlflow.MlflowClient().set_logged_model_tags(model_id, {"video": f"run artifact {path}"}),

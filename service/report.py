@@ -20,7 +20,7 @@ import re
 from pathlib import Path
 from typing import Mapping
 
-from learner.evaluate import SOLVED, SUCCESS, EvalResult
+from jsonwalker.learner.evaluate import SOLVED, SUCCESS, EvalResult
 
 SUMMARY_FIELDS = ("model", "split", "bodies", "solved", "solved_fraction", "return_mean", "return_std",
                   "success_rate", "episodes_per_body")

@@ -44,9 +44,9 @@ import numpy as np
 import ray
 import torch
 
-from learner.config import Config, config_from_dict
-from learner.fragments import Fragment
-from learner.sampler import Sampler
+from jsonwalker.learner.config import Config, config_from_dict
+from jsonwalker.learner.fragments import Fragment
+from jsonwalker.learner.sampler import Sampler
 
 
 def worker_seed(base: int, worker_id: int, incarnation: int = 0, segment: int = 0) -> int:

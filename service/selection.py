@@ -42,14 +42,14 @@ import time
 from pathlib import Path
 from typing import Any, Sequence
 
-from learner.evaluate import EvalResult
-from learner.tracking import run_metric
+from jsonwalker.learner.evaluate import EvalResult
+from jsonwalker.learner.tracking import run_metric
 
 
 def prepare_experiment(name: str) -> str:
     """Configure tracking; with a SQLite store, a new experiment keeps its artifacts beside the database
     file (so a job started anywhere, e.g. in a `ray job submit` working dir, writes where the db is)."""
-    from learner import tracking
+    from jsonwalker.learner import tracking
 
     uri = tracking.setup()
     import mlflow
@@ -132,7 +132,7 @@ def competing_registry(name: str, alias: str, protocol: dict[str, str] | None) -
     import mlflow
     from mlflow.exceptions import MlflowException
 
-    from learner.tracking import retry
+    from jsonwalker.learner.tracking import retry
 
     client = mlflow.MlflowClient()
     ours = (protocol or {}).get("protocol", "")
@@ -267,7 +267,7 @@ class ModelSelection:
             return
         import mlflow
 
-        from learner.tracking import retry
+        from jsonwalker.learner.tracking import retry
 
         episodes = {v["episodes"] for v in result.per_body.values()}
         target = f"`{self.name}@{self.alias}`"
@@ -298,7 +298,7 @@ class ModelSelection:
         say it no longer holds it (their history kept)."""
         import mlflow
 
-        from learner.tracking import register_model, retry
+        from jsonwalker.learner.tracking import register_model, retry
 
         client = mlflow.MlflowClient()
         c["registered_version"] = version = register_model(f"models:/{c['model_id']}", self.name)

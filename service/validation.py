@@ -33,11 +33,11 @@ import numpy as np
 import ray
 import torch
 
-from bodies.body import unique_names
-from learner.config import Config, config_from_dict, to_dict
-from learner.envs import resolve_bodies
-from learner.evaluate import EvalResult, evaluate, evaluation_pairs
-from learner.learner import build_policy
+from jsonwalker.bodies.body import unique_names
+from jsonwalker.learner.config import Config, config_from_dict, to_dict
+from jsonwalker.learner.envs import resolve_bodies
+from jsonwalker.learner.evaluate import EvalResult, evaluate, evaluation_pairs
+from jsonwalker.learner.learner import build_policy
 
 
 def _key(spec: str | Sequence[str]) -> str | tuple[str, ...]:
@@ -85,8 +85,8 @@ class Evaluator:
         import tempfile
         import time
 
-        from bodies.video import save_video
-        from learner.render import record_episode
+        from jsonwalker.bodies.video import save_video
+        from jsonwalker.learner.render import record_episode
 
         t0 = time.perf_counter()
         if version != self.version:
@@ -112,7 +112,7 @@ class Evaluator:
         import tempfile
         import time
 
-        from bodies.sheet import save_sheet
+        from jsonwalker.bodies.sheet import save_sheet
 
         t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:

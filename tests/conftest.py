@@ -14,7 +14,7 @@ import pytest
 # and the subprocess drivers that join it by RAY_ADDRESS=127.0.0.1:PORT keep that address (else Ray turns it
 # into the machine's outward address, where nothing listens). Set before ray is imported (the next import).
 os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
-from service.cluster import EMBEDDED_ENV, ENV_DEFAULTS  # noqa: E402
+from jsonwalker.service.cluster import EMBEDDED_ENV, ENV_DEFAULTS  # noqa: E402
 
 for _key, _value in {**ENV_DEFAULTS, **EMBEDDED_ENV}.items():   # the session's Ray as a job's embedded Ray
     os.environ.setdefault(_key, _value)
@@ -25,7 +25,7 @@ def ray_session():
     """The session's Ray instance; yields its GCS address (subprocess drivers join it via RAY_ADDRESS)."""
     import ray
 
-    from service.cluster import loopback_ray_init
+    from jsonwalker.service.cluster import loopback_ray_init
 
     if not ray.is_initialized():  # address="local": a new instance even where RAY_ADDRESS is set
         loopback_ray_init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
@@ -72,7 +72,7 @@ def tiny_job() -> list[str]:
     """configs/smoke.yaml made smaller still, for tests: 2 train, 2 validation, 1 test body; 6 updates of
     2 workers x 4 envs x 32 steps; checkpoints every 2 updates; 2 episodes per evaluated body; videos of
     30 steps per body."""
-    from bodies.datasets import dataset_path
+    from jsonwalker.bodies.datasets import dataset_path
 
     d = dataset_path("paper-bipedal")
     return [f"env.bodies=[{d / 'train/bipedal-s01-k0.json'}, {d / 'train/bipedal-s04-k3.json'}]",

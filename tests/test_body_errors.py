@@ -24,9 +24,9 @@ import pytest
 from Box2D import b2EdgeShape, b2WeldJoint
 from gymnasium.envs.box2d.bipedal_walker import SCALE
 
-from bodies import BodyError, load_body
-from bodies.geometry import transform
-from bodies.walker import JSONWalker
+from jsonwalker.bodies import BodyError, load_body
+from jsonwalker.bodies.geometry import transform
+from jsonwalker.bodies.walker import JSONWalker
 
 ROOT = Path(__file__).resolve().parents[1]
 BROKEN = Path(__file__).resolve().parent / "data" / "broken"
@@ -38,8 +38,8 @@ MARK = "BODY-RESULT "
 CHILD = r"""
 import json, sys
 import numpy as np
-import bodies
-from bodies import BodyError
+from jsonwalker import bodies
+from jsonwalker.bodies import BodyError
 
 MARK = "BODY-RESULT "
 for path in sys.argv[1:]:
@@ -54,7 +54,7 @@ for path in sys.argv[1:]:
         out.update(outcome=type(exc).__name__, message=str(exc)[:2000])
     if out["outcome"] == "loaded":
         try:
-            from bodies.walker import JSONWalker
+            from jsonwalker.bodies.walker import JSONWalker
 
             env = JSONWalker(body=path)
             env.reset(seed=0)

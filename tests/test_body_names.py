@@ -5,10 +5,10 @@ import shutil
 
 import pytest
 
-from bodies import catalog, load_body, load_dataset
-from bodies.loader import BodyError
-from learner.envs import resolve_bodies
-from service.cli import main
+from jsonwalker.bodies import catalog, load_body, load_dataset
+from jsonwalker.bodies.loader import BodyError
+from jsonwalker.learner.envs import resolve_bodies
+from jsonwalker.service.cli import main
 
 
 def test_a_bundled_datasets_body_loads_by_its_name():

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from learner.body_sampling import BodyChooser
-from learner.config import load_config
-from learner.sampler import Sampler
+from jsonwalker.learner.body_sampling import BodyChooser
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.sampler import Sampler
 
 torch.set_num_threads(1)
 

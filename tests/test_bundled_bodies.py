@@ -16,8 +16,8 @@ import pytest
 from gymnasium.envs.box2d.bipedal_walker import SCALE
 from gymnasium.utils.env_checker import check_env
 
-import bodies
-from bodies.geometry import circle_outline
+from jsonwalker import bodies
+from jsonwalker.bodies.geometry import circle_outline
 
 NAMES = bodies.list_bodies()
 DESIGNED = [n for n in NAMES if n != "bipedal"]  # bodies written for this project (see the module docstring)
@@ -42,7 +42,7 @@ def _outline(body: bodies.Body) -> list[tuple[float, float]]:
 
 
 def _env(name: str) -> gym.Env:
-    return gym.make("bodies:JSONWalker-v0", body=name)
+    return gym.make("jsonwalker/JSONWalker-v0", body=name)
 
 
 def test_the_bundled_bodies_are_there():

@@ -10,13 +10,13 @@ from pathlib import Path
 import mlflow
 import pytest
 
-from learner.config import load_config
-from learner.envs import resolve_bodies
-from learner.evaluate import EvalResult, evaluation_pairs
-from learner.learner import Learner
-from learner.tracking import Tracker
-from service.driver import split_specs
-from service.selection import (CHAMPION_TAGS, VALID_METRICS, ModelSelection, logged_models, model_metrics,
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.envs import resolve_bodies
+from jsonwalker.learner.evaluate import EvalResult, evaluation_pairs
+from jsonwalker.learner.learner import Learner
+from jsonwalker.learner.tracking import Tracker
+from jsonwalker.service.driver import split_specs
+from jsonwalker.service.selection import (CHAMPION_TAGS, VALID_METRICS, ModelSelection, logged_models, model_metrics,
                                validation_protocol)
 
 CONFIG = Path(__file__).resolve().parents[1] / "configs" / "smoke.yaml"
@@ -164,7 +164,7 @@ def test_two_smoke_jobs_share_one_champion(ray_session, mlflow_store, tiny_job):
     """Two real (smallest) training jobs, seeds 0 and 1, register into one model (about 90 s on 2 shared cores,
     Ray start-up and the final evaluations most of it): `smoke@champion` ends on
     the best validated checkpoint of both, and every run tag and model tag agrees with it."""
-    from service.driver import Driver
+    from jsonwalker.service.driver import Driver
 
     client = mlflow.MlflowClient()
     quick = ["train.total_steps=768", "tracking.video_every_minutes=0", "service.final_episodes=1"]   # 2 checkpoints

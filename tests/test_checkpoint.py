@@ -2,10 +2,10 @@
 
 import torch
 
-from learner.checkpoint import load_checkpoint, policy_from_checkpoint, save_checkpoint
-from learner.config import load_config
-from learner.learner import Learner
-from learner.sampler import Sampler
+from jsonwalker.learner.checkpoint import load_checkpoint, policy_from_checkpoint, save_checkpoint
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.learner import Learner
+from jsonwalker.learner.sampler import Sampler
 
 torch.set_num_threads(1)
 

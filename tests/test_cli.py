@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-import bodies
+from jsonwalker import bodies
 
 
 def jsonwalker(*args: str, cwd=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "jsonwalker.service.cli", *args], capture_output=True, text=True,
                           cwd=cwd, timeout=300)
 
 

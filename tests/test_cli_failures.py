@@ -1,7 +1,7 @@
 """Every failure a user can cause on the command line is one stderr line, a non-zero exit, no traceback.
 
 The cases are data, `tests/data/cli_failures.yaml` (its header says what a case holds). Each runs as a user
-would run it: `python -m service.cli ...` in a subprocess, in an empty temporary folder, with the MLflow
+would run it: `python -m jsonwalker.service.cli ...` in a subprocess, in an empty temporary folder, with the MLflow
 store a fresh sqlite file: for the cases that query it, a copy of the session's migrated template
 (conftest's `new_store`, so no case pays for creating the tables) holding one registered model, `walker`
 (no versions, no aliases).
@@ -29,7 +29,7 @@ def jsonwalker(argv: list[str], cwd: Path, store: Path, **env: str) -> subproces
     full.update(PYTHONPATH=os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")])),
                 MLFLOW_TRACKING_URI=f"sqlite:///{store}", MLFLOW_DISABLE_TELEMETRY="true",
                 PYGAME_HIDE_SUPPORT_PROMPT="1", SDL_VIDEODRIVER="dummy", **env)
-    return subprocess.run([sys.executable, "-m", "service.cli", *argv], capture_output=True, text=True, cwd=cwd,
+    return subprocess.run([sys.executable, "-m", "jsonwalker.service.cli", *argv], capture_output=True, text=True, cwd=cwd,
                           env=full, timeout=300)
 
 

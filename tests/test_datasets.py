@@ -12,17 +12,17 @@ import numpy as np
 import pytest
 from PIL import Image
 
-import bodies
-from bodies import datasets, randomizer
-from bodies.datasets import DEFAULT_SPLITS, SPLITS, generate_dataset, load_dataset, regenerate
-from bodies.walker import JSONWalker
+from jsonwalker import bodies
+from jsonwalker.bodies import datasets, randomizer
+from jsonwalker.bodies.datasets import DEFAULT_SPLITS, SPLITS, generate_dataset, load_dataset, regenerate
+from jsonwalker.bodies.walker import JSONWalker
 
 ROOT = Path(__file__).resolve().parents[1]
 GRID_HALF_EXTENT_M = 10.88 / 2
 
 
 def jsonwalker(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "service.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "jsonwalker.service.cli", *args], capture_output=True, text=True,
                           cwd=cwd or ROOT, timeout=300)
 
 
@@ -329,7 +329,7 @@ def test_cli_sheet_draws_every_body_of_a_split(tmp_path):
 
 
 def test_sheet_of_a_folder_of_body_files(tmp_path):
-    from bodies.sheet import save_sheet
+    from jsonwalker.bodies.sheet import save_sheet
 
     (tmp_path / "bipedal.json").write_text(bodies.catalog.bundled_path("bipedal").read_text())
     entries, _ = randomizer.centipede(np.random.default_rng(0), 4)

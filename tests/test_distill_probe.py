@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from bodies import load_body
-from learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
-from learner.config import load_config
-from learner.learner import build_policy
+from jsonwalker.bodies import load_body
+from jsonwalker.learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.learner import build_policy
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("distill_probe", ROOT / "benchmarks" / "distill_probe.py")

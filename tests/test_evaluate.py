@@ -6,10 +6,10 @@ import json
 import pytest
 import torch
 
-from learner.config import load_config
-from learner.envs import resolve_bodies
-from learner.evaluate import EvalResult, evaluate, evaluation_pairs
-from learner.learner import build_policy
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.envs import resolve_bodies
+from jsonwalker.learner.evaluate import EvalResult, evaluate, evaluation_pairs
+from jsonwalker.learner.learner import build_policy
 
 torch.set_num_threads(1)
 
@@ -64,8 +64,8 @@ def test_grid_mode_evaluation_is_the_envs_own_grid_mode():
     with the same policy, gives the same returns bit for bit."""
     import numpy as np
 
-    from bodies.walker import JSONWalker
-    from learner.observations import obs_to_torch
+    from jsonwalker.bodies.walker import JSONWalker
+    from jsonwalker.learner.observations import obs_to_torch
 
     cfg = load_config(None, ["env.bodies=[bipedal, dog]", "env.obs_mode=grid", "model.name=cnn",
                              "model.channels=[4, 4]"])
@@ -94,7 +94,7 @@ def test_grid_mode_evaluation_is_the_envs_own_grid_mode():
 def test_video_frames_say_body_checkpoint_and_return(setup):
     """Each frame of a labelled episode carries the body, the checkpoint and the return so far in a band
     across its top (service.validation's videos pass the step name); the rest of the frame is the scene."""
-    from learner.render import record_episode
+    from jsonwalker.learner.render import record_episode
 
     policy, bodies, _ = setup
     plain, ret = record_episode(policy, bodies[0], max_episode_steps=3)
@@ -111,10 +111,10 @@ def test_video_frames_say_body_checkpoint_and_return(setup):
 def test_bodies_that_share_a_name_keep_a_row_each(tmp_path):
     """Two folders' walker.json are two bodies: each keeps its row (the table, the CSV, the checkpoint's bodies),
     keyed by its path. Before, the second replaced the first while the episode counts still held both."""
-    from bodies.datasets import dataset_path
-    from learner.checkpoint import checkpoint_bodies
-    from learner.learner import Learner
-    from service.report import body_rows
+    from jsonwalker.bodies.datasets import dataset_path
+    from jsonwalker.learner.checkpoint import checkpoint_bodies
+    from jsonwalker.learner.learner import Learner
+    from jsonwalker.service.report import body_rows
 
     d = dataset_path("paper-bipedal")
     for folder, src in (("a", "train/bipedal-s01-k0.json"), ("b", "train/bipedal-s04-k3.json")):

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from gymnasium.envs.box2d.bipedal_walker import SCALE
 
-import bodies
-from bodies import load_body
-from bodies.grid import GROUP, GridSpec, cell_of, motor_cell_of, motor_cell_centres
-from bodies.grid_layout import BodyGrid, entries_bound
-from bodies.grid_sparse import SparseGrids, densify, to_sparse
-from bodies.walker import JSONWalker
+from jsonwalker import bodies
+from jsonwalker.bodies import load_body
+from jsonwalker.bodies.grid import GROUP, GridSpec, cell_of, motor_cell_of, motor_cell_centres
+from jsonwalker.bodies.grid_layout import BodyGrid, entries_bound
+from jsonwalker.bodies.grid_sparse import SparseGrids, densify, to_sparse
+from jsonwalker.bodies.walker import JSONWalker
 
 HUMANOID = Path(__file__).resolve().parents[2] / "shared" / "reference-bodies" / "HumanoidWalker.json"
 CELL_PX = 10.88 / 24 * SCALE  # 13.6 px
@@ -558,7 +558,7 @@ def test_rgb_frames_can_show_the_grid():
 
 
 def test_cli_grid_show_writes_a_picture(tmp_path):
-    from service.cli import main
+    from jsonwalker.service.cli import main
 
     out = tmp_path / "grid.png"
     assert main(["grid", "show", "bipedal", "--out", str(out)]) == 0
@@ -567,7 +567,7 @@ def test_cli_grid_show_writes_a_picture(tmp_path):
 
 def test_rest_features_match_the_env_before_it_moves():
     """At rest the hinges read angle 0 (reference angle = angle_B - angle_A), as the env's joints do."""
-    from bodies.walker import JSONWalker
+    from jsonwalker.bodies.walker import JSONWalker
 
     env = JSONWalker(body="humanoid")
     env.reset(seed=0)

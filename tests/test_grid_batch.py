@@ -6,15 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bodies import load_body
-from bodies.grid import GridSpec
-from bodies.grid_layout import BodyGrid, entries_bound
-from bodies.grid_batch import GridBatch
-from bodies.grid_sparse import densify, to_sparse
-from bodies.walker import JSONWalker
-from learner.config import load_config
-from learner.observations import obs_to_torch
-from learner.sampler import Sampler
+from jsonwalker.bodies import load_body
+from jsonwalker.bodies.grid import GridSpec
+from jsonwalker.bodies.grid_layout import BodyGrid, entries_bound
+from jsonwalker.bodies.grid_batch import GridBatch
+from jsonwalker.bodies.grid_sparse import densify, to_sparse
+from jsonwalker.bodies.walker import JSONWalker
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.observations import obs_to_torch
+from jsonwalker.learner.sampler import Sampler
 
 MIX = ["bipedal", "humanoid", "centipede", "dog", "raptor", "humanoid-feet"]
 
@@ -127,7 +127,7 @@ def test_sampler_grid_observations_are_the_env_grid_mode(mode):
 
 def test_a_new_episode_is_picked_up_by_observe():
     """GridObservations notices each env's new episode itself (new Box2D parts, here a new body too)."""
-    from bodies.grid_observations import GridObservations
+    from jsonwalker.bodies.grid_observations import GridObservations
 
     bodies, envs, pad_obs, _ = _envs(["bipedal", "dog"])
     grid_obs = GridObservations(envs, "grid", entries_bound(bodies))

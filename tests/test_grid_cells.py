@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from bodies.walker import JSONWalker
-from learner.config import ConfigError, config_from_dict, load_config, to_dict
-from learner.envs import EnvSizes, grid_spec, model_spec, resolve_bodies
+from jsonwalker.bodies.walker import JSONWalker
+from jsonwalker.learner.config import ConfigError, config_from_dict, load_config, to_dict
+from jsonwalker.learner.envs import EnvSizes, grid_spec, model_spec, resolve_bodies
 
 torch.set_num_threads(1)
 
@@ -60,12 +60,12 @@ def test_bad_grid_cells_are_errors_naming_the_key():
 
 
 def test_a_small_grid_config_trains_checkpoints_evaluates_and_renders():
-    from learner.checkpoint import policy_from_checkpoint
-    from learner.evaluate import evaluate, evaluation_pairs
-    from learner.learner import Learner
-    from learner.observations import obs_to_torch
-    from learner.render import record_episode
-    from learner.sampler import Sampler
+    from jsonwalker.learner.checkpoint import policy_from_checkpoint
+    from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
+    from jsonwalker.learner.learner import Learner
+    from jsonwalker.learner.observations import obs_to_torch
+    from jsonwalker.learner.render import record_episode
+    from jsonwalker.learner.sampler import Sampler
 
     cfg = load_config(None, ["model.name=convlstm", "model.channels=[4, 4]", "env.obs_mode=grid",
                              "env.grid_cells=12", "env.bodies=paper-bipedal:train", "env.num_envs=2",

@@ -13,15 +13,15 @@ import pytest
 import torch
 from gymnasium.envs.box2d.bipedal_walker import LIDAR_RANGE
 
-import bodies  # noqa: F401  (registers JSONWalker-v0)
-from bodies import load_body
-from bodies.grid import GROUP, GridSpec, cell_of
-from bodies.grid_layout import BodyGrid, entries_bound
-from bodies.grid_observations import GRID_KEYS, GridObservations
-from bodies.walker import JSONWalker
-from learner.config import ConfigError, config_from_dict, load_config, to_dict
-from learner.envs import EnvSizes, model_spec, resolve_bodies
-from learner.observations import obs_to_torch
+from jsonwalker import bodies  # noqa: F401  (registers jsonwalker/JSONWalker-v0)
+from jsonwalker.bodies import load_body
+from jsonwalker.bodies.grid import GROUP, GridSpec, cell_of
+from jsonwalker.bodies.grid_layout import BodyGrid, entries_bound
+from jsonwalker.bodies.grid_observations import GRID_KEYS, GridObservations
+from jsonwalker.bodies.walker import JSONWalker
+from jsonwalker.learner.config import ConfigError, config_from_dict, load_config, to_dict
+from jsonwalker.learner.envs import EnvSizes, model_spec, resolve_bodies
+from jsonwalker.learner.observations import obs_to_torch
 
 torch.set_num_threads(1)
 LIDAR = GridSpec(lidar=True)
@@ -158,8 +158,8 @@ def test_batched_grids_are_the_env_grid_mode_with_lidar(mode):
 def test_make_vec_with_lidar_matches_a_sync_vector_env():
     kw = dict(num_envs=2, body="bipedal", obs_mode="grid", grid={"lidar": True}, hardcore=True, pad_obs=71,
               pad_action=8, max_episode_steps=40)
-    fast = gym.make_vec("bodies:JSONWalker-v0", **kw)
-    slow = gym.make_vec("bodies:JSONWalker-v0", vectorization_mode="sync", **kw)
+    fast = gym.make_vec("jsonwalker/JSONWalker-v0", **kw)
+    slow = gym.make_vec("jsonwalker/JSONWalker-v0", vectorization_mode="sync", **kw)
     assert fast.single_observation_space == slow.single_observation_space
     assert fast.single_observation_space["body_grid"].shape == (21, 24, 24)
     a, _ = fast.reset(seed=1)
@@ -201,11 +201,11 @@ def test_config_threads_the_lidar_channel_to_the_model_spec():
 
 
 def test_a_grid_lidar_config_trains_evaluates_and_checkpoints():
-    from learner.checkpoint import policy_from_checkpoint
-    from learner.evaluate import evaluate, evaluation_pairs
-    from learner.learner import Learner, build_policy
-    from learner.render import record_episode
-    from learner.sampler import Sampler
+    from jsonwalker.learner.checkpoint import policy_from_checkpoint
+    from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
+    from jsonwalker.learner.learner import Learner, build_policy
+    from jsonwalker.learner.render import record_episode
+    from jsonwalker.learner.sampler import Sampler
 
     cfg = _cfg()
     learner = Learner(cfg, device="cpu")

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from bodies import grid_sparse as npgrid
-from bodies.walker import JSONWalker
-from learner import grids
+from jsonwalker.bodies import grid_sparse as npgrid
+from jsonwalker.bodies.walker import JSONWalker
+from jsonwalker.learner import grids
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from learner.config import ConfigError, load_config
+from jsonwalker.learner.config import ConfigError, load_config
 
 
 def write(tmp_path, text: str | bytes, name: str = "x.yaml"):
@@ -151,7 +151,7 @@ def test_value_checks_name_the_key(override, message):
 def test_cuda_without_cuda_is_a_clear_error(monkeypatch):
     import torch
 
-    from learner.learner import pick_device
+    from jsonwalker.learner.learner import pick_device
 
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     with pytest.raises(ValueError, match="train.device is cuda, but torch finds no CUDA device"):
@@ -164,15 +164,15 @@ def test_cuda_without_cuda_is_a_clear_error(monkeypatch):
 
 @pytest.mark.parametrize("source", [[1, 2, 3], None, 3, b"bipedal"])
 def test_load_body_of_another_type_is_a_body_error(source):
-    from bodies import BodyError, load_body
+    from jsonwalker.bodies import BodyError, load_body
 
     with pytest.raises(BodyError, match=f"<{type(source).__name__}>: a body is a bundled name"):
         load_body(source)
 
 
 def test_unknown_split_names_the_splits():
-    from bodies import BodyError
-    from learner.envs import resolve_bodies
+    from jsonwalker.bodies import BodyError
+    from jsonwalker.learner.envs import resolve_bodies
 
     with pytest.raises(ValueError, match=r"paper-bipedal:tests: unknown split 'tests' .*train, valid, test, all"):
         resolve_bodies("paper-bipedal:tests")
@@ -188,7 +188,7 @@ def test_unknown_split_names_the_splits():
 def test_models_that_are_not_checkpoints(tmp_path):
     import torch
 
-    from learner.checkpoint import resolve_checkpoint
+    from jsonwalker.learner.checkpoint import resolve_checkpoint
 
     with pytest.raises(ValueError, match=r"no such file, run or model: runs/x\.pt"):
         resolve_checkpoint("runs/x.pt")
@@ -214,7 +214,7 @@ def test_models_that_are_not_checkpoints(tmp_path):
 
 
 def test_error_line_status_and_type_prefix():
-    from service.cli import error_line
+    from jsonwalker.service.cli import error_line
 
     assert error_line(ConfigError("x.yaml: unknown key 'a'")) == ("jsonwalker: error: x.yaml: unknown key 'a'", 2)
     assert error_line(FileNotFoundError(2, "No such file or directory", "a.png"))[1] == 2
@@ -226,7 +226,7 @@ def test_error_line_status_and_type_prefix():
 
 
 def test_error_line_drops_embedded_tracebacks():
-    from service.cli import error_line
+    from jsonwalker.service.cli import error_line
 
     try:
         raise ValueError("train.device is cuda, but torch finds no CUDA device here")
@@ -240,7 +240,7 @@ def test_error_line_drops_embedded_tracebacks():
 
 def test_error_line_of_a_ray_actor_death():
     exceptions = pytest.importorskip("ray.exceptions")
-    from service.cli import error_line
+    from jsonwalker.service.cli import error_line
 
     try:
         raise ValueError("train.device is cuda, but torch finds no CUDA device here")
@@ -258,9 +258,9 @@ def test_error_line_of_a_ray_actor_death():
 
 NEVER_ENDING = """
 import os, sys
-from bodies import load_body
-from learner.checkpoint import load_checkpoint
-from learner.config import load_config
+from jsonwalker.bodies import load_body
+from jsonwalker.learner.checkpoint import load_checkpoint
+from jsonwalker.learner.config import load_config
 for what, load, path in [("body", load_body, sys.argv[1]), ("body", load_body, "/dev/zero"),
                          ("body", load_body, sys.argv[2]), ("config", load_config, sys.argv[1]),
                          ("checkpoint", load_checkpoint, sys.argv[1])]:
@@ -300,8 +300,8 @@ def test_a_fifo_a_device_or_a_huge_file_is_refused_unread(tmp_path):
 @pytest.fixture
 def zoo_file(tmp_path):
     """`edit(fn)`: a copy of the shipped table1-mlp checkpoint, edited by fn(ckpt), as a .pt file."""
-    from learner import zoo
-    from learner.checkpoint import save_checkpoint
+    from jsonwalker.learner import zoo
+    from jsonwalker.learner.checkpoint import save_checkpoint
 
     def edit(fn) -> str:
         ckpt = zoo.checkpoint("table1-mlp")
@@ -312,7 +312,7 @@ def zoo_file(tmp_path):
 
 
 def _evaluate_line(capsys, model: str, tmp_path) -> tuple[int, str]:
-    from service.cli import main
+    from jsonwalker.service.cli import main
 
     status = main(["evaluate", "--model", model, "--bodies", "bipedal", "--episodes", "1", "--steps", "5",
                    "--out", str(tmp_path / "r.csv")])
@@ -349,8 +349,8 @@ def test_mlflow_names_are_checked_before_the_run_is_created(mlflow_store):
     registered: after the training budget, with the run already made."""
     import mlflow
 
-    from learner.serial import train_serial
-    from service.driver import Driver
+    from jsonwalker.learner.serial import train_serial
+    from jsonwalker.service.driver import Driver
 
     cfg = load_config(None, ["tracking.register_as=team/walker", "train.total_steps=64", "env.num_envs=2",
                              "algo.fragment_length=8", "model.hidden=[16]", "model.lstm=0"])
@@ -369,7 +369,7 @@ def test_mlflow_names_are_checked_before_the_run_is_created(mlflow_store):
 def test_a_manifest_keeps_to_its_folder_and_its_files_hashes(tmp_path):
     import json
 
-    from bodies.datasets import generate_dataset, load_dataset
+    from jsonwalker.bodies.datasets import generate_dataset, load_dataset
 
     ds = generate_dataset(tmp_path / "ds", 1, segments=[1, 2], splits={"train": [1], "test": [2]}, per_count=1)
     manifest = json.loads((ds / "manifest.json").read_text())
@@ -392,7 +392,7 @@ def test_a_manifest_keeps_to_its_folder_and_its_files_hashes(tmp_path):
 
 def test_names_from_a_body_file_are_printed_escaped(tmp_path, capsys):
     """An entry name with ESC and CR printed by `bodies validate` forged a terminal line (here a fake 'ok')."""
-    from service.cli import main
+    from jsonwalker.service.cli import main
 
     bad = tmp_path / "b.json"
     bad.write_text('{"Hull\\u001b[1A\\u001b[2K\\rok    fine.json": {"DataType": "Nope"}}')

@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 import torch
 
-import bodies
-from learner.config import ModelConfig
-from learner.convnets import ConvLSTMPolicy
-from learner.grids import gather_motors
-from learner.envs import EnvSizes
-from learner.models import ModelSpec, build_model
-from learner.observations import grid_model_spec
+from jsonwalker import bodies
+from jsonwalker.learner.config import ModelConfig
+from jsonwalker.learner.convnets import ConvLSTMPolicy
+from jsonwalker.learner.grids import gather_motors
+from jsonwalker.learner.envs import EnvSizes
+from jsonwalker.learner.models import ModelSpec, build_model
+from jsonwalker.learner.observations import grid_model_spec
 
 torch.set_num_threads(1)
 BODIES = bodies.list_bodies()
@@ -31,14 +31,14 @@ MODE = {"mlp": "flat", "mlp-ff": "flat", "flatmlp": "flat+grid", "cnn": "grid", 
 def spec_for(mode: str) -> ModelSpec:
     if mode == "flat":
         return ModelSpec(obs_dim=SIZES.obs, action_dim=SIZES.action)
-    from learner.config import EnvConfig
+    from jsonwalker.learner.config import EnvConfig
 
     return grid_model_spec(EnvConfig(obs_mode=mode), SIZES)
 
 
 def episode_obs(body: str, mode: str, steps: int, seed: int = 0, **kw) -> dict[str, torch.Tensor]:
     """T = steps observations (1 env) of a real JSONWalker with random actions: T x 1 x ... tensors."""
-    env = gym.make("bodies:JSONWalker-v0", body=body, pad_obs=SIZES.obs, pad_action=SIZES.action, obs_mode=mode,
+    env = gym.make("jsonwalker/JSONWalker-v0", body=body, pad_obs=SIZES.obs, pad_action=SIZES.action, obs_mode=mode,
                    **kw)
     obs, _ = env.reset(seed=seed)
     env.action_space.seed(seed)
@@ -114,7 +114,7 @@ def test_paper_sizes():
 def test_fast_tanh_is_tanh_with_tanh_s_gradient():
     """`fast_tanh` (2 sigmoid(2x) - 1) against torch.tanh: values within float rounding over the whole range
     (saturation at +-1, no nan far out), the gradient 1 - tanh^2, double-precision gradcheck."""
-    from learner.convnets import fast_tanh
+    from jsonwalker.learner.convnets import fast_tanh
 
     x = torch.cat([torch.linspace(-30, 30, 2001), torch.tensor([-1e4, -88.0, 0.0, 88.0, 1e4])])
     torch.testing.assert_close(fast_tanh(x), torch.tanh(x), rtol=0, atol=3e-7)
@@ -131,7 +131,7 @@ def test_fast_tanh_is_tanh_with_tanh_s_gradient():
 def test_convlstm_with_fast_tanh_is_the_torch_tanh_model():
     """The cells' tanh through `fast_tanh` (the default) or torch.tanh: the same outputs and gradients
     within float rounding on real body grids."""
-    from learner.convnets import ConvLSTMCell
+    from jsonwalker.learner.convnets import ConvLSTMCell
 
     torch.manual_seed(0)
     model = build_model(ModelConfig(name="convlstm", channels=[8, 8, 8]), spec_for("grid"))
@@ -222,7 +222,7 @@ def test_heads_at_the_motor_cells_compute_the_whole_grid_heads_function(family, 
     with padded motor rows (a bipedal's 4 motors in the humanoid's padding) and episode starts mid-way."""
     import dataclasses
 
-    from learner.convnets import GridPolicy
+    from jsonwalker.learner.convnets import GridPolicy
 
     torch.manual_seed(2)
     model = build_model(dataclasses.replace(SMALL[family], std_grid=std_grid), spec_for("grid"))
@@ -374,7 +374,7 @@ def test_orthogonal_gate_init_keeps_the_convlstm_features_at_scale():
     assert h_orth > 5 * h_torch and v_orth > 5 * v_torch, spread
     with pytest.raises(ValueError, match="model.gate_init"):
         build_model(dataclasses.replace(SMALL["convlstm"], gate_init="xavier"), spec_for("grid"))
-    from learner.config import ConfigError, load_config
+    from jsonwalker.learner.config import ConfigError, load_config
 
     with pytest.raises(ConfigError, match="model.gate_init 'xavier'"):
         load_config(None, ["model.gate_init=xavier"])

@@ -8,12 +8,12 @@ import pytest
 import torch
 from pathlib import Path
 
-from learner.config import ConfigError, load_config
-from learner.fragments import concat
-from learner.learner import Learner
-from learner.models import masked_normal
-from learner.ppo import gae, policy_loss, value_loss
-from learner.sampler import Sampler
+from jsonwalker.learner.config import ConfigError, load_config
+from jsonwalker.learner.fragments import concat
+from jsonwalker.learner.learner import Learner
+from jsonwalker.learner.models import masked_normal
+from jsonwalker.learner.ppo import gae, policy_loss, value_loss
+from jsonwalker.learner.sampler import Sampler
 
 torch.set_num_threads(1)
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -207,7 +207,7 @@ def test_presets_load(preset):
 
 
 def test_grid_fragments_travel_compact_and_train():
-    from learner.observations import compact, obs_to_torch
+    from jsonwalker.learner.observations import compact, obs_to_torch
 
     cfg = load_config(None, ["model.name=cnn", "model.channels=[8, 8]", "env.obs_mode=grid", "env.num_envs=2",
                              "env.bodies=[bipedal, centipede]", "algo.fragment_length=8", "algo.epochs=1"])
@@ -231,7 +231,7 @@ def test_flatmlp_update_equals_the_dense_models():
     weights the dense product gives, also when the step after the fragment shows a bigger body."""
     import copy
 
-    from learner.models import FlatMLPPolicy, MLPPolicy
+    from jsonwalker.learner.models import FlatMLPPolicy, MLPPolicy
 
     over = ["model.name=flatmlp", "model.hidden=[32, 32]", "model.lstm=16", "env.obs_mode=flat+grid",
             "env.num_envs=2", "env.pad_obs=155", "env.pad_action=20", "algo.fragment_length=8", "algo.epochs=2",
@@ -263,7 +263,7 @@ def test_table1_rows_share_one_recipe():
     everything else of the algorithm, and the samples per update, are the MLP's."""
     from dataclasses import asdict
 
-    from service.driver import split_specs
+    from jsonwalker.service.driver import split_specs
 
     rows = {r: load_config(CONFIGS / "table1" / f"{r}.yaml") for r in ("mlp", "flatmlp", "convlstm", "canonical-mlp")}
     mlp = rows["mlp"]

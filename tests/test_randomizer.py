@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 from gymnasium.envs.box2d.bipedal_walker import SCALE
 
-import bodies
-from bodies.geometry import transform
-from bodies.loader import MAX_REACH_PX, parse_body
-from bodies.randomizer import (
+from jsonwalker import bodies
+from jsonwalker.bodies.geometry import transform
+from jsonwalker.bodies.loader import MAX_REACH_PX, parse_body
+from jsonwalker.bodies.randomizer import (
     BIPEDAL_CANONICAL,
     CENTIPEDE_CANONICAL,
     CLEARANCE_PX,
@@ -21,7 +21,7 @@ from bodies.randomizer import (
     centipede,
     family,
 )
-from bodies.walker import JSONWalker
+from jsonwalker.bodies.walker import JSONWalker
 
 CANONICAL = json.loads(bodies.catalog.bundled_path("bipedal").read_text())
 GRID_HALF_EXTENT_M = 10.88 / 2

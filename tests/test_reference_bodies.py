@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bodies import load_body
-from bodies.walker import JSONWalker
+from jsonwalker.bodies import load_body
+from jsonwalker.bodies.walker import JSONWalker
 
 REFERENCE = Path(__file__).resolve().parents[2] / "shared" / "reference-bodies"
 if not REFERENCE.is_dir():

@@ -19,10 +19,10 @@ import mlflow
 import pytest
 import ray
 
-from learner.config import load_config
-from learner.serial import train_serial
-from service.driver import Driver
-from service.selection import logged_models
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.serial import train_serial
+from jsonwalker.service.driver import Driver
+from jsonwalker.service.selection import logged_models
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "smoke.yaml"
@@ -85,7 +85,7 @@ def test_a_failed_resume_never_touches_the_run(mlflow_store, tiny_job):
 
 def test_resume_refuses_a_run_a_live_job_is_writing(mlflow_store, tiny_job, tmp_path):
     env = dict(os.environ, MLFLOW_TRACKING_URI=mlflow_store, PYTHONUNBUFFERED="1")
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "train", "--serial", "--config", str(CONFIG),
+    proc = subprocess.Popen([sys.executable, "-m", "jsonwalker.service.cli", "train", "--serial", "--config", str(CONFIG),
                              "--set", *tiny_job, "train.total_steps=10000000"], cwd=tmp_path, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:
@@ -108,7 +108,7 @@ def test_two_resumes_of_one_run_cannot_both_hold_it(mlflow_store, tiny_job, tmp_
     """The claim is atomic: while this process holds run R (between open_for_resume's first read and the run's
     end, before any tag says so), a second `train --resume R` is refused naming the holder and writes nothing.
     Before, both passed the status/heartbeat check (a FINISHED run has neither) and wrote every step twice."""
-    from learner.tracking import open_for_resume, release_run
+    from jsonwalker.learner.tracking import open_for_resume, release_run
 
     _, done = _serial(tiny_job + ["train.total_steps=512"])
     client = mlflow.MlflowClient()
@@ -116,7 +116,7 @@ def test_two_resumes_of_one_run_cannot_both_hold_it(mlflow_store, tiny_job, tmp_
     open_for_resume(done.run_id)                       # the first resume: claimed, nothing written yet
     env = dict(os.environ, MLFLOW_TRACKING_URI=mlflow_store)
     try:
-        second = subprocess.run([sys.executable, "-m", "service.cli", "train", "--serial", "--resume", done.run_id,
+        second = subprocess.run([sys.executable, "-m", "jsonwalker.service.cli", "train", "--serial", "--resume", done.run_id,
                                  "--set", "train.total_steps=1024"], cwd=tmp_path, env=env, capture_output=True,
                                 text=True, timeout=300)
     finally:
@@ -147,7 +147,7 @@ def test_a_claim_dies_with_its_holder_and_one_of_two_racing_claimers_wins(mlflow
     winner.kill()                                       # SIGKILL: no chance to release anything
     for p in racers:
         p.wait(timeout=30)
-    from learner.tracking import claim_run
+    from jsonwalker.learner.tracking import claim_run
 
     claim_run(run).release()                            # free at once: not stale until some timeout
 
@@ -173,7 +173,7 @@ def test_a_sigterm_the_moment_the_run_exists_ends_it_killed(mlflow_store, tiny_j
 
 
 def test_resume_takes_the_newest_intact_checkpoint_and_says_which(mlflow_store, tiny_job, tmp_path):
-    from learner.tracking import resume_checkpoint
+    from jsonwalker.learner.tracking import resume_checkpoint
 
     _, done = _serial(tiny_job + ["train.total_steps=1024", "train.checkpoint_every=1"])
     files = sorted((tmp_path / "mlruns").rglob("checkpoints/step-*.pt"))
@@ -190,8 +190,8 @@ def test_a_job_that_dies_between_checkpoints_resumes_from_its_newest_resume_poin
     """Between checkpoints the learner's state is stored every train.resume_point_minutes as
     checkpoints/resume-step-N.pt (no LoggedModel, never validated); a job that dies without a clean stop
     resumes from the newest one, and each newer stored state deletes the older resume points."""
-    from learner.learner import Learner
-    from learner.tracking import resume_checkpoint
+    from jsonwalker.learner.learner import Learner
+    from jsonwalker.learner.tracking import resume_checkpoint
 
     base = load_config(CONFIG, tiny_job)
     per = base.env.num_envs * base.algo.fragment_length
@@ -230,7 +230,7 @@ def test_a_job_that_dies_between_checkpoints_resumes_from_its_newest_resume_poin
 
 
 def test_a_relative_sqlite_store_is_refused_inside_ray_job_submit(monkeypatch, tmp_path):
-    from learner import tracking
+    from jsonwalker.learner import tracking
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("RAY_JOB_CONFIG_JSON_ENV_VAR", json.dumps({"metadata": {"job_submission_id": "raysubmit_1"}}))
@@ -248,7 +248,7 @@ def test_a_relative_sqlite_store_is_refused_inside_ray_job_submit(monkeypatch, t
 
 def test_sigterm_during_a_checkpoint_upload_still_ends_with_a_complete_final_checkpoint(
         ray_session, mlflow_store, tiny_job, monkeypatch):
-    from learner.tracking import resume_checkpoint
+    from jsonwalker.learner.tracking import resume_checkpoint
 
     cfg = load_config(CONFIG, tiny_job + ["train.total_steps=100000"])
     real = mlflow.log_artifact
@@ -274,7 +274,7 @@ def test_sigterm_during_a_checkpoint_upload_still_ends_with_a_complete_final_che
 def test_evaluate_and_render_need_no_training_body_files(mlflow_store, tiny_job, tmp_path):
     import shutil
 
-    from bodies.datasets import dataset_path
+    from jsonwalker.bodies.datasets import dataset_path
 
     own = tmp_path / "bodies"
     own.mkdir()
@@ -285,13 +285,13 @@ def test_evaluate_and_render_need_no_training_body_files(mlflow_store, tiny_job,
     _, done = _serial(overrides)
     shutil.rmtree(own)                                   # e.g. ray job submit's temporary working dir, gone
     env = dict(os.environ, MLFLOW_TRACKING_URI=mlflow_store)
-    ev = subprocess.run([sys.executable, "-m", "service.cli", "evaluate", "--model", done.run_id, "--episodes", "1",
+    ev = subprocess.run([sys.executable, "-m", "jsonwalker.service.cli", "evaluate", "--model", done.run_id, "--episodes", "1",
                          "--steps", "50", "--out", str(tmp_path / "e.csv")], cwd=tmp_path, env=env,
                         capture_output=True, text=True, timeout=300)
     assert ev.returncode == 0, ev.stderr
     rows = (tmp_path / "e.csv").read_text().splitlines()
     assert len(rows) == 3 and {r.split(",")[0] for r in rows[1:]} == {"bipedal-s01-k0", "bipedal-s04-k3"}
-    rd = subprocess.run([sys.executable, "-m", "service.cli", "render", "--model", done.run_id, "--body",
+    rd = subprocess.run([sys.executable, "-m", "jsonwalker.service.cli", "render", "--model", done.run_id, "--body",
                          str(own / "bipedal-s04-k3.json"), "--steps", "5", "--out", str(tmp_path / "r.gif")],
                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
     assert rd.returncode == 0, rd.stderr

@@ -3,10 +3,10 @@
 import numpy as np
 import torch
 
-from learner.config import load_config
-from learner.fragments import concat
-from learner.learner import Learner
-from learner.sampler import Sampler
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.fragments import concat
+from jsonwalker.learner.learner import Learner
+from jsonwalker.learner.sampler import Sampler
 
 torch.set_num_threads(1)
 

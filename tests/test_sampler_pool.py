@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from learner.config import ConfigError, load_config
-from learner.learner import Learner
-from learner.sampler_pool import SamplerPool, shares
+from jsonwalker.learner.config import ConfigError, load_config
+from jsonwalker.learner.learner import Learner
+from jsonwalker.learner.sampler_pool import SamplerPool, shares
 
 OVERRIDES = ["env.num_envs=3", "algo.fragment_length=16", "model.lstm=0", "env.bodies=[bipedal, dog]",
              "algo.epochs=1", "algo.minibatches=1"]
@@ -57,7 +57,7 @@ def test_a_worker_error_is_raised_with_its_traceback():
 def test_sampler_workers_is_checked_and_a_serial_run_uses_them():
     with pytest.raises(ConfigError, match="sampler_workers"):
         load_config(None, [*OVERRIDES, "train.sampler_workers=4"])  # more workers than envs
-    from learner.serial import train_serial
+    from jsonwalker.learner.serial import train_serial
 
     cfg = load_config(None, [*OVERRIDES, "train.sampler_workers=2", "train.total_steps=96",
                              "train.checkpoint_every=0", "eval.every=0"])

@@ -128,7 +128,7 @@ RAY_PARTS = {"gcs_server", "raylet", "ray::DashboardAgent", "ray::RuntimeEnvAgen
 JOB = """
 import os, sys
 os.environ.pop("RAY_ADDRESS", None)
-from service.cluster import connect_ray
+from jsonwalker.service.cluster import connect_ray
 import ray
 assert connect_ray()
 @ray.remote

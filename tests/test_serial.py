@@ -8,10 +8,10 @@ import pytest
 import torch
 from pathlib import Path
 
-from learner.config import load_config
-from learner.serial import train_serial
-from learner.tracking import latest_checkpoint, metric_key, setup
-from service.cli import main
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.serial import train_serial
+from jsonwalker.learner.tracking import latest_checkpoint, metric_key, setup
+from jsonwalker.service.cli import main
 
 torch.set_num_threads(1)
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"

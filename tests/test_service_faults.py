@@ -18,11 +18,11 @@ import pytest
 import ray
 import torch
 
-from learner.checkpoint import load_checkpoint
-from learner.config import load_config
-from learner.tracking import metric_history
-from service.driver import Driver
-from service.selection import logged_models, model_metrics
+from jsonwalker.learner.checkpoint import load_checkpoint
+from jsonwalker.learner.config import load_config
+from jsonwalker.learner.tracking import metric_history
+from jsonwalker.service.driver import Driver
+from jsonwalker.service.selection import logged_models, model_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "smoke.yaml"
@@ -31,7 +31,7 @@ CONFIG = ROOT / "configs" / "smoke.yaml"
 @pytest.fixture(scope="module")
 def faulty_job(ray_session, tmp_path_factory, new_store):
     """One tiny job during which a rollout actor and a validation actor are killed."""
-    from bodies.datasets import dataset_path
+    from jsonwalker.bodies.datasets import dataset_path
 
     tmp = tmp_path_factory.mktemp("faults")
     d = dataset_path("paper-bipedal")
@@ -107,7 +107,7 @@ def test_killed_validation_actor_is_replaced_and_every_checkpoint_is_validated(f
 def _start_job(args, tmp_path, ray_address):
     env = dict(os.environ, RAY_ADDRESS=ray_address, PYTHONUNBUFFERED="1",
                MLFLOW_TRACKING_URI=f"sqlite:///{tmp_path / 'mlflow.db'}")
-    return subprocess.Popen([sys.executable, "-m", "service.cli", "train", "--config", str(CONFIG), *args],
+    return subprocess.Popen([sys.executable, "-m", "jsonwalker.service.cli", "train", "--config", str(CONFIG), *args],
                             cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
 
@@ -143,7 +143,7 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     run_id = _run_id(lines)
     client = mlflow.MlflowClient()
     assert client.get_run(run_id).info.status == "RUNNING"  # killed: never ended
-    from learner.tracking import resume_checkpoint
+    from jsonwalker.learner.tracking import resume_checkpoint
 
     ckpt, source, _ = resume_checkpoint(run_id)
     assert source == f"checkpoints/resume-step-{ckpt['step']:09d}.pt"
@@ -194,7 +194,7 @@ def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ra
 
     env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
     env.update(PYTHONUNBUFFERED="1", MLFLOW_TRACKING_URI=mlflow_store)
-    proc = subprocess.Popen([sys.executable, "-m", "service.cli", "train", "--config", str(CONFIG), "--set",
+    proc = subprocess.Popen([sys.executable, "-m", "jsonwalker.service.cli", "train", "--config", str(CONFIG), "--set",
                              *tiny_job, "train.total_steps=100000"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines = _read_until(proc, "checkpoint at")
@@ -219,7 +219,7 @@ def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ra
 def test_an_interrupt_swallowed_by_a_library_still_stops_the_job():
     """Ray prints a KeyboardInterrupt raised inside one of its Cython callbacks as "Exception ignored" and goes
     on (ray#7734); the driver's handler also records the signal, and its loop stops at the next step."""
-    from service import interrupts
+    from jsonwalker.service import interrupts
 
     with interrupts.stop_on_signals():
         try:
@@ -242,7 +242,7 @@ def test_a_stop_while_an_update_is_collected_keeps_the_step_count_with_the_learn
     """A signal that lands while the driver waits for an update's result (ray.get) leaves the update in flight:
     the final checkpoint collects it, so the step count it reports, the checkpoint's step and the ledger's trained
     steps agree (the update used to be dropped: "stopped at 768", checkpoint at 1024)."""
-    from service import interrupts
+    from jsonwalker.service import interrupts
 
     cfg = load_config(CONFIG, tiny_job)
     real_get, real_maybe_update, fired, submitted = ray.get, Driver._maybe_update, [], []
@@ -271,7 +271,7 @@ def test_a_stop_while_an_update_is_collected_keeps_the_step_count_with_the_learn
 
 
 def test_a_signal_inside_a_deferred_block_is_raised_at_its_end():
-    from service import interrupts
+    from jsonwalker.service import interrupts
 
     done = []
     with interrupts.stop_on_signals():
@@ -292,11 +292,11 @@ def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(r
     evaluation gives."""
     import json
 
-    from learner.envs import resolve_bodies
-    from learner.evaluate import evaluate, evaluation_pairs
-    from learner.learner import build_policy
-    from learner.tracking import checkpoint_from_model_uri
-    from service.final_evaluation import PARTIAL
+    from jsonwalker.learner.envs import resolve_bodies
+    from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
+    from jsonwalker.learner.learner import build_policy
+    from jsonwalker.learner.tracking import checkpoint_from_model_uri
+    from jsonwalker.service.final_evaluation import PARTIAL
 
     cfg = load_config(CONFIG, tiny_job + ["service.eval_chunk=1", "service.final_episodes=4"])
     total = (2 + 1) * 4

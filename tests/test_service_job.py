@@ -8,21 +8,21 @@ from pathlib import Path
 import mlflow
 import pytest
 
-from learner.config import load_config
-from service.cluster import plan_resources
-from service.driver import Driver, resolved_config, split_specs
-from service.selection import VALID_METRICS, logged_models, model_metrics
+from jsonwalker.learner.config import load_config
+from jsonwalker.service.cluster import plan_resources
+from jsonwalker.service.driver import Driver, resolved_config, split_specs
+from jsonwalker.service.selection import VALID_METRICS, logged_models, model_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "smoke.yaml"
 
 
 def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, monkeypatch):
-    import learner.tracking
+    import jsonwalker.learner.tracking as tracking
 
     # MLflow logs system metrics after a whole sampling interval only: the tiny job on free cores can end
     # inside the default 10 s
-    monkeypatch.setattr(learner.tracking, "SYSTEM_METRICS_INTERVAL_S", 1.0)
+    monkeypatch.setattr(tracking, "SYSTEM_METRICS_INTERVAL_S", 1.0)
     cfg = load_config(CONFIG, tiny_job)
     lags, reused = [], []
     driver = Driver(cfg, progress=False,
@@ -42,7 +42,7 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     assert len(run.data.tags["mlflow.source.git.commit"]) == 40
     import yaml
 
-    from learner.config import config_from_dict
+    from jsonwalker.learner.config import config_from_dict
 
     config = yaml.safe_load(mlflow.artifacts.load_text(f"runs:/{result.run_id}/config.yaml"))
     assert config_from_dict(config) == resolved_config(cfg)      # "auto" bodies named as resolved
@@ -175,7 +175,7 @@ def test_smoke_job_end_to_end(ray_session, mlflow_store, tiny_job, tmp_path, mon
     assert "| MLP (+LSTM) |" in (out / "table1.md").read_text() and "84.6%" in (out / "table1.md").read_text()
     for png in ("figure3.png", "by_segments.png"):
         assert (out / png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    from learner import zoo
+    from jsonwalker.learner import zoo
 
     [entry] = zoo.entries(zoo_dir)
     assert entry.name == "table1-mlp" and entry.results["multitask"] == row["multitask"]

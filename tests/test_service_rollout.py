@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import ray
 
-from learner.config import load_config, to_dict
-from learner.learner import Learner
-from learner.sampler import Sampler
-from service.rollout import FragmentLedger, FragmentTag, RolloutActor, pack, unpack, worker_seed
+from jsonwalker.learner.config import load_config, to_dict
+from jsonwalker.learner.learner import Learner
+from jsonwalker.learner.sampler import Sampler
+from jsonwalker.service.rollout import FragmentLedger, FragmentTag, RolloutActor, pack, unpack, worker_seed
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "smoke.yaml"
@@ -135,8 +135,8 @@ def test_a_call_waits_for_weights_not_made_yet_and_samples_with_its_own_if_they_
 
 def test_the_fleet_spreads_calls_over_its_workers_under_the_gate(ray_session, cfg):
     """prefetch 2, gate of 2 fragments, not sampling ahead: one call to each worker, not two to the first."""
-    from service.cluster import Plan
-    from service.fleet import RolloutFleet
+    from jsonwalker.service.cluster import Plan
+    from jsonwalker.service.fleet import RolloutFleet
 
     fleet = RolloutFleet(to_dict(cfg), Plan(2, 0.5, 0.5, 0.0, 1, 0.5, 2.0), prefetch=2, start_iteration=0,
                          log=lambda s: None)

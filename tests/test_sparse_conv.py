@@ -4,7 +4,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from learner.sparse_conv import occupied_conv2d
+from jsonwalker.learner.sparse_conv import occupied_conv2d
 
 from test_models import SMALL, episode_obs, spec_for
 
@@ -47,7 +47,7 @@ def test_its_own_backward_passes_gradcheck_and_its_result_feeds_the_cells_in_the
     """The hand-written backward against finite differences (float64; taps falling outside at the corners);
     the result is a channels-last view, not a copy, and a ConvLSTM cell fed with it as its first layer's input
     gates still computes in N x C x H x W (its gate slices ran 2x slower channels last)."""
-    from learner.convnets import ConvLSTMCell
+    from jsonwalker.learner.convnets import ConvLSTMCell
 
     x = sparse_grids(3, 4, 6, 7, 5, seed=3).double()
     x[0, 1, 0, 0], x[2, 0, -1, -1] = 1.0, -1.0
@@ -65,11 +65,11 @@ def test_its_own_backward_passes_gradcheck_and_its_result_feeds_the_cells_in_the
 def test_convlstm_from_occupied_cells_equals_the_dense_model():
     """The ConvLSTM's first layer from the occupied cells: the same actions, values and gradients as the
     dense convolution, on real body grids (the 24 x 24 paper grid and the 12 x 12 centre)."""
-    from learner.config import EnvConfig
-    from learner.convnets import ConvLSTMPolicy
-    from learner.models import build_model
-    from learner.envs import env_kwargs
-    from learner.observations import grid_model_spec
+    from jsonwalker.learner.config import EnvConfig
+    from jsonwalker.learner.convnets import ConvLSTMPolicy
+    from jsonwalker.learner.models import build_model
+    from jsonwalker.learner.envs import env_kwargs
+    from jsonwalker.learner.observations import grid_model_spec
 
     from test_models import SIZES
 
@@ -100,10 +100,10 @@ def test_the_normaliser_on_the_occupied_cells_is_the_dense_normaliser_bit_for_bi
     """The grid normaliser's statistics are the occupied cells' (empty cells left out), and the ConvLSTM
     normalises only the occupied cells' values (GridNorm.cells inside occupied_conv2d): the first layer's
     gates equal, bit for bit, those from the whole normalised grid, clipped values included."""
-    from learner.config import EnvConfig
-    from learner.models import build_model
-    from learner.envs import env_kwargs
-    from learner.observations import grid_model_spec
+    from jsonwalker.learner.config import EnvConfig
+    from jsonwalker.learner.models import build_model
+    from jsonwalker.learner.envs import env_kwargs
+    from jsonwalker.learner.observations import grid_model_spec
 
     from test_models import SIZES
 

@@ -6,9 +6,9 @@ import mlflow
 import pytest
 import torch
 
-from learner.checkpoint import load_checkpoint
-from learner.tracking import LINEAGE_TAG, latest_checkpoint, metric_history, setup
-from service.cli import main
+from jsonwalker.learner.checkpoint import load_checkpoint
+from jsonwalker.learner.tracking import LINEAGE_TAG, latest_checkpoint, metric_history, setup
+from jsonwalker.service.cli import main
 
 torch.set_num_threads(1)
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
@@ -64,7 +64,7 @@ def test_a_state_file_continues_the_run_in_a_new_store(tmp_path, monkeypatch, ne
 def test_a_model_without_training_state_is_refused_as_a_state_file(tmp_path, monkeypatch, new_store, capsys):
     monkeypatch.chdir(tmp_path)
     _use_store(monkeypatch, new_store, tmp_path / "store")
-    from learner import zoo
+    from jsonwalker.learner import zoo
 
     path = zoo.ZOO_DIR / "table1-mlp.pt"
     assert main(["train", "--serial", "--resume", str(path)]) == 2

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from learner.tracking import check_sqlite_store
+from jsonwalker.learner.tracking import check_sqlite_store
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -23,7 +23,7 @@ def _jsonwalker(argv, cwd, store):
     env.update(MLFLOW_TRACKING_URI=f"sqlite:///{store}", MLFLOW_DISABLE_TELEMETRY="true",
                PYTHONPATH=str(ROOT))
     t0 = time.monotonic()
-    run = subprocess.run([sys.executable, "-m", "service.cli", *argv], capture_output=True, text=True, cwd=cwd,
+    run = subprocess.run([sys.executable, "-m", "jsonwalker.service.cli", *argv], capture_output=True, text=True, cwd=cwd,
                          env=env, timeout=300)
     return run, time.monotonic() - t0
 
@@ -84,9 +84,9 @@ def test_a_torn_or_unfinished_logged_model_is_never_offered_as_a_model(mlflow_st
     file logged (its SHA-256 in the model's metadata), is one line naming the URI."""
     from mlflow.entities import LoggedModelStatus
 
-    from learner.checkpoint import resolve_checkpoint
-    from learner.config import load_config
-    from learner.serial import train_serial
+    from jsonwalker.learner.checkpoint import resolve_checkpoint
+    from jsonwalker.learner.config import load_config
+    from jsonwalker.learner.serial import train_serial
 
     cfg = load_config(ROOT / "configs" / "smoke.yaml", tiny_job + ["train.total_steps=256"])
     result = train_serial(cfg, log=lambda m: None)
@@ -111,8 +111,8 @@ def test_an_end_status_the_store_refused_is_recorded_when_it_answers(mlflow_stor
     RUNNING for ever. Now the status is kept beside the store and the next command on it sets it."""
     import mlflow
 
-    from learner import tracking
-    from learner.config import load_config
+    from jsonwalker.learner import tracking
+    from jsonwalker.learner.config import load_config
 
     tracker = tracking.Tracker.start(load_config(None, ["tracking.experiment=unended"]), log=lambda m: None)
     # the database and its write-ahead log refuse writes; not the -shm index, which SQLite maps into memory

@@ -6,23 +6,23 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
-import bodies
-from bodies.loader import parse_body
-from bodies.tokens import BodyTokens, TokenObservations
+from jsonwalker import bodies
+from jsonwalker.bodies.loader import parse_body
+from jsonwalker.bodies.tokens import BodyTokens, TokenObservations
 
 
 @pytest.mark.parametrize("name", ["bipedal", "dog", "centipede"])
 def test_env_checker_passes_in_token_mode(name):
-    env = gym.make("bodies:JSONWalker-v0", body=name, obs_mode="tokens", disable_env_checker=True)
+    env = gym.make("jsonwalker/JSONWalker-v0", body=name, obs_mode="tokens", disable_env_checker=True)
     check_env(env.unwrapped, skip_render_check=True)
     env.close()
 
 
 def test_own_batched_and_vector_tokens_agree():
     kw = dict(body="bipedal", pad_obs=74, pad_action=8, max_episode_steps=40, disable_env_checker=True)
-    own = [gym.make("bodies:JSONWalker-v0", obs_mode="tokens", max_tokens=8, **kw) for _ in range(2)]
-    flat = [gym.make("bodies:JSONWalker-v0", **kw) for _ in range(2)]
-    vec = gym.make_vec("bodies:JSONWalker-v0", num_envs=2, obs_mode="tokens", max_tokens=8, **kw)
+    own = [gym.make("jsonwalker/JSONWalker-v0", obs_mode="tokens", max_tokens=8, **kw) for _ in range(2)]
+    flat = [gym.make("jsonwalker/JSONWalker-v0", **kw) for _ in range(2)]
+    vec = gym.make_vec("jsonwalker/JSONWalker-v0", num_envs=2, obs_mode="tokens", max_tokens=8, **kw)
     batch = TokenObservations([e.unwrapped for e in flat], 8)
     seeds, opts = [3, 4], [{"body": "dog"}, {"body": "bipedal"}]
     o_own = [e.reset(seed=s, options=o)[0] for e, s, o in zip(own, seeds, opts)]
@@ -48,7 +48,7 @@ def test_own_batched_and_vector_tokens_agree():
 
 
 def test_a_bigger_body_needs_max_tokens():
-    env = gym.make("bodies:JSONWalker-v0", body="bipedal", pad_obs=74, pad_action=8, obs_mode="tokens",
+    env = gym.make("jsonwalker/JSONWalker-v0", body="bipedal", pad_obs=74, pad_action=8, obs_mode="tokens",
                    disable_env_checker=True)
     with pytest.raises(ValueError, match="max_tokens"):
         env.reset(seed=0, options={"body": "dog"})
@@ -61,8 +61,8 @@ def test_tokens_do_not_depend_on_key_order():
     body = bodies.load_body("dog")
     entries = body.to_dict()
     reordered = parse_body(dict(reversed(list(entries.items()))), "reversed dog", name="dog")
-    names_a = gym.make("bodies:JSONWalker-v0", body=body).unwrapped.obs_names
-    names_b = gym.make("bodies:JSONWalker-v0", body=reordered).unwrapped.obs_names
+    names_a = gym.make("jsonwalker/JSONWalker-v0", body=body).unwrapped.obs_names
+    names_b = gym.make("jsonwalker/JSONWalker-v0", body=reordered).unwrapped.obs_names
     flat_a = np.random.default_rng(1).normal(size=len(names_a)).astype(np.float32)
     flat_b = flat_a[[names_a.index(n) for n in names_b]]
     a, b = BodyTokens(body).encode(flat_a), BodyTokens(reordered).encode(flat_b)

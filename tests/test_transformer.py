@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 import torch
 
-import bodies
-from bodies.tokens import TOKEN_READINGS, BodyTokens, TokenObservations, tokens_bound
-from learner.checkpoint import load_checkpoint, policy_from_checkpoint, save_checkpoint
-from learner.config import ConfigError, load_config
-from learner.envs import make_env
-from learner.evaluate import evaluate, evaluation_pairs, policy_sizes
-from learner.learner import Learner, to_batch
-from learner.observations import obs_to_torch
-from learner.render import record_episode
-from learner.sampler import Sampler
+from jsonwalker import bodies
+from jsonwalker.bodies.tokens import TOKEN_READINGS, BodyTokens, TokenObservations, tokens_bound
+from jsonwalker.learner.checkpoint import load_checkpoint, policy_from_checkpoint, save_checkpoint
+from jsonwalker.learner.config import ConfigError, load_config
+from jsonwalker.learner.envs import make_env
+from jsonwalker.learner.evaluate import evaluate, evaluation_pairs, policy_sizes
+from jsonwalker.learner.learner import Learner, to_batch
+from jsonwalker.learner.observations import obs_to_torch
+from jsonwalker.learner.render import record_episode
+from jsonwalker.learner.sampler import Sampler
 
 torch.set_num_threads(1)
 PRESET = "configs/table1/transformer.yaml"
@@ -39,7 +39,7 @@ def flat_obs(body, steps: int = 5, seed: int = 0, pad_obs: int | None = None, pa
 
 
 def policy_sizes_for(body, pad_obs, pad_action):
-    from learner.envs import EnvSizes
+    from jsonwalker.learner.envs import EnvSizes
 
     return EnvSizes(pad_obs or body.obs_size, pad_action or body.action_size)
 
@@ -206,7 +206,7 @@ def test_checkpoint_round_trip_gives_the_same_actions(tmp_path):
 
 def test_zoo_export_replays_bit_for_bit(tmp_path):
     """The zoo's path: a slim checkpoint and its check episodes, replayed (on a body it never trained on)."""
-    from learner import zoo
+    from jsonwalker.learner import zoo
 
     learner = Learner(small_cfg(bodies_spec="bipedal"), device="cpu")
     record = dict(name="t", model="transformer", results={}, env_steps=0, minutes=0.0, command="test", commit="x")

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from learner.config import ConfigError, load_config
-from learner.learner import Learner, to_batch
-from learner.models import ModelSpec, build_model
-from learner.config import ModelConfig
-from learner.ppo import gae, minibatch_indices, ppo_update
-from learner.sampler import Sampler
+from jsonwalker.learner.config import ConfigError, load_config
+from jsonwalker.learner.learner import Learner, to_batch
+from jsonwalker.learner.models import ModelSpec, build_model
+from jsonwalker.learner.config import ModelConfig
+from jsonwalker.learner.ppo import gae, minibatch_indices, ppo_update
+from jsonwalker.learner.sampler import Sampler
 
 torch.set_num_threads(1)
 

@@ -5,8 +5,8 @@ from pathlib import Path
 
 import pytest
 
-from learner.config import load_config
-from service.validation import ValidationPool
+from jsonwalker.learner.config import load_config
+from jsonwalker.service.validation import ValidationPool
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -14,7 +14,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_a_job_with_every_pair_done_finishes_without_a_task_and_partial_ones_queue_the_rest(ray_session, tiny_job):
     import ray
 
-    from learner.learner import build_policy
+    from jsonwalker.learner.learner import build_policy
 
     cfg = load_config(ROOT / "configs" / "smoke.yaml", tiny_job + ["service.eval_chunk=1"])
     pool = ValidationPool(cfg, size=1, cpus=0.5, chunk=1)

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from gymnasium.vector import SyncVectorEnv
 
-import bodies  # noqa: F401  (registers JSONWalker-v0)
-from bodies.vector import GridVectorEnv
+from jsonwalker import bodies  # noqa: F401  (registers jsonwalker/JSONWalker-v0)
+from jsonwalker.bodies.vector import GridVectorEnv
 
-ID = "bodies:JSONWalker-v0"
+ID = "jsonwalker/JSONWalker-v0"
 
 
 def _same(a, b):

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from gymnasium.envs.box2d.bipedal_walker import SCALE, BipedalWalker, BipedalWalkerHeuristics
 
-import bodies
-from bodies.heuristic import v3_indices, v3_observation
-from bodies.walker import FINISH_X, JSONWalker
+from jsonwalker import bodies
+from jsonwalker.bodies.heuristic import v3_indices, v3_observation
+from jsonwalker.bodies.walker import FINISH_X, JSONWalker
 
 CANONICAL = json.loads(bodies.catalog.bundled_path("bipedal").read_text())
 
@@ -47,7 +47,7 @@ def test_parity_random_actions(hardcore, seed):
     rng = np.random.default_rng(seed)
     acts = rng.uniform(-1, 1, (1600, 4)).astype(np.float32)
     v3 = gym.make("BipedalWalker-v3", hardcore=hardcore)
-    jw = gym.make("bodies:JSONWalker-v0", body="bipedal", hardcore=hardcore)
+    jw = gym.make("jsonwalker/JSONWalker-v0", body="bipedal", hardcore=hardcore)
     out3, outj = _episode_pair(v3, jw, seed, lambda t, o: acts[t])
     _assert_same_world(out3, outj)
 
@@ -72,7 +72,7 @@ def test_canonical_observation_holds_v3_numbers():
     rng = np.random.default_rng(7)
     acts = rng.uniform(-1, 1, (400, 4)).astype(np.float32)
     v3 = gym.make("BipedalWalker-v3")
-    jw = gym.make("bodies:JSONWalker-v0", body="bipedal")
+    jw = gym.make("jsonwalker/JSONWalker-v0", body="bipedal")
     out3, outj = _episode_pair(v3, jw, 7, lambda t, o: acts[t])
     idx = v3_indices(jw.unwrapped.obs_names)
     no_contacts = [i for i in range(24) if i not in (8, 13)]
@@ -82,7 +82,7 @@ def test_canonical_observation_holds_v3_numbers():
 
 
 def test_same_seed_same_episode_other_seed_other_terrain():
-    env = gym.make("bodies:JSONWalker-v0", body="bipedal", hardcore=True)
+    env = gym.make("jsonwalker/JSONWalker-v0", body="bipedal", hardcore=True)
     acts = np.random.default_rng(0).uniform(-1, 1, (60, 4)).astype(np.float32)
 
     def run(seed):
@@ -99,7 +99,7 @@ def test_same_seed_same_episode_other_seed_other_terrain():
 def test_an_episode_depends_only_on_its_seed_not_on_the_episodes_before_it():
     """v3 reuses its Box2D world across resets and its third episode here comes out different on a used env
     than on a fresh one; JSONWalker's does not (seeded evaluation replays episodes on used envs)."""
-    used = gym.make("bodies:JSONWalker-v0", body="bipedal")
+    used = gym.make("jsonwalker/JSONWalker-v0", body="bipedal")
     w = np.random.default_rng(0).normal(0, 0.3, (4, used.observation_space.shape[0])).astype(np.float32)
 
     def run(env, seed):
@@ -111,7 +111,7 @@ def test_an_episode_depends_only_on_its_seed_not_on_the_episodes_before_it():
         return np.array(obs)
 
     for seed in (1_000_000, 1_000_001, 1_000_002, 1_000_003):
-        np.testing.assert_array_equal(run(used, seed), run(gym.make("bodies:JSONWalker-v0", body="bipedal"), seed))
+        np.testing.assert_array_equal(run(used, seed), run(gym.make("jsonwalker/JSONWalker-v0", body="bipedal"), seed))
 
 
 def test_reward_uses_the_hull_angle_whatever_the_key_order():
@@ -136,7 +136,7 @@ def test_reward_uses_the_hull_angle_whatever_the_key_order():
 
 
 def test_switch_body_at_reset_with_padding():
-    env = gym.make("bodies:JSONWalker-v0", body="bipedal", pad_obs=200, pad_action=24)
+    env = gym.make("jsonwalker/JSONWalker-v0", body="bipedal", pad_obs=200, pad_action=24)
     assert env.observation_space.shape == (200,) and env.action_space.shape == (24,)
     for name in ["bipedal", "humanoid", "dog", "bipedal"]:
         if name not in bodies.list_bodies():
@@ -164,7 +164,7 @@ def test_padded_actions_beyond_the_motors_are_ignored():
 
 
 def test_switching_to_a_body_of_another_size_without_padding_is_a_clear_error():
-    env = gym.make("bodies:JSONWalker-v0", body="bipedal")
+    env = gym.make("jsonwalker/JSONWalker-v0", body="bipedal")
     other = copy.deepcopy(CANONICAL)
     other["Hull"]["ReportState"] = False
     with pytest.raises(ValueError, match="pad_obs"):
@@ -173,19 +173,19 @@ def test_switching_to_a_body_of_another_size_without_padding_is_a_clear_error():
 
 
 def test_max_episode_steps_is_configurable():
-    env = gym.make("bodies:JSONWalker-v0", body="bipedal", max_episode_steps=30)
+    env = gym.make("jsonwalker/JSONWalker-v0", body="bipedal", max_episode_steps=30)
     env.reset(seed=0)
     for t in range(30):
         _, _, term, trunc, _ = env.step(np.zeros(4, np.float32))
         assert not term
     assert trunc and t == 29
-    assert gym.make("bodies:JSONWalker-v0").spec.max_episode_steps == 1600
+    assert gym.make("jsonwalker/JSONWalker-v0").spec.max_episode_steps == 1600
 
 
 def test_rgb_frames_show_the_body_in_its_file_colours():
     colored = copy.deepcopy(CANONICAL)
     colored["Hull"]["Color1"] = [1.0, 0.0, 0.0]
-    env = gym.make("bodies:JSONWalker-v0", body=colored, render_mode="rgb_array")
+    env = gym.make("jsonwalker/JSONWalker-v0", body=colored, render_mode="rgb_array")
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (400, 600, 3) and frame.dtype == np.uint8
@@ -205,11 +205,11 @@ def test_env_pickles_through_ezpickle():
 def test_check_env_canonical():
     from gymnasium.utils.env_checker import check_env
 
-    check_env(gym.make("bodies:JSONWalker-v0", body="bipedal").unwrapped, skip_render_check=True)
+    check_env(gym.make("jsonwalker/JSONWalker-v0", body="bipedal").unwrapped, skip_render_check=True)
 
 
 def test_too_short_an_action_is_a_clear_error():
-    env = gym.make("bodies:JSONWalker-v0", body="bipedal")
+    env = gym.make("jsonwalker/JSONWalker-v0", body="bipedal")
     env.reset(seed=0)
     with pytest.raises(ValueError, match="4 motors"):
         env.step(np.zeros(3, np.float32))

@@ -7,8 +7,8 @@ import json
 import pytest
 import torch
 
-from learner import zoo
-from service.cli import main
+from jsonwalker.learner import zoo
+from jsonwalker.service.cli import main
 
 ENTRIES = [e.name for e in zoo.entries()]
 TABLE1 = zoo.ZOO_DIR.parents[2] / "results" / "table1"
@@ -52,7 +52,7 @@ def test_rerecord_stores_the_returns_of_the_code_as_it_is(tmp_path):
 @pytest.mark.parametrize("name", ENTRIES[:1])
 def test_zoo_models_through_the_cli(name, tmp_path, monkeypatch, capsys):
     """No MLflow store in reach (a tracking URI that cannot exist), body files given by path."""
-    from bodies.datasets import dataset_path
+    from jsonwalker.bodies.datasets import dataset_path
 
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'nowhere' / 'x.db'}")
     monkeypatch.chdir(tmp_path)

@@ -9,8 +9,8 @@ import sys
 import ray
 from ray.cluster_utils import Cluster
 
-from learner.config import load_config
-from service.driver import Driver
+from jsonwalker.learner.config import load_config
+from jsonwalker.service.driver import Driver
 
 config, store, *overrides = sys.argv[1:]
 cluster = Cluster(initialize_head=True, head_node_args={           # the head runs no actor
