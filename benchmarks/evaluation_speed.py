@@ -18,36 +18,29 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
-import subprocess
 import sys
-import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from against import run_worker, trees  # noqa: E402
 
 WORKER = r"""
 import json, sys, time, torch
 args = json.loads(sys.argv[1])
 torch.set_num_threads(args["threads"])
-from jsonwalker.learner.checkpoint import policy_from_checkpoint, resolve_checkpoint
-from jsonwalker.learner.envs import resolve_bodies
-from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
-policy, cfg = policy_from_checkpoint(resolve_checkpoint("zoo:" + args["model"]))
-bodies = resolve_bodies(args["bodies"])
-pairs = evaluation_pairs(bodies, args["episodes"], args["seed"])
+ck, envs, ev = M("learner.checkpoint"), M("learner.envs"), M("learner.evaluate")
+policy, cfg = ck.policy_from_checkpoint(ck.resolve_checkpoint("zoo:" + args["model"]))
+bodies = envs.resolve_bodies(args["bodies"])
+pairs = ev.evaluation_pairs(bodies, args["episodes"], args["seed"])
+kw = {"num_envs": args["envs"], "obs_mode": cfg.env.obs_mode, **args["extra"]}
 t0 = time.perf_counter()
-r = evaluate(policy, bodies, pairs, args["steps"], num_envs=args["envs"], obs_mode=cfg.env.obs_mode)
+r = ev.evaluate(policy, bodies, pairs, args["steps"], **kw)
 seconds = time.perf_counter() - t0
 print(json.dumps({"seconds": seconds, "episodes": len(pairs), "env_steps": sum(r.lengths),
                   "mean_return": r.mean}))
 """
-
-
-def run_worker(tree: Path, args: dict) -> dict:
-    out = subprocess.run([sys.executable, "-c", WORKER, json.dumps(args)], cwd=tree, capture_output=True, text=True)
-    if out.returncode:
-        raise SystemExit(f"worker in {tree} failed: {out.stderr.strip()[-800:]}")
-    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -63,25 +56,17 @@ def main() -> None:
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--against", metavar="COMMIT", help="also measure this commit's code (a temporary worktree)")
     a = p.parse_args()
-    trees = {"this tree": ROOT}
-    tmp = None
-    if a.against:
-        tmp = Path(tempfile.mkdtemp(prefix="jw-against-"))
-        subprocess.run(["git", "worktree", "add", "--detach", str(tmp / "tree"), a.against], cwd=ROOT, check=True,
-                       capture_output=True)
-        trees = {a.against: tmp / "tree", "this tree": ROOT}
-    sys.path.insert(0, str(ROOT))
     from jsonwalker.bodies.catalog import bundled_path
 
     files = ",".join(str(bundled_path(b.strip()) or b.strip()) for b in a.bodies.split(","))  # any tree reads files
-    try:
+    with trees(ROOT, a.against) as found:
         for model in a.models:
             job = {"model": model, "bodies": files, "episodes": a.episodes, "steps": a.steps, "envs": a.envs,
-                   "threads": a.threads, "seed": a.seed}
-            runs: dict[str, list[dict]] = {name: [] for name in trees}
+                   "threads": a.threads, "seed": a.seed, "extra": {}}
+            runs: dict[str, list[dict]] = {name: [] for name in found}
             for r in range(a.rounds):
-                for name in list(trees)[::-1 if r % 2 else 1]:
-                    runs[name].append(run_worker(trees[name], job))
+                for name in list(found)[::-1 if r % 2 else 1]:
+                    runs[name].append(run_worker(found[name], WORKER, job))
             base = None
             for name, rs in runs.items():
                 each = ", ".join(f"{x['episodes'] / x['seconds']:.3f}" for x in rs)
@@ -91,9 +76,6 @@ def main() -> None:
                 print(f"{model:18s} {name:12s} {eps:7.3f} episodes/s {sps:8.0f} env steps/s "
                       f"({eps / base[0]:.2f}x)  return {rs[0]['mean_return']:.2f}  "
                       f"[{each}]", flush=True)
-    finally:
-        if tmp is not None:
-            subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "tree")], cwd=ROOT, capture_output=True)
 
 
 if __name__ == "__main__":

@@ -16,7 +16,10 @@ seed, commit, command; `parts`, one entry per run of a row continued across stor
 `parts/RUN_ID.json`). `--export` also ships the champion in the model zoo (`learner/data/zoo/table1-ROW.pt`, see
 learner.zoo). Gathering writes `table1.md`, `table1.csv` (fractions in 0..1 with 95% bootstrap intervals
 over bodies), `per_body.csv`, `figure3.png` (training and validation return against env steps, as the
-paper's Figure 3) and `by_segments.png` (solved fraction per hull segment count, test counts marked).
+paper's Figure 3), `valid_solved.png` (the validation solved fraction against env steps: a budget is long
+enough when it is flat over the run's last third, which table1.md states per row) and `by_segments.png`
+(solved fraction per hull segment count, test counts marked). `--out` gathers another results folder the
+same way (`results/table1/budget-6M/`: the rows at the first budget, kept beside the headline's).
 """
 
 from __future__ import annotations
@@ -224,13 +227,31 @@ def gather(out: Path = OUT) -> list[dict]:
                                           "episodes", "solved", "success_rate"])
         w.writeheader()
         w.writerows(per_body)
-    (out / "table1.md").write_text(markdown(table, metas))
+    (out / "table1.md").write_text(markdown(table, metas, out))
     figure3(out, found)
+    valid_solved(out, found)
     by_segments(out, per_body, found)
     return table
 
 
-def markdown(table: list[dict], metas: dict) -> str:
+def curves(folder: Path) -> dict[str, list[tuple[int, float]]]:
+    """A row folder's curves.csv as {curve: [(env steps, value), ...]}."""
+    out: dict[str, list[tuple[int, float]]] = {}
+    for r in csv.DictReader((folder / "curves.csv").open()):
+        out.setdefault(r["curve"], []).append((int(r["env_steps"]), float(r["value"])))
+    return out
+
+
+def last_third(points: list[tuple[int, float]]) -> tuple[float, float] | None:
+    """The value at two thirds of the run's env steps (the last one logged at or before) and at its end."""
+    if not points:
+        return None
+    end = points[-1][0]
+    before = [v for s, v in points if s <= 2 * end / 3]
+    return (before[-1] if before else points[0][1]), points[-1][1]
+
+
+def markdown(table: list[dict], metas: dict, out: Path = OUT) -> str:
     def pct(r: dict, key: str) -> str:
         return f"{100 * r[key]:.1f}% [{100 * r[key + '_low']:.0f}, {100 * r[key + '_high']:.0f}]"
 
@@ -246,6 +267,14 @@ def markdown(table: list[dict], metas: dict) -> str:
         paper = [f"{100 * x:.1f}%" for x in PAPER.get(r["model"], ())] or ["-", "-"]
         lines.append(f"| {LABEL[r['model']]} | {pct(r, 'multitask')} | {pct(r, 'zero_shot')} | {paper[0]} "
                      f"| {paper[1]} | {r['env_steps']:,} | {r['minutes']:.0f} |")
+    lines += ["", "Is the budget long enough? The validation solved fraction (30 valid bodies x the preset's "
+              "`service.valid_episodes`) at two thirds of the run and at its end (`valid_solved.png`):", "",
+              "| model | valid solved at 2/3 of the run | at the end | change over the last third |", "|---|---|---|---|"]
+    for r in table:
+        third = last_third(curves(out / "rows" / r["model"]).get("valid_solved", []))
+        if third:
+            lines.append(f"| {LABEL[r['model']]} | {100 * third[0]:.1f}% | {100 * third[1]:.1f}% "
+                         f"| {100 * (third[1] - third[0]):+.1f} points |")
     missing = [m for m in ROWS if m not in metas]
     if missing:
         lines += ["", "Not trained yet: " + ", ".join(LABEL[m] for m in missing) + "."]
@@ -271,11 +300,9 @@ def figure3(out: Path, found: list[str]) -> None:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), dpi=110, sharey=True)
     for i, row in enumerate(found):
-        curves: dict[str, list[tuple[int, float]]] = {}
-        for r in csv.DictReader((out / "rows" / row / "curves.csv").open()):
-            curves.setdefault(r["curve"], []).append((int(r["env_steps"]), float(r["value"])))
+        row_curves = curves(out / "rows" / row)
         for ax, curve in zip(axes, ("train", "valid")):
-            pts = np.array(curves.get(curve, []))
+            pts = np.array(row_curves.get(curve, []))
             if pts.size:
                 y = pts[:, 1]
                 if curve == "train" and len(y) > 20:  # a moving mean over 20 updates
@@ -293,6 +320,27 @@ def figure3(out: Path, found: list[str]) -> None:
     axes[1].legend(fontsize=8, loc="lower right")
     fig.tight_layout()
     fig.savefig(out / "figure3.png")
+    plt.close(fig)
+
+
+def valid_solved(out: Path, found: list[str]) -> None:
+    """The validation solved fraction of every row against env steps, the last third of each run shaded."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 3.8), dpi=110)
+    for i, row in enumerate(found):
+        pts = np.array(curves(out / "rows" / row).get("valid_solved", []))
+        if pts.size:
+            ax.plot(pts[:, 0] / 1e6, pts[:, 1], color=f"C{i}", marker="o", markersize=3, label=LABEL[row])
+            end = pts[-1, 0] / 1e6
+            ax.axvspan(2 * end / 3, end, color=f"C{i}", alpha=0.06, zorder=0)
+    ax.set_xlabel("env steps (millions)")
+    ax.set_ylabel("valid bodies solved (fraction)")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title("validation solved fraction (30 valid bodies); shaded: each run's last third", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(out / "valid_solved.png")
     plt.close(fig)
 
 

@@ -64,3 +64,22 @@ def test_a_row_trained_across_stores_joins_its_parts_into_one_curve(tmp_path, mo
     (out / "rows" / "mlp" / "parts" / f"{first}.json").unlink()
     with pytest.raises(SystemExit, match=f"--export-part mlp={first}"):
         table1.joined_parts(client, "mlp", client.get_run(second), out)
+
+
+def test_gather_says_whether_each_rows_validation_curve_is_flat_over_its_last_third(tmp_path):
+    """The committed 6M MLP row gathered into another results folder: the validation solved fraction at two
+    thirds of the run (the last validation at or before 4.0M of 6.0M env steps) and at its end, and its figure."""
+    import shutil
+
+    shutil.copytree(ROOT / "results" / "table1" / "rows" / "mlp", tmp_path / "rows" / "mlp")
+    curve = [(s, v) for s, v in table1.curves(tmp_path / "rows" / "mlp")["valid_solved"]]
+    end = curve[-1][0]
+    at_two_thirds = [v for s, v in curve if s <= 2 * end / 3][-1]
+    assert table1.last_third(curve) == (at_two_thirds, curve[-1][1])
+    table1.gather(tmp_path)
+    text = (tmp_path / "table1.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| MLP (+LSTM) | ") and "points" in line)
+    assert row == (f"| MLP (+LSTM) | {100 * at_two_thirds:.1f}% | {100 * curve[-1][1]:.1f}% "
+                   f"| {100 * (curve[-1][1] - at_two_thirds):+.1f} points |")
+    assert (tmp_path / "valid_solved.png").stat().st_size > 10_000
+    assert table1.last_third([]) is None
