@@ -125,7 +125,9 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
              max_episode_steps: int = 1600, hardcore: bool = False, num_envs: int = 16,
              obs_mode: str = "flat", device: str | torch.device = "cpu",
              progress: Callable[[int], None] | None = None) -> EvalResult:
-    """Run every pair's episode with deterministic actions; `progress(1)` after each finished episode.
+    """Run every pair's episode with deterministic actions; `progress(k)` as the env steps go: 1 per step, and
+    an episode ended before `max_episode_steps` its remaining steps, so the total is len(pairs) * max_episode_steps
+    and a progress bar's ETA moves even while every env is mid-episode.
     The envs are padded, and their grids laid out (lidar channel or not), as the policy was built (`policy.spec`)."""
     if not pairs:
         raise ValueError("no (body, seed) pairs to evaluate")
@@ -177,6 +179,7 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
         step = policy.act(obs_t, state, torch.as_tensor(starts, device=device), mask, deterministic=True)
         state = step.state
         actions = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
+        advanced = 0
         for i, env in enumerate(envs):
             if job[i] < 0:
                 continue
@@ -184,14 +187,15 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
             returns[job[i]] += float(r)
             lengths[job[i]] += 1
             starts[i] = term or trunc
+            advanced += max_episode_steps - lengths[job[i]] + 1 if starts[i] else 1
             if starts[i]:
-                if progress:
-                    progress(1)
                 start(i)
                 if job[i] < 0:
                     flat[i] = 0.0
             else:
                 flat[i] = o
+        if progress:
+            progress(advanced)
     for env in envs:
         env.close()
     return EvalResult(unique_names(bodies), list(pairs), returns, lengths)

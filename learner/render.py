@@ -9,6 +9,8 @@ recomputed each frame as the body moves.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import numpy as np
 
 from jsonwalker.bodies import Body, load_body
@@ -29,10 +31,12 @@ def caption(frame: np.ndarray, text: str) -> np.ndarray:
 
 def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_steps: int = 1600,
                    hardcore: bool = False, obs_mode: str = "flat", grid_overlay: bool = False,
-                   deterministic: bool = True, label: str | None = None) -> tuple[list[np.ndarray], float]:
+                   deterministic: bool = True, label: str | None = None,
+                   progress: Callable[[int], None] | None = None) -> tuple[list[np.ndarray], float]:
     """Frames (H x W x 3 uint8, the first before any step) and the return of one episode; the env is
     padded, and its grid laid out (lidar channel or not), as the policy was built (`policy.spec`). With
-    `label` (e.g. the checkpoint's step name) each frame says `BODY | LABEL | return R` (R so far)."""
+    `label` (e.g. the checkpoint's step name) each frame says `BODY | LABEL | return R` (R so far);
+    `progress(1)` after each step (a progress bar's)."""
     body = load_body(body)
     agent = Agent(policy, obs_mode)
     env = agent.make_env(body, hardcore=hardcore, max_episode_steps=max_episode_steps, render_mode="rgb_array",
@@ -50,5 +54,7 @@ def record_episode(policy: Policy, body: str | Body, seed: int = 0, max_episode_
         ret += float(reward)
         done = terminated or truncated
         frames.append(shot(ret))
+        if progress:
+            progress(1)
     env.close()
     return frames, ret

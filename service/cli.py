@@ -37,12 +37,14 @@ exits 1 when a file is invalid). 130: training was stopped early. `jsonwalker --
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import re
 import sys
+import textwrap
 from pathlib import Path
-from typing import Callable, NoReturn, Sequence
+from typing import Callable, Iterator, NoReturn, Sequence
 
 from jsonwalker.bodies.datasets import MAX_PER_COUNT
 from jsonwalker.bodies.text import clean, shown
@@ -155,7 +157,6 @@ def _render(args: argparse.Namespace) -> int:
     import numpy as np
 
     from jsonwalker import bodies  # noqa: F401  (registers jsonwalker/JSONWalker-v0)
-    from jsonwalker.bodies.video import save_video
     from jsonwalker.learner.envs import resolve_bodies
 
     check_output(args.out, (".gif", ".mp4"))
@@ -173,15 +174,41 @@ def _render(args: argparse.Namespace) -> int:
         env.action_space.seed(args.seed)
         policy = lambda obs: env.action_space.sample()  # noqa: E731
     frames, ret, done = [env.render()], 0.0, False
-    while not done:
-        obs, reward, terminated, truncated, _ = env.step(policy(obs))
-        ret += float(reward)
-        done = terminated or truncated
-        frames.append(env.render())
+    with _rendering(body.name, args) as advance:
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            ret += float(reward)
+            done = terminated or truncated
+            frames.append(env.render())
+            advance(1)
     env.close()
-    save_video(frames, args.out)
+    _save_video(frames, args.out)
     print(f"wrote {args.out}: {len(frames) - 1} steps, return {ret:.1f}")
     return 0
+
+
+@contextlib.contextmanager
+def _rendering(body: str, args: argparse.Namespace) -> Iterator[Callable[[int], None]]:
+    """A start line on stdout, then a progress bar over the episode's steps on stderr (on a terminal); yields
+    the bar's advance(k)."""
+    print(f"rendering {body}: an episode of up to {args.steps} steps (seed {args.seed}) to {args.out}", flush=True)
+    with _step_bar() as bar:
+        task = bar.add_task("episode", total=args.steps)
+        yield lambda k: bar.advance(task, k)
+
+
+def _save_video(frames: list, out: str) -> None:
+    """save_video, with a spinner on a terminal (a long episode's GIF takes a while to encode)."""
+    from rich.console import Console
+
+    from jsonwalker.bodies.video import save_video
+
+    console = Console(stderr=True)
+    if not console.is_terminal:
+        save_video(frames, out)
+        return
+    with console.status(f"writing {len(frames)} frames to {out}"):
+        save_video(frames, out)
 
 
 def _one_body(spec: str, found: list) -> "object":
@@ -196,15 +223,16 @@ def _render_model(args: argparse.Namespace) -> int:
 
     check_output(args.out, (".gif", ".mp4"))
     ckpt = resolve_checkpoint(args.model)
-    from jsonwalker.bodies.video import save_video
     from jsonwalker.learner.checkpoint import bodies_for
     from jsonwalker.learner.render import record_episode
 
     policy, cfg = policy_from_checkpoint(ckpt, what=args.model)
     body = _one_body(args.body or "the model's training bodies", bodies_for(args.body, ckpt))
-    frames, ret = record_episode(policy, body, seed=args.seed, max_episode_steps=args.steps,
-                                 hardcore=args.hardcore, obs_mode=cfg.env.obs_mode, grid_overlay=args.grid_overlay)
-    save_video(frames, args.out)
+    with _rendering(body.name, args) as advance:
+        frames, ret = record_episode(policy, body, seed=args.seed, max_episode_steps=args.steps,
+                                     hardcore=args.hardcore, obs_mode=cfg.env.obs_mode,
+                                     grid_overlay=args.grid_overlay, progress=advance)
+    _save_video(frames, args.out)
     print(f"wrote {args.out}: {len(frames) - 1} steps, return {ret:.1f}")
     return 0
 
@@ -260,13 +288,13 @@ def _train_service(args: argparse.Namespace, cfg) -> int:
 def _evaluate(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.markup import escape
-    from rich.progress import Progress
     from rich.table import Table
 
     from jsonwalker.learner.checkpoint import bodies_for, policy_from_checkpoint, resolve_checkpoint
     from jsonwalker.learner.envs import resolve_bodies
 
-    check_output(args.out, (".csv", ".json"))   # before the episodes: they may take hours
+    if args.out is not None:
+        check_output(args.out, (".csv", ".json"))   # before the episodes: they may take hours
     ckpt = bodies = None
     if args.bodies is not None:
         try:
@@ -282,8 +310,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
     policy, cfg = policy_from_checkpoint(ckpt, what=args.model)
     pairs = evaluation_pairs(bodies, args.episodes, args.seed)
-    with Progress(transient=True) as bar:
-        task = bar.add_task(f"{len(bodies)} bodies x {args.episodes} episodes", total=len(pairs))
+    with _step_bar() as bar:  # env steps, not episodes: the envs finish their episodes together
+        task = bar.add_task(f"{len(bodies)} bodies x {args.episodes} episodes", total=len(pairs) * args.steps)
         result = evaluate(policy, bodies, pairs, args.steps, args.hardcore, num_envs=args.envs,
                           obs_mode=cfg.env.obs_mode, progress=lambda k: bar.advance(task, k))
     table = Table(title=f"{args.model} on {args.bodies or 'its training bodies'} ({args.episodes} episodes per body)")
@@ -295,9 +323,20 @@ def _evaluate(args: argparse.Namespace) -> int:
     console = Console()
     console.print(table)
     console.print(f"mean return {result.mean:.1f}; solved {result.solved_fraction:.1%} of {len(bodies)} bodies")
-    out = result.write(args.out)
-    console.print(f"wrote {out}")
+    if args.out is not None:
+        console.print(f"wrote {result.write(args.out)}")
     return 0
+
+
+def _step_bar() -> "Progress":
+    """A progress bar on stderr (steps done, rate, time left), shown only where stderr is a terminal."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    console = Console(stderr=True)
+    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("steps"),
+                    TimeElapsedColumn(), TextColumn("left"), TimeRemainingColumn(), console=console,
+                    transient=True, disable=not console.is_terminal)
 
 
 def check_output(path: str, suffixes: Sequence[str], option: str = "--out") -> Path:
@@ -364,8 +403,25 @@ def _grid_show(args: argparse.Namespace) -> int:
     return 0
 
 
+class _HelpFormatter(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+    """Descriptions as laid out in the source; every option's default shown, except a flag's False and an
+    option's None (nothing to show)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if any(action.default is nothing for nothing in (None, False, argparse.SUPPRESS)) or action.default == [] \
+                or "%(default)" in text:
+            return text
+        return super()._get_help_string(action)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse whose usage errors are one line, like every other jsonwalker error."""
+    """argparse whose usage errors are one line, like every other jsonwalker error, and whose help shows the
+    defaults (every subcommand's parser is one of these)."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"jsonwalker: error: {_one_line(message)} (see {self.prog} --help)\n")
@@ -398,35 +454,100 @@ def _minutes(text: str) -> float:
     return value
 
 
+_WIDTH = 100  # what the help's own paragraphs are wrapped to
+
+
+def _usage_lines(command: str) -> str:
+    """The module docstring's summary lines for `command` (e.g. "jsonwalker render"), with their continuations."""
+    out: list[str] = []
+    for line in __doc__.split("\nHeavy imports")[0].splitlines():
+        if line.startswith("    jsonwalker "):
+            keep = line.strip().startswith(command + " ")
+        elif not line.startswith("     "):
+            keep = False
+        if keep:
+            out.append(line)
+    return "\n".join(out)
+
+
+def preset_folders() -> list[Path]:
+    """Where `train --help` looks for presets: configs/ in the working directory, then configs/ of the checkout
+    this jsonwalker runs from (an editable install; a wheel carries no presets); those that exist, once each."""
+    found: list[Path] = []
+    for folder in (Path.cwd() / "configs", Path(__file__).resolve().parents[1] / "configs"):
+        if folder.is_dir() and all(folder.resolve() != f.resolve() for f in found):
+            found.append(folder)
+    return found
+
+
+def _presets_help() -> str:
+    """`train --help`'s list of presets, by folder."""
+    here = Path(__file__).resolve().parents[1]
+    lines = [_fill(f"Presets (--config): the YAML files under configs/ of the working directory ({Path.cwd()}) "
+                   f"and of the jsonwalker checkout ({here}), subfolders included.")]
+    folders = preset_folders()
+    if not folders:
+        lines.append("  none found: neither has a configs/ folder (clone the repository for its presets)")
+    for folder in folders:
+        names = sorted((str(p.relative_to(folder)) for p in folder.rglob("*.yaml")),
+                       key=lambda n: (n.count("/"), n))
+        try:
+            shown_folder = str(folder.relative_to(Path.cwd()))
+        except ValueError:
+            shown_folder = str(folder)
+        lines.append(_fill(f"{shown_folder}/: " + (", ".join(names) if names else "no .yaml files"),
+                           initial_indent="  ", subsequent_indent="      "))
+    lines.append(_fill("e.g. jsonwalker train --config configs/smoke.yaml (the main job in miniature), "
+                       "--config configs/table1/mlp.yaml (a Table 1 row)"))
+    return "\n".join(lines)
+
+
+def _fill(text: str, **kw) -> str:
+    return textwrap.fill(text, width=_WIDTH, break_on_hyphens=False, break_long_words=False, **kw)
+
+
+def _command(sub: "argparse._SubParsersAction", name: str, help: str, description: str | None = None,
+             **kw) -> argparse.ArgumentParser:
+    """A subcommand's parser, whose `--help` opens with `help` (or `description`) as a sentence; its paragraphs
+    wrapped, indented ones (usage lines) kept as they are."""
+    text = description or f"{help[0].upper()}{help[1:]}."
+    text = "\n\n".join(part if part.startswith(" ") else _fill(part)
+                       for part in text.split("\n\n"))
+    return sub.add_parser(name, help=help, description=text, **kw)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="jsonwalker", description=__doc__.split("\n")[0])
+    summary, _, notes = __doc__.partition("\nHeavy imports")
+    parser = _Parser(prog="jsonwalker", description=summary.rstrip(), epilog="Heavy imports" + notes.rstrip())
     parser.add_argument("--debug", action="store_true",
                         help="on an error, show the full traceback (also: JSONWALKER_DEBUG=1)")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                help="one of these; `jsonwalker COMMAND --help` for its options")
 
-    bodies_p = sub.add_parser("bodies", help="list, validate and draw body files")
-    bsub = bodies_p.add_subparsers(dest="bodies_command", required=True)
-    p = bsub.add_parser("list", help="bundled bodies and datasets")
+    bodies_p = _command(sub, "bodies", "list, validate and draw body files")
+    bsub = bodies_p.add_subparsers(dest="bodies_command", required=True, metavar="SUBCOMMAND",
+                                   help="what to do with bodies")
+    p = _command(bsub, "list", "bundled bodies and datasets")
     p.set_defaults(run=_bodies_list)
-    p = bsub.add_parser("validate", help="check body files; exit 1 if any is invalid")
-    p.add_argument("paths", nargs="+", metavar="PATH")
+    p = _command(bsub, "validate", "check body files; exit 1 if any is invalid")
+    p.add_argument("paths", nargs="+", metavar="PATH", help="body JSON files; each gets one line, ok or the error")
     p.set_defaults(run=_bodies_validate)
-    p = bsub.add_parser("show", help="draw a body at rest")
+    p = _command(bsub, "show", "draw a body at rest")
     p.add_argument("body", metavar="BODY", help="a body: bundled name (dog), bundled dataset's body (bipedal-s11-k1) "
                                                "or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.set_defaults(run=_bodies_show)
-    p = bsub.add_parser("generate", help="write a dataset of randomized bodies, split by segment count",
-                        description="Write DIR/{train,valid,test}/*.json and DIR/manifest.json. The same seed and "
+    p = _command(bsub, "generate", "write a dataset of randomized bodies, split by segment count",
+                 description="Write DIR/{train,valid,test}/*.json and DIR/manifest.json. The same seed and "
                                     "options give byte-identical files.")
     p.add_argument("--out", required=True, metavar="DIR", help="folder to create (must be empty, unless --force)")
     p.add_argument("--seed", required=True, type=int, help="non-negative integer; the only source of randomness")
-    p.add_argument("--family", default="bipedal", help="body family: bipedal (default) or centipede")
-    p.add_argument("--segments", default="1..12", metavar="COUNTS", help="segment counts (default 1..12)")
+    p.add_argument("--family", default="bipedal", help="body family: bipedal or centipede")
+    p.add_argument("--segments", default="1..12", metavar="COUNTS", help="segment counts: 1..12, 1-12, 1,2,4")
     p.add_argument("--per-count", type=_count(1, MAX_PER_COUNT), default=10, metavar="K",
-                   help="bodies per segment count (default 10)")
+                   help="bodies per segment count")
     p.add_argument("--tolerance", type=float, default=0.25,
-                   help="each dimension drawn within canonical * (1 +- tolerance); in [0, 1) (default 0.25)")
+                   help="each dimension drawn within canonical * (1 +- tolerance); in [0, 1)")
     p.add_argument("--train", metavar="COUNTS",
                    help="segment counts for training (default: those of 1,2,4,6,10,12 in --segments)")
     p.add_argument("--valid", metavar="COUNTS",
@@ -435,37 +556,43 @@ def build_parser() -> argparse.ArgumentParser:
                    help="segment counts for testing (default: those of 5,9,11 in --segments)")
     p.add_argument("--force", action="store_true", help="replace DIR if it exists and is not empty")
     p.set_defaults(run=_bodies_generate)
-    p = bsub.add_parser("sheet", help="draw every body of a dataset split in one picture")
+    p = _command(bsub, "sheet", "draw every body of a dataset split in one picture")
     p.add_argument("dataset", metavar="DIR_OR_DATASET", help="bundled dataset name (e.g. paper-bipedal) or folder")
     p.add_argument("--out", required=True, help="PNG file to write")
-    p.add_argument("--split", default="train", choices=["train", "valid", "test"], help="default: train")
+    p.add_argument("--split", default="train", choices=["train", "valid", "test"], help="which split to draw")
     p.set_defaults(run=_bodies_sheet)
 
-    grid_p = sub.add_parser("grid", help="the body-space and motor-space grids")
-    gsub = grid_p.add_subparsers(dest="grid_command", required=True)
-    p = gsub.add_parser("show", help="draw a body with its grid, the grid's channels and the motor cells")
+    grid_p = _command(sub, "grid", "the body-space and motor-space grids")
+    gsub = grid_p.add_subparsers(dest="grid_command", required=True, metavar="SUBCOMMAND",
+                                 help="what to do with the grids")
+    p = _command(gsub, "show", "draw a body with its grid, the grid's channels and the motor cells")
     p.add_argument("body", metavar="BODY", help="a body: bundled name (dog), bundled dataset's body (bipedal-s11-k1) "
                                                "or JSON file")
     p.add_argument("--out", required=True, help="PNG file to write")
     p.add_argument("--steps", type=_count(0, MAX_STEPS), default=0,
-                   help="random steps before the picture (default 0: at rest)")
+                   help="random steps before the picture (0: at rest)")
     p.add_argument("--seed", type=int, default=0, help="terrain and action seed when --steps > 0")
     p.set_defaults(run=_grid_show)
 
-    p = sub.add_parser("render", help="render one episode to a .gif or .mp4")
+    p = _command(sub, "render", "render one episode to a .gif or .mp4",
+                 description="Render one episode to a .gif or .mp4, with a progress bar over its steps on a "
+                             "terminal (else a start line).\n\n" + _usage_lines("jsonwalker render"))
     p.add_argument("--body", help="a body (dog, bipedal-s11-k1, a JSON file) or DATASET:SPLIT, whose first body is "
                                    "taken (default: bipedal; with --model, the first body it was trained on)")
     p.add_argument("--out", required=True, help="video file to write (.gif or .mp4)")
     p.add_argument("--policy", choices=["random", "zero", "heuristic"], default="random",
                    help="who acts; 'heuristic' is Gymnasium's BipedalWalker controller (bipedal body only)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=_count(1, MAX_STEPS), default=1600, help="episode step limit (default 1600)")
-    p.add_argument("--hardcore", action="store_true")
+    p.add_argument("--seed", type=int, default=0, help="terrain seed of the episode (and of --policy random)")
+    p.add_argument("--steps", type=_count(1, MAX_STEPS), default=1600, help="episode step limit")
+    p.add_argument("--hardcore", action="store_true", help="BipedalWalkerHardcore's terrain (stumps, pits, stairs)")
     p.add_argument("--model", help="a trained policy (zoo:NAME, MLflow model URI, run id or .pt file) instead of --policy")
-    p.add_argument("--grid-overlay", action="store_true", help="draw the body-space grid over the robot")
+    p.add_argument("--grid-overlay", action="store_true",
+                   help="draw the body-space grid over the robot (occupied cells blue for depth group 0, orange "
+                        "for 1; motor cells outlined red), with a legend; the view shifts so the whole grid shows")
     p.set_defaults(run=_render)
 
-    p = sub.add_parser("train", help="train a policy (PPO/A2C) from a config preset, logged to MLflow")
+    p = _command(sub, "train", "train a policy (PPO/A2C) from a config preset, logged to MLflow",
+                 epilog=_presets_help())
     p.add_argument("--config", help="YAML preset, e.g. configs/canonical-mlp.yaml (with --resume: the run's own "
                                     "config when left out)")
     p.add_argument("--serial", action="store_true", help="sample and learn in one process (no Ray)")
@@ -482,23 +609,28 @@ def build_parser() -> argparse.ArgumentParser:
                         "episodes done and --resume finishes it)")
     p.set_defaults(run=_train)
 
-    zoo_p = sub.add_parser("zoo", help="trained champions shipped with the package")
-    zsub = zoo_p.add_subparsers(dest="zoo_command", required=True)
-    p = zsub.add_parser("list", help="each zoo model with its Table 1 numbers and the command that made it")
+    zoo_p = _command(sub, "zoo", "trained champions shipped with the package")
+    zsub = zoo_p.add_subparsers(dest="zoo_command", required=True, metavar="SUBCOMMAND",
+                                help="what to do with the zoo")
+    p = _command(zsub, "list", "each zoo model with its Table 1 numbers and the command that made it")
     p.set_defaults(run=_zoo_list)
 
-    p = sub.add_parser("evaluate", help="deterministic evaluation on fixed (body, seed) pairs")
+    p = _command(sub, "evaluate", "deterministic evaluation on fixed (body, seed) pairs",
+                 description="Deterministic evaluation on fixed (body, seed) pairs: a table of returns per body "
+                             "on stdout, a progress bar over env steps on a terminal; a file only with --out.")
     p.add_argument("--model", required=True,
                    help="zoo:NAME, MLflow model URI (models:/NAME@ALIAS), run id, or .pt file")
     p.add_argument("--bodies", help="DATASET:SPLIT (e.g. paper-bipedal:test), body names or files (default: the "
                                     "bodies the model was trained on, carried in its checkpoint)")
-    p.add_argument("--episodes", type=_count(1, MAX_EPISODES), default=100, help="episodes per body (default 100)")
+    p.add_argument("--episodes", type=_count(1, MAX_EPISODES), default=100, help="episodes per body")
     p.add_argument("--seed", type=int, default=EvalConfig().final_seed,
-                   help="terrain seed of each body's first episode (default: the final evaluations' range)")
-    p.add_argument("--steps", type=_count(1, MAX_STEPS), default=1600, help="episode step limit (default 1600)")
-    p.add_argument("--hardcore", action="store_true")
+                   help="terrain seed of each body's first episode; the default is eval.final_seed, where the "
+                        "final evaluations' seeds start")
+    p.add_argument("--steps", type=_count(1, MAX_STEPS), default=1600, help="episode step limit")
+    p.add_argument("--hardcore", action="store_true", help="BipedalWalkerHardcore's terrain (stumps, pits, stairs)")
     p.add_argument("--envs", type=_count(1, MAX_ENVS), default=16, help="envs stepped together (keep it fixed to compare results bit for bit)")
-    p.add_argument("--out", default="evaluation.csv", help="results file, .csv (per body) or .json (per episode)")
+    p.add_argument("--out", help="also write the results to this file, .csv (per body) or .json (per episode); "
+                                 "without it nothing is written")
     p.set_defaults(run=_evaluate)
     return parser
 

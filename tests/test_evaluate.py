@@ -134,3 +134,16 @@ def test_bodies_that_share_a_name_keep_a_row_each(tmp_path):
     assert len(carried) == 2 and carried[0].to_dict() != carried[1].to_dict()
     with pytest.raises(ValueError, match="two bodies share the key 'walker'"):
         EvalResult(["walker", "walker"], [(0, 1), (1, 1)], [1.0, 2.0], [1, 1])
+
+
+def test_progress_counts_env_steps_so_an_eta_moves_mid_episode(setup):
+    """evaluate() reports progress every batch step, not only when an episode ends (with its envs side by side
+    they end together, and a bar over episodes stood still until then): an episode that ends early counts its
+    remaining steps, so the total is pairs x step limit."""
+    policy, bodies, pairs = setup
+    calls: list[int] = []
+    result = evaluate(policy, bodies, pairs, max_episode_steps=60, num_envs=len(pairs), progress=calls.append)
+    assert sum(calls) == len(pairs) * 60
+    first_end = min(result.lengths)
+    assert len(calls) == max(result.lengths) and all(k > 0 for k in calls)
+    assert sum(calls[: first_end - 1]) == (first_end - 1) * len(pairs)   # every env's step counted as it went
