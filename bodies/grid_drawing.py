@@ -22,6 +22,9 @@ from jsonwalker.bodies.grid_layout import BodyGrid
 
 DEPTH_COLORS = ((0.12, 0.47, 0.71), (1.0, 0.5, 0.05))  # depth group 0 (front) blue, 1 (back) orange
 MOTOR_COLOR = (0.84, 0.15, 0.16)
+LEGEND = (("occupied cell, depth group 0 (front parts)", DEPTH_COLORS[0]),
+          ("occupied cell, depth group 1 (back parts)", DEPTH_COLORS[1]),
+          ("motor cell (output grid, one per motor)", MOTOR_COLOR))
 
 
 # -- overlay on environment frames ---------------------------------------------------------------------------
@@ -63,6 +66,34 @@ def overlay_grid(frame: np.ndarray, spec: GridSpec, grid: np.ndarray, motor_cell
     return out.round().clip(0, 255).astype(np.uint8)
 
 
+def grid_box(spec: GridSpec, centre_px: tuple[float, float], px_per_m: float = SCALE) -> tuple[float, float, float,
+                                                                                                float]:
+    """The grid's outline in frame pixels, (left, top, right, bottom), for a Hull origin at `centre_px` (as
+    overlay_grid takes it); cell (row, col) spans `left + col * cell` to `left + (col + 1) * cell` across."""
+    cx, cy = centre_px
+    half_w, half_h = spec.width * spec.cell * px_per_m / 2, spec.height * spec.cell * px_per_m / 2
+    return cx - half_w, cy - half_h, cx + half_w, cy + half_h
+
+
+def draw_legend(frame: np.ndarray) -> np.ndarray:
+    """`frame` with the overlay's legend (a swatch and a line per colour) in its top-right corner, below the
+    16-pixel caption band that `learner.render.caption` may draw."""
+    from PIL import Image, ImageDraw
+
+    im = Image.fromarray(np.ascontiguousarray(frame))
+    draw = ImageDraw.Draw(im, "RGBA")
+    width = max(int(draw.textlength(text)) for text, _ in LEGEND) + 24
+    x0, y0, line = im.width - width - 4, 20, 13
+    draw.rectangle([x0, y0, im.width - 4, y0 + line * len(LEGEND) + 6], fill=(255, 255, 255, 200),
+                   outline=(40, 40, 40, 255))
+    for k, (text, rgb) in enumerate(LEGEND):
+        y = y0 + 4 + k * line
+        colour = tuple(int(255 * c) for c in rgb)
+        draw.rectangle([x0 + 5, y + 1, x0 + 14, y + 10], fill=colour)
+        draw.text((x0 + 19, y), text, fill=(0, 0, 0))
+    return np.asarray(im)
+
+
 def _blend(img: np.ndarray, mask: np.ndarray, rgb: tuple[int, int, int], alpha: float) -> None:
     img[mask] = img[mask] * (1 - alpha) + np.array(rgb, np.float32) * alpha
 
@@ -100,6 +131,14 @@ def grid_state(body: Body, spec: GridSpec, steps: int = 0, seed: int = 0) -> tup
     return posed_body(body, env.parts), layout, q, grid, motors
 
 
+def parts_summary(body: Body) -> str:
+    """How many parts, joints and motors `body` has, and how many of the parts and joints the flat observation
+    reports (`ReportState`): what the grid picture's title says."""
+    parts, joints = len(body.parts), len(body.hinges)
+    return (f"{parts} parts ({len(body.reported_parts)} of them reported in the observation), {joints} joints "
+            f"({len(body.reported_hinges)} reported), {len(body.motors)} motors")
+
+
 _SHORT = {"angle": "angle", "angular_velocity": "ang. velocity", "vx": "vx", "vy": "vy", "contact": "contact",
           "joint_angle_a": "joint angle @A", "joint_speed_a": "joint speed @A", "joint_angle_b": "joint angle @B",
           "joint_speed_b": "joint speed @B", "occupancy": "occupancy (count)"}
@@ -118,13 +157,25 @@ def _window(occupied: np.ndarray, spec: GridSpec, margin: int = 2) -> tuple[int,
 def save_grid_picture(body: Body, out: str | Path, spec: GridSpec | None = None, steps: int = 0,
                       seed: int = 0) -> Path:
     """A PNG: the body with the grid over it (left), every channel as a heat map and the motor grid (right)."""
+    import matplotlib.pyplot as plt
+
+    fig = grid_figure(body, spec, steps, seed)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, bbox_inches="tight")
+    plt.close(fig)
+    return out
+
+
+def grid_figure(body: Body, spec: GridSpec | None = None, steps: int = 0, seed: int = 0) -> Any:
+    """save_grid_picture's matplotlib Figure (the body-space axes first)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
-    from jsonwalker.bodies.drawing import draw_body
+    from jsonwalker.bodies.drawing import draw_body, label_parts
 
     spec = GridSpec.of(spec)
     posed, layout, q, grid, motors = grid_state(body, spec, steps, seed)
@@ -144,7 +195,7 @@ def save_grid_picture(body: Body, out: str | Path, spec: GridSpec | None = None,
     # Left: the body, the grid, occupied cells by depth group, motors in their motor-grid cells.
     ax = fig.add_subplot(outer[0])
     ax.set_anchor("N")
-    draw_body(ax, posed, labels=steps <= 0, joints=True)
+    draw_body(ax, posed, labels=False, joints=True)
     for c in range(spec.width + 1):
         ax.plot([left + c * cell_px] * 2, [top, top - spec.height * cell_px], color="0.7", lw=0.5, zorder=0)
     for r in range(spec.height + 1):
@@ -155,18 +206,24 @@ def save_grid_picture(body: Body, out: str | Path, spec: GridSpec | None = None,
                                    facecolor=(*DEPTH_COLORS[d % 2], 0.2), edgecolor=DEPTH_COLORS[d % 2], lw=1.2,
                                    zorder=3 + d * 0.1))
     scale, offset = spec.motor_centre
+    in_cell: dict[tuple[int, int], list[str]] = {}  # motors of both depth groups that share a cell: one label
     for i, (d, r, c) in enumerate(motors):
+        in_cell.setdefault((r, c), []).append(f"m{i}")
+    for (r, c), names in in_cell.items():
         x0 = left + (scale * c + offset - scale / 2) * cell_px
         y0 = top - (scale * r + offset + scale / 2) * cell_px
         ax.add_patch(Rectangle((x0, y0), scale * cell_px, scale * cell_px, fill=False, ls="--", lw=1.1,
                                edgecolor=MOTOR_COLOR, zorder=7))
-        ax.text(x0 + 1.5, y0 + scale * cell_px - 1.5, f"m{i}", fontsize=6.5, color=MOTOR_COLOR, ha="left", va="top",
-                zorder=8)
+        ax.text(x0 + 1.5, y0 + scale * cell_px - 1.5, ",".join(names), fontsize=6.5, color=MOTOR_COLOR, ha="left",
+                va="top", zorder=8, bbox={"facecolor": "white", "alpha": 0.7, "pad": 0.5, "lw": 0})
     ax.plot(hx, hy, "+", color="black", ms=12, mew=1.5, zorder=9)
     ax.set_xlim(left + c0 * cell_px, left + (c1 + 1) * cell_px)
     ax.set_ylim(top - (r1 + 1) * cell_px, top - r0 * cell_px)
     ax.set_xticks([left + (c + 0.5) * cell_px for c in range(c0, c1 + 1)], [str(c) for c in range(c0, c1 + 1)])
     ax.set_yticks([top - (r + 0.5) * cell_px for r in range(r0, r1 + 1)], [str(r) for r in range(r0, r1 + 1)])
+    if steps <= 0:
+        ax.apply_aspect()  # the axes' final box: label_parts places the labels in its scale
+        label_parts(ax, posed)
     ax.tick_params(labelsize=7, length=0)
     ax.set_xlabel("col (x grows to the right)", fontsize=8)
     ax.set_ylabel("row (0 at the top)", fontsize=8)
@@ -230,10 +287,5 @@ def save_grid_picture(body: Body, out: str | Path, spec: GridSpec | None = None,
               fontsize=7.5, va="center", ha="left")
 
     state = "at rest" if steps <= 0 else f"after {steps} random steps (seed {seed})"
-    fig.suptitle(f"{body.name} {state}: {len(body.reported_parts)} reported parts, "
-                 f"{len(body.reported_hinges)} reported joints, {layout.n_motors} motors", fontsize=11, y=0.995)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, bbox_inches="tight")
-    plt.close(fig)
-    return out
+    fig.suptitle(f"{body.name} {state}: {parts_summary(body)}", fontsize=11, y=0.995)
+    return fig

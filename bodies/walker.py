@@ -44,7 +44,8 @@ With `grid={"lidar": True}` the body grid has a 21st channel, the lidar's: 1.0 i
 point (rays that hit terrain within range; `lidar_points()`, relative to the Hull's origin, as the rays
 are cast from it), as the original paper code's grid had.
 `obs_mode="flat+grid"` gives a dict of `flat` (the flat vector above) and `body_grid` (for FlatMLP).
-`render_grid=True` overlays the occupied grid cells and the motor cells on "rgb_array" frames.
+`render_grid=True` overlays the occupied grid cells and the motor cells on "rgb_array" frames, with a legend,
+the view shifted so the whole grid's width shows (`render`).
 Many envs are cheaper to encode together: in obs_mode "flat", `grid_layout` and `grid_rotations()` are
 all `bodies.grid_batch.GridBatch` needs (the sampler and evaluation do this, `bodies.grid_observations`).
 
@@ -117,6 +118,7 @@ BodySource = "str | os.PathLike[str] | Mapping[str, Any] | Body"
 OBS_MODES = ("flat", "grid", "flat+grid", "tokens")
 _LAYOUTS: dict[tuple, tuple[Body, BodyGrid]] = {}  # JSONWalker.grid_layout's cache (oldest dropped first)
 _MAX_LAYOUTS = 1024
+GRID_MARGIN_PX = 4  # the grid overlay's gap to the frame's left edge
 
 
 class _Contacts(contactListener):
@@ -215,6 +217,7 @@ class JSONWalker(BipedalWalker):
         self.joints: list[Any] = []
         self._pad_obs, self._pad_action = pad_obs, pad_action
         self.obs_mode, self.grid_spec, self.render_grid = obs_mode, GridSpec.of(grid), render_grid
+        self.grid_centre_px: tuple[float, float] | None = None  # the last overlay frame's Hull origin (render)
         self._grid_obs = obs_mode in ("grid", "flat+grid")
         first = load_body(body)
         n_obs = pad_obs if pad_obs is not None else first.obs_size
@@ -474,13 +477,28 @@ class JSONWalker(BipedalWalker):
                 "lidar": self._obs[n - LIDAR_RAYS:n].copy()}
 
     def render(self):
-        frame = super().render()
-        if self.render_grid and frame is not None and self.hull is not None:
-            from jsonwalker.bodies.grid_drawing import overlay_grid
+        """v3's frame; with `render_grid` (rgb_array) the grid overlay and its legend, the view shifted right
+        so that the grid's rear half shows (v3 keeps the Hull 4 m from the frame's left edge, less than half
+        the paper grid's 10.88 m): `grid_centre_px` then holds the Hull's origin in the frame's pixels."""
+        if not (self.render_grid and self.render_mode == "rgb_array" and self.hull is not None):
+            return super().render()
+        from jsonwalker.bodies.grid_drawing import draw_legend, overlay_grid
 
-            grid, motors = self.encode_grid()
-            x, y = self.hull.position  # v3's frames: the last VIEWPORT_W columns of a surface scrolled by `scroll`
-            left = int(VIEWPORT_W + max(0.0, self.scroll) * SCALE) - VIEWPORT_W
-            centre = (x * SCALE - left, VIEWPORT_H - y * SCALE)
-            frame = overlay_grid(frame, self.grid_spec, grid, motors[: self._grid.n_motors], centre)
-        return frame
+        x, y = self.hull.position
+        need = self.grid_spec.width * self.grid_spec.cell / 2 + GRID_MARGIN_PX / SCALE  # metres left of the Hull
+        scroll = self.scroll
+        view = max(0.0, scroll)  # v3's frame: the last VIEWPORT_W columns of a surface `view` metres wider
+        self.scroll = view - min(view, max(0.0, need - (x - view)))  # as far left as the world's start allows
+        try:
+            frame = super().render()
+            left = int(VIEWPORT_W + self.scroll * SCALE) - VIEWPORT_W
+        finally:
+            self.scroll = scroll
+        pad = min(VIEWPORT_W, max(0, math.ceil(need * SCALE - (x * SCALE - left))))
+        if pad:  # near the world's start: the frame's left edge column continued leftwards
+            frame = np.pad(frame, ((0, 0), (pad, 0), (0, 0)), mode="edge")[:, :VIEWPORT_W]
+            left -= pad
+        self.grid_centre_px = (x * SCALE - left, VIEWPORT_H - y * SCALE)
+        grid, motors = self.encode_grid()
+        frame = overlay_grid(frame, self.grid_spec, grid, motors[: self._grid.n_motors], self.grid_centre_px)
+        return draw_legend(frame)

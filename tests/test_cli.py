@@ -81,8 +81,13 @@ def test_render_grid_overlay_draws_on_the_frames(tmp_path):
         gif = Image.open(out)
         gif.seek(2)
         frames[name] = np.asarray(gif.convert("RGB"), np.int16)
+    from jsonwalker.bodies.grid_drawing import LEGEND
+
     changed = np.abs(frames["grid"] - frames["plain"]).sum(-1) > 0
-    assert 0.001 < changed.mean() < 0.5  # cells and motor marks drawn, the scene still there
+    assert 0.001 < changed.mean() < 0.9   # the overlay drawn (the view shifted), the scene still there
+    for _, rgb in LEGEND:   # the legend's swatches (GIF colours are quantized: near, not equal)
+        near = lambda frame: (np.abs(frame - [int(255 * c) for c in rgb]).max(-1) < 12).sum()  # noqa: E731
+        assert near(frames["grid"]) >= 80 > near(frames["plain"])
 
 
 def test_render_refuses_an_unknown_video_format(tmp_path):

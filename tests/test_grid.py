@@ -539,22 +539,66 @@ def test_env_pickles_with_grid_options():
         JSONWalker(obs_mode="pixels")
 
 
-def test_rgb_frames_can_show_the_grid():
+def test_rgb_frames_show_the_whole_grid_with_a_legend():
+    """v3's view keeps the Hull 4 m from the frame's left edge, less than half the 24 x 24 grid's 10.88 m, so its
+    rear cells fell off the frame; the overlay's view shifts (and, near the world's start, pads) so every cell
+    is inside, the Hull where grid_centre_px says, and a legend names the colours."""
+    from jsonwalker.bodies.grid_drawing import LEGEND, MOTOR_COLOR, grid_box
+    from jsonwalker.bodies.heuristic import HeuristicPolicy
+
     plain = JSONWalker(body="bipedal", render_mode="rgb_array")
     shown = JSONWalker(body="bipedal", render_mode="rgb_array", render_grid=True)
     plain.reset(seed=0)
-    shown.reset(seed=0)
-    a, b = plain.render(), shown.render()
-    assert a.shape == b.shape == (400, 600, 3) and b.dtype == np.uint8
-    changed = np.any(a != b, axis=-1)
-    rows, cols = np.nonzero(changed)
-    x, y = plain.hull.position
-    cx, cy = x * SCALE - int(max(0.0, plain.scroll) * SCALE + 600) + 600, 400 - y * SCALE
-    half = 12 * CELL_PX + 2
-    assert changed.mean() > 0.05
-    assert cols.min() >= cx - half and cols.max() <= cx + half and rows.min() >= cy - half - 1
-    red = (b[..., 0] > 180) & (b[..., 1] < 90) & (b[..., 2] < 90) & ~((a[..., 0] > 180) & (a[..., 1] < 90))
-    assert red.sum() > 20  # the motor cells' outlines
+    obs, _ = shown.reset(seed=0)
+    policy = HeuristicPolicy(shown.obs_names)
+    for steps in (0, 250):   # at the world's start, and walking (v3's view scrolling with the Hull)
+        for _ in range(steps):
+            obs, *_ = shown.step(policy(obs))
+        frame = shown.render()
+        assert frame.shape == (400, 600, 3) and frame.dtype == np.uint8
+        x, y = shown.hull.position
+        v3_hull_px = x * SCALE - (int(600 + max(0.0, shown.scroll) * SCALE) - 600)
+        assert v3_hull_px < 12 * CELL_PX   # in v3's own view the grid's rear would be cut off
+        left, top, right, bottom = grid_box(shown.grid_spec, shown.grid_centre_px)
+        assert 0 <= left and right <= 600 and right - left == pytest.approx(24 * CELL_PX)
+        assert 0 <= top and shown.grid_centre_px[1] == pytest.approx(400 - y * SCALE)
+        cx, cy = (int(v) for v in shown.grid_centre_px)
+        hull = np.all(np.abs(frame[cy - 3:cy + 4, cx - 3:cx + 4].astype(int) - (127, 51, 229)) < 40, axis=-1)
+        assert hull.mean() > 0.3   # the Hull is drawn where the overlay centres the grid
+        inside = frame[int(top):int(bottom), max(int(left), 0):int(right)].astype(int)
+        motor = np.array(MOTOR_COLOR) * 255 * 0.9
+        assert (np.abs(inside - motor).max(-1) < 30).sum() > 20   # the motor cells' outlines, inside the grid
+        for _, rgb in LEGEND:   # each colour's swatch in the legend, top right, clear of the grid
+            swatch = np.all(frame[:, int(right):] == [int(255 * c) for c in rgb], axis=-1)
+            assert swatch.sum() >= 80
+    assert shown.scroll > 0 and not np.array_equal(frame, plain.render())
+
+
+def test_a_12_segment_body_counts_all_its_parts():
+    """The grid picture's title said "5 reported parts" for a body of 16: both numbers, said as what they are."""
+    from jsonwalker.bodies.drawing import part_labels
+    from jsonwalker.bodies.grid_drawing import parts_summary
+
+    body = load_body("bipedal-s12-k2")
+    assert parts_summary(body) == "16 parts (5 of them reported in the observation), 15 joints (4 reported), 4 motors"
+    texts = [text for text, _, _ in part_labels(body)]
+    assert texts == ["Hull", "BackThigh", "BackShin", "FrontThigh", "FrontShin", "Segment0..10"]
+
+
+def test_grid_picture_labels_do_not_overlap():
+    """`grid show` of a 12-segment body: every label's drawn box clear of every other's (before, its eleven
+    segment names were printed on top of one another)."""
+    import matplotlib.pyplot as plt
+
+    from jsonwalker.bodies.grid_drawing import grid_figure
+
+    fig = grid_figure(load_body("bipedal-s12-k2"))
+    fig.canvas.draw()
+    boxes = [t.get_window_extent() for t in fig.axes[0].texts if t.get_text()]
+    plt.close(fig)
+    assert len(boxes) == 6 + 2   # the part labels (the segments as one), the motor cells' (two motors each)
+    for a, b in itertools.combinations(boxes, 2):
+        assert not a.overlaps(b), (a, b)
 
 
 def test_cli_grid_show_writes_a_picture(tmp_path):
