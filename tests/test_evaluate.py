@@ -97,7 +97,9 @@ def test_video_frames_say_body_checkpoint_and_return(setup):
     from jsonwalker.learner.render import record_episode
 
     policy, bodies, _ = setup
-    plain, ret = record_episode(policy, bodies[0], max_episode_steps=3)
+    steps: list[int] = []
+    plain, ret = record_episode(policy, bodies[0], max_episode_steps=3, progress=steps.append)
+    assert steps == [1, 1, 1]   # render's progress bar: one tick per step
     labelled, ret2 = record_episode(policy, bodies[0], max_episode_steps=3, label="step-000012288")
     assert ret2 == ret and len(labelled) == len(plain) == 4
     for a, b in zip(plain, labelled):
