@@ -44,11 +44,14 @@ import re
 import sys
 import textwrap
 from pathlib import Path
-from typing import Callable, Iterator, NoReturn, Sequence
+from typing import TYPE_CHECKING, Callable, Iterator, NoReturn, Sequence
 
 from jsonwalker.bodies.datasets import MAX_PER_COUNT
 from jsonwalker.bodies.text import clean, shown
 from jsonwalker.learner.config import MAX_ENVS, MAX_EPISODES, MAX_STEPS, EvalConfig
+
+if TYPE_CHECKING:
+    from rich.progress import Progress
 
 
 def _bodies_list(args: argparse.Namespace) -> int:
@@ -328,10 +331,11 @@ def _evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _step_bar() -> "Progress":
-    """A progress bar on stderr (steps done, rate, time left), shown only where stderr is a terminal."""
+def _step_bar() -> Progress:
+    """A progress bar on stderr (steps done, time taken, time left), shown only where stderr is a terminal."""
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn,
+                               TimeRemainingColumn)
 
     console = Console(stderr=True)
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("steps"),
@@ -455,11 +459,13 @@ def _minutes(text: str) -> float:
 
 
 _WIDTH = 100  # what the help's own paragraphs are wrapped to
+_CHECKOUT = Path(__file__).resolve().parents[1]  # the repository, for an editable install
 
 
 def _usage_lines(command: str) -> str:
     """The module docstring's summary lines for `command` (e.g. "jsonwalker render"), with their continuations."""
     out: list[str] = []
+    keep = False
     for line in __doc__.split("\nHeavy imports")[0].splitlines():
         if line.startswith("    jsonwalker "):
             keep = line.strip().startswith(command + " ")
@@ -474,7 +480,7 @@ def preset_folders() -> list[Path]:
     """Where `train --help` looks for presets: configs/ in the working directory, then configs/ of the checkout
     this jsonwalker runs from (an editable install; a wheel carries no presets); those that exist, once each."""
     found: list[Path] = []
-    for folder in (Path.cwd() / "configs", Path(__file__).resolve().parents[1] / "configs"):
+    for folder in (Path.cwd() / "configs", _CHECKOUT / "configs"):
         if folder.is_dir() and all(folder.resolve() != f.resolve() for f in found):
             found.append(folder)
     return found
@@ -482,9 +488,8 @@ def preset_folders() -> list[Path]:
 
 def _presets_help() -> str:
     """`train --help`'s list of presets, by folder."""
-    here = Path(__file__).resolve().parents[1]
     lines = [_fill(f"Presets (--config): the YAML files under configs/ of the working directory ({Path.cwd()}) "
-                   f"and of the jsonwalker checkout ({here}), subfolders included.")]
+                   f"and of the jsonwalker checkout ({_CHECKOUT}), subfolders included.")]
     folders = preset_folders()
     if not folders:
         lines.append("  none found: neither has a configs/ folder (clone the repository for its presets)")
@@ -585,16 +590,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="terrain seed of the episode (and of --policy random)")
     p.add_argument("--steps", type=_count(1, MAX_STEPS), default=1600, help="episode step limit")
     p.add_argument("--hardcore", action="store_true", help="BipedalWalkerHardcore's terrain (stumps, pits, stairs)")
-    p.add_argument("--model", help="a trained policy (zoo:NAME, MLflow model URI, run id or .pt file) instead of --policy")
+    p.add_argument("--model",
+                   help="a trained policy (zoo:NAME, MLflow model URI, run id or .pt file) instead of --policy")
     p.add_argument("--grid-overlay", action="store_true",
                    help="draw the body-space grid over the robot (occupied cells blue for depth group 0, orange "
                         "for 1; motor cells outlined red), with a legend; the view shifts so the whole grid shows")
     p.set_defaults(run=_render)
 
     p = _command(sub, "train", "train a policy (PPO/A2C) from a config preset, logged to MLflow",
-                 epilog=_presets_help())
-    p.add_argument("--config", help="YAML preset, e.g. configs/canonical-mlp.yaml (with --resume: the run's own "
-                                    "config when left out)")
+                 description="Train a policy (PPO/A2C) from a config preset, logged to MLflow.\n\n"
+                             + _usage_lines("jsonwalker train"), epilog=_presets_help())
+    p.add_argument("--config", help="YAML preset (those found are listed below), e.g. configs/canonical-mlp.yaml "
+                                    "(with --resume: the run's own config when left out)")
     p.add_argument("--serial", action="store_true", help="sample and learn in one process (no Ray)")
     p.add_argument("--resume", metavar="RUN_ID|FILE",
                    help="continue this MLflow run from its last checkpoint; or a --state-file's state, in a new run "
@@ -617,7 +624,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = _command(sub, "evaluate", "deterministic evaluation on fixed (body, seed) pairs",
                  description="Deterministic evaluation on fixed (body, seed) pairs: a table of returns per body "
-                             "on stdout, a progress bar over env steps on a terminal; a file only with --out.")
+                             "on stdout, a progress bar over env steps on a terminal; a file only with --out.\n\n"
+                             + _usage_lines("jsonwalker evaluate"))
     p.add_argument("--model", required=True,
                    help="zoo:NAME, MLflow model URI (models:/NAME@ALIAS), run id, or .pt file")
     p.add_argument("--bodies", help="DATASET:SPLIT (e.g. paper-bipedal:test), body names or files (default: the "
@@ -628,7 +636,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "final evaluations' seeds start")
     p.add_argument("--steps", type=_count(1, MAX_STEPS), default=1600, help="episode step limit")
     p.add_argument("--hardcore", action="store_true", help="BipedalWalkerHardcore's terrain (stumps, pits, stairs)")
-    p.add_argument("--envs", type=_count(1, MAX_ENVS), default=16, help="envs stepped together (keep it fixed to compare results bit for bit)")
+    p.add_argument("--envs", type=_count(1, MAX_ENVS), default=16,
+                   help="envs stepped together (keep it fixed to compare results bit for bit)")
     p.add_argument("--out", help="also write the results to this file, .csv (per body) or .json (per episode); "
                                  "without it nothing is written")
     p.set_defaults(run=_evaluate)
