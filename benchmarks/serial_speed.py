@@ -2,7 +2,7 @@
 beside another commit's code.
 
     python benchmarks/serial_speed.py --presets table1/mlp table1/convlstm --against 9e6ed53 --rounds 2
-    python benchmarks/serial_speed.py --presets table1/mlp --set train.sampler_workers=2 train.threads=2
+    python benchmarks/serial_speed.py --presets table1/mlp --variant "2 cores=train.sampler_workers=2 train.threads=2"
 
 Each candidate runs the serial loop of `learner/serial.py` (weights to the sampler, `sampler.sample()`,
 `learner.update(fragment)`; `make_sampler`, so `train.sampler_workers` > 1 steps the envs in that many
@@ -60,15 +60,24 @@ def main() -> None:
     p.add_argument("--iterations", type=int, default=3, help="timed iterations per candidate and round")
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--against", metavar="COMMIT", help="also measure this commit's code (a temporary worktree)")
+    p.add_argument("--variant", action="append", default=[], metavar='"LABEL=KEY=VALUE ..."',
+                   help="this tree with these overrides as one more candidate")
     a = p.parse_args()
     with trees(ROOT, a.against) as found:
+        candidates = {name: (tree, []) for name, tree in found.items()}
+        for v in a.variant:
+            label, _, sets = v.partition("=")
+            if not sets:
+                raise SystemExit(f"--variant {v!r}: use LABEL=KEY=VALUE [KEY=VALUE ...]")
+            candidates[label] = (ROOT, sets.split())
         for preset in a.presets:
-            runs: dict[str, list[dict]] = {name: [] for name in found}
+            runs: dict[str, list[dict]] = {name: [] for name in candidates}
             for r in range(a.rounds):
-                for name in list(found)[::-1 if r % 2 else 1]:
-                    job = {"config": str(found[name] / "configs" / f"{preset}.yaml"), "set": a.set,
+                for name in list(candidates)[::-1 if r % 2 else 1]:
+                    tree, sets = candidates[name]
+                    job = {"config": str(tree / "configs" / f"{preset}.yaml"), "set": a.set + sets,
                            "iterations": a.iterations}
-                    runs[name].append(run_worker(found[name], WORKER, job))
+                    runs[name].append(run_worker(tree, WORKER, job))
             base = None
             for name, rs in runs.items():
                 sps = statistics.median(x["env_steps"] / (x["sample_s"] + x["update_s"]) for x in rs)
@@ -76,7 +85,7 @@ def main() -> None:
                 update = statistics.median(x["env_steps"] / x["update_s"] for x in rs)
                 base = base or sps
                 each = ", ".join(f"{x['env_steps'] / (x['sample_s'] + x['update_s']):.0f}" for x in rs)
-                print(f"{preset:18s} {name:12s} {sps:7.0f} env steps/s ({sps / base:.2f}x)  sampling {sample:6.0f}/s"
+                print(f"{preset:18s} {name:14s} {sps:7.0f} env steps/s ({sps / base:.2f}x)  sampling {sample:6.0f}/s"
                       f"  learning {update:6.0f} samples/s  [{each}]", flush=True)
 
 
