@@ -91,6 +91,8 @@ class AlgoConfig:
     ent_coef: float = 0.0
     max_grad_norm: float = 0.5
     normalize_advantages: bool = True
+    per_body_advantages: bool = False  # with normalize_advantages: each body's own mean and std over the update's
+                                       # batch instead of each minibatch's (learner.ppo; a lever of Table 1)
     normalize_obs: bool = True         # running mean/std of observations (in the checkpoint)
     normalize_value: bool = True       # value head predicts returns scaled by their running std
     reward_scale: float = 1.0

@@ -86,7 +86,7 @@ def to_batch(frag: Fragment, device: torch.device, grid_shape: tuple[int, int, i
                  actions=t(frag.actions), action_mask=t(frag.action_mask), logp=t(frag.logp),
                  rewards=t(frag.rewards), terminated=t(frag.terminated), truncated=t(frag.truncated),
                  bootstrap_values=t(frag.bootstrap_values), starts=t(frag.starts),
-                 state={k: t(v) for k, v in frag.state.items()})
+                 state={k: t(v) for k, v in frag.state.items()}, body_ids=t(frag.body_ids))
 
 
 def restored_learner(cfg: Config, ckpt: dict[str, Any], run_id: str, **kw: Any) -> "Learner":

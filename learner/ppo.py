@@ -12,6 +12,9 @@ The update, step by step (`ppo_update`):
    bootstraps from the behaviour value of its final observation (`bootstrap_values`, already in the scaled
    units the value learns); a terminated one does not bootstrap. Rewards are first scaled (`reward_scale`)
    and clipped (`reward_clip`) if configured.
+   With `normalize_advantages` and `per_body_advantages` the advantages are then standardised per body
+   over the whole batch (each body's own mean and std, `per_body_standardized`), so that bodies whose
+   returns swing widely do not drown the others' gradient; the minibatches then keep them as they are.
 2. The value head learns normalised returns (`policy.value_norm`, updated with this batch's returns).
 3. Cut the batch into sequences: single steps for feed-forward models; for recurrent ones whole fragments
    per env (`bptt_length: 0`) or chunks of `bptt_length` steps starting from the recurrent state recomputed
@@ -59,6 +62,18 @@ def gae(rewards: torch.Tensor, values: torch.Tensor, next_value: torch.Tensor, b
     return adv, adv + values
 
 
+def per_body_standardized(adv: torch.Tensor, body_ids: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """`adv` with each body's entries (`body_ids`, the same shape) at mean 0 and std 1 over that body's entries
+    (a body with one entry: 0)."""
+    flat, ids = adv.reshape(-1), body_ids.reshape(-1).long()
+    k = int(ids.max()) + 1
+    count = torch.bincount(ids, minlength=k).to(adv.dtype)
+    mean = torch.zeros(k, dtype=adv.dtype, device=adv.device).index_add_(0, ids, flat) / count.clamp(min=1)
+    dev = flat - mean[ids]
+    var = torch.zeros(k, dtype=adv.dtype, device=adv.device).index_add_(0, ids, dev * dev) / (count - 1).clamp(min=1)
+    return (dev / (var.sqrt()[ids] + eps)).reshape(adv.shape)
+
+
 def policy_loss(ratio: torch.Tensor, adv: torch.Tensor, clip: float | None) -> torch.Tensor:
     """PPO's clipped surrogate, mean of max(-A ratio, -A clip(ratio, 1-clip, 1+clip)); clip None: -mean(A ratio)."""
     if clip is None:
@@ -93,6 +108,7 @@ class Batch:
     values: torch.Tensor | None = None        # T x N, with next_value (N) and chunk_states: the sampler's
     next_value: torch.Tensor | None = None    # numbers for these weights (set only at lag 0: the update then
     chunk_states: State | None = None         # skips its value pass); chunk_states[k]: C x N x ... ({}: none)
+    body_ids: torch.Tensor | None = None      # T x N: the body of each step (per_body_advantages)
 
 
 def _with_next(batch: Batch) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
@@ -169,6 +185,13 @@ def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, c
             rewards = rewards.clamp(-cfg.reward_clip, cfg.reward_clip)
         adv, returns = gae(rewards, values, next_value, batch.bootstrap_values,
                            batch.terminated, batch.truncated, cfg.gamma, cfg.gae_lambda)
+        per_body = cfg.normalize_advantages and cfg.per_body_advantages
+        if per_body:
+            if batch.body_ids is None:
+                raise ValueError("algo.per_body_advantages needs the batch's body_ids")
+            adv_used = per_body_standardized(adv, batch.body_ids)
+        else:
+            adv_used = adv
         # 2. normalised value targets
         policy.value_norm.update(returns)
         target = policy.value_norm(returns)
@@ -183,7 +206,7 @@ def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, c
 
     obs = {k: take(v) for k, v in batch.obs.items()}
     seq = dict(actions=take(batch.actions), mask=take(batch.action_mask), logp=take(batch.logp),
-               starts=take(batch.starts), adv=take(adv), target=take(target), old=take(old_head))
+               starts=take(batch.starts), adv=take(adv_used), target=take(target), old=take(old_head))
     stats: dict[str, list[float]] = {k: [] for k in
                                      ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
                                       "grad_norm")}
@@ -196,7 +219,7 @@ def ppo_update(policy: Policy, optimizer: torch.optim.Optimizer, batch: Batch, c
             out = policy.evaluate(mb_obs, mb_state, seq["starts"][:, idx], seq["actions"][:, idx],
                                   seq["mask"][:, idx])
             a = seq["adv"][:, idx]
-            if cfg.normalize_advantages and a.numel() > 1:
+            if cfg.normalize_advantages and not per_body and a.numel() > 1:
                 a = (a - a.mean()) / (a.std() + 1e-8)
             log_ratio = out.logp - seq["logp"][:, idx]
             ratio = log_ratio.exp()

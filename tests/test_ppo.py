@@ -288,3 +288,34 @@ def test_table1_rows_share_one_recipe():
     assert (c.epochs, c.minibatches, c.bptt_length) == (4, 8, 16) and mlp.algo.epochs == 10
     assert (c.lr, c.ent_coef, rows["convlstm"].model.log_std_max) == (2.0e-3, 0.01, -0.5)
     assert (mlp.algo.lr, mlp.algo.ent_coef) == (3.0e-4, 0.0)
+
+
+def test_per_body_standardized_by_hand():
+    from jsonwalker.learner.ppo import per_body_standardized
+
+    adv = torch.tensor([[1.0, 2.0, 7.0], [3.0, 10.0, -4.0]])
+    ids = torch.tensor([[0, 0, 2], [0, 1, 1]], dtype=torch.int32)
+    out = per_body_standardized(adv, ids)
+    for body in (0, 1):
+        a = adv[ids == body]
+        assert torch.allclose(out[ids == body], (a - a.mean()) / a.std(), atol=1e-6)
+    assert out[ids == 2].item() == 0.0                      # one entry: nothing to scale
+
+
+@pytest.mark.parametrize("bodies, same", [("bipedal", True), ("bipedal,bipedal-s06-k3", False)])
+def test_per_body_advantages_are_the_minibatchs_for_one_body_and_differ_for_two(bodies, same):
+    """One epoch of one minibatch: with one body, standardising per body is standardising the minibatch (the
+    same update); with two, each body's advantages get their own scale (another update)."""
+    cfg = tiny("algo.epochs=1", "algo.minibatches=1", f"env.bodies={bodies}", "env.num_envs=4")
+    per_body = dataclasses.replace(cfg, algo=dataclasses.replace(cfg.algo, per_body_advantages=True))
+    a, b = Learner(cfg), Learner(per_body)
+    b.restore(a.checkpoint())
+    sampler = Sampler(cfg, seed=5)
+    sampler.set_weights(*reversed(a.weights()))
+    frag = sampler.sample()
+    assert len(set(frag.body_ids.ravel().tolist())) == len(bodies.split(","))
+    a.update(frag)
+    b.update(frag)
+    wa, wb = a.policy.state_dict(), b.policy.state_dict()
+    close = all(torch.allclose(wa[k], wb[k], atol=1e-6) for k in wa)
+    assert close == same
