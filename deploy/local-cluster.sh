@@ -13,6 +13,8 @@
 # AGENT_GRPC_PORT, METRICS_PORT, RUNTIME_ENV_AGENT_PORT, CLIENT_PORT or MLFLOW_PORT is set (refused if
 # taken). ray and mlflow come from $VENV (default: the checkout's .venv); the head's PATH starts there, so a
 # job's `jsonwalker` is the venv's. RAY_START_ARGS: more `ray start` options (e.g. "--num-cpus=2").
+# The MLflow server runs MLFLOW_WORKERS (2) workers and none of MLflow's server-side jobs (GenAI scorers,
+# unused here; MLFLOW_SERVER_ENABLE_JOB_EXECUTION=true for them): on 2 cores it starts in far less time.
 set -euo pipefail
 
 REPO=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -138,9 +140,10 @@ up() {
         down >/dev/null
         die "the dashboard agent could not listen on $AGENT_PORT (see $agent_log): jobs would fail with \"No available agent to submit job\""
     fi
-    setsid "$VENV/bin/mlflow" server --backend-store-uri "sqlite:///$STATE/mlflow.db" \
+    MLFLOW_SERVER_ENABLE_JOB_EXECUTION=${MLFLOW_SERVER_ENABLE_JOB_EXECUTION:-false} \
+        setsid "$VENV/bin/mlflow" server --backend-store-uri "sqlite:///$STATE/mlflow.db" \
         --artifacts-destination "$STATE/mlartifacts" --host 127.0.0.1 --port "$MLFLOW_PORT" \
-        >"$STATE/mlflow.log" 2>&1 </dev/null &
+        --workers "${MLFLOW_WORKERS:-2}" >"$STATE/mlflow.log" 2>&1 </dev/null &
     server=$!
     write_env
     if ! wait_for "the MLflow server" "$MLFLOW_PORT" "$server" "$STATE/mlflow.log"; then

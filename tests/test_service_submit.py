@@ -1,112 +1,119 @@
-"""`ray start --head` + `ray job submit` of the smoke job, against a cluster this test starts and stops.
-
-The head runs as `ray start --head --block` in its own process group with its own ports and temp dir; it is
-stopped by SIGTERM to that process (which shuts its node down), then anything left whose command line
-names the temp dir is killed by pid. Never `ray stop`: it would stop every Ray instance on the machine."""
+"""The cluster steps of docs/service.md through deploy/local-cluster.sh: `up` on a fresh HOME (Ray's auth
+token generated, free ports), `ray job submit` of the smoke job, `down`, beside another Ray (the session's)
+that `down` must leave running. Never `ray stop`: it would stop every Ray instance on the machine."""
 
 import json
 import os
-import shutil
+import re
 import signal
-import socket
 import subprocess
 import sys
-import tempfile
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import mlflow
 import pytest
 
+from jsonwalker.service.cluster import EMBEDDED_ENV, LOOPBACK_ENV
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
+SCRIPT = ROOT / "deploy" / "local-cluster.sh"
 
 
-def _free_ports(n):
-    socks = [socket.socket() for _ in range(n)]
-    for s in socks:
-        s.bind(("127.0.0.1", 0))
-    ports = [s.getsockname()[1] for s in socks]
-    for s in socks:
-        s.close()
-    return ports
-
-
-def _ours(temp: Path) -> list[int]:
-    """Pids of processes whose command line names our temp dir (the head's processes)."""
+def _naming(text: str) -> list[int]:
+    """Pids of the processes whose command line names text."""
     pids = []
     for p in Path("/proc").iterdir():
         if p.name.isdigit():
             try:
-                if str(temp) in (p / "cmdline").read_bytes().decode(errors="replace"):
+                if text in (p / "cmdline").read_bytes().decode(errors="replace"):
                     pids.append(int(p.name))
             except OSError:
                 pass
     return pids
 
 
-@pytest.fixture
-def ray_head(tmp_path):
-    temp = Path(tempfile.mkdtemp(prefix="rj", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
-    gcs, dashboard, agent = _free_ports(3)
-    env = {k: v for k, v in os.environ.items() if k != "RAY_ADDRESS"}
-    env.update(PATH=f"{BIN}{os.pathsep}{env.get('PATH', '')}", RAY_USAGE_STATS_ENABLED="0",
-               MLFLOW_DISABLE_TELEMETRY="true")
-    log = open(tmp_path / "head.log", "w")
-    head = subprocess.Popen([str(BIN / "ray"), "start", "--head", f"--port={gcs}", f"--dashboard-port={dashboard}",
-                             f"--dashboard-agent-listen-port={agent}", f"--temp-dir={temp}", "--num-cpus=2",
-                             "--include-dashboard=true", "--block"],
-                            env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    address = f"http://127.0.0.1:{dashboard}"
+def _alive(pid: int) -> bool:
     try:
-        end = time.monotonic() + 120
-        while True:
-            try:
-                urllib.request.urlopen(f"{address}/api/version", timeout=2).read()
-                break
-            except urllib.error.HTTPError:  # answering (Ray's token auth may refuse anonymous requests)
-                break
-            except OSError:
-                if head.poll() is not None or time.monotonic() > end:
-                    raise AssertionError("the Ray head did not start:\n" + (tmp_path / "head.log").read_text())
-                time.sleep(1)
-        yield address, env
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+
+
+def _state(path: Path) -> dict[str, str]:
+    """The NAME=VALUE lines of the env file `up` writes (its `export ` prefixes dropped)."""
+    pairs = (line.removeprefix("export ").split("=", 1) for line in path.read_text().splitlines()
+             if "=" in line and not line.startswith("#"))
+    return {k: v for k, v in pairs}
+
+
+def _script(command: str, env: dict[str, str], cwd: Path, timeout: float) -> subprocess.CompletedProcess:
+    return subprocess.run([str(SCRIPT), command], env=env, cwd=cwd, capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture
+def cluster(tmp_path, new_store):
+    """`deploy/local-cluster.sh up` in tmp_path/cluster with a fresh HOME; yields (script env, state dir).
+    Teardown: `down` again (a no-op after the test's own), then anything left naming the temp dir, by pid."""
+    state, home = tmp_path / "cluster", tmp_path / "home"
+    state.mkdir()
+    home.mkdir()
+    new_store(state)      # the server's store, its schema made already (a new store's migrations take a minute)
+    drop = {"RAY_ADDRESS", "RAY_API_SERVER_ADDRESS", "MLFLOW_TRACKING_URI", LOOPBACK_ENV, *EMBEDDED_ENV}
+    env = {k: v for k, v in os.environ.items() if k not in drop}   # a user's shell, not the tests' Ray settings
+    env.update(HOME=str(home), JSONWALKER_CLUSTER_DIR=str(state), VENV=str(BIN.parent),
+               RAY_START_ARGS="--num-cpus=2", RAY_USAGE_STATS_ENABLED="0", MLFLOW_DISABLE_TELEMETRY="true")
+    up = _script("up", env, tmp_path, timeout=600)
+    temp = _state(state / "env").get("JW_RAY_TEMP") if (state / "env").exists() else None
+    try:
+        assert up.returncode == 0, up.stdout + up.stderr
+        yield env, state
     finally:
-        head.send_signal(signal.SIGTERM)          # `ray start --block` shuts its node down on SIGTERM
-        try:
-            head.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            os.killpg(head.pid, signal.SIGKILL)
-        time.sleep(1)
-        for pid in _ours(temp):
+        _script("down", env, tmp_path, timeout=180)
+        for pid in _naming(temp) if temp else []:
             try:
                 os.kill(pid, signal.SIGKILL)
             except OSError:
                 pass
-        log.close()
-        shutil.rmtree(temp, ignore_errors=True)
 
 
-def test_ray_job_submit_runs_the_smoke_job(ray_head, tmp_path, new_store):
-    address, env = ray_head
-    uri = new_store(tmp_path)
-    runtime_env = {"env_vars": {"MLFLOW_TRACKING_URI": uri}}
-    out = subprocess.run([str(BIN / "ray"), "job", "submit", "--address", address, "--working-dir", str(ROOT),
+def _argv(pid: int) -> list[str]:
+    return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
+
+
+def _session_servers(gcs_address: str) -> list[int]:
+    """The raylet and the GCS server of the session's Ray (the one at gcs_address)."""
+    (raylet,) = [p for p in _naming(f"--gcs-address={gcs_address}") if _argv(p)[0].endswith("/raylet")]
+    session = re.search(r"--session-name=(session_\S+)", " ".join(_argv(raylet))).group(1)
+    gcs = [p for p in _naming(f"--session-name={session}") if _argv(p)[0].endswith("/gcs_server")]
+    return [raylet, *gcs]
+
+
+def test_cluster_up_submit_down_leaves_another_ray_running(ray_session, cluster, tmp_path):
+    import ray
+
+    env, state = cluster
+    assert (Path(env["HOME"]) / ".ray" / "auth_token").is_file()      # `up` made the token Ray 2.61 wants
+    other = _session_servers(ray_session)
+    assert len(other) == 2, f"the session Ray's GCS and raylet: {other}"
+    ours = _state(state / "env")
+    job_env = {**env, "RAY_API_SERVER_ADDRESS": ours["RAY_API_SERVER_ADDRESS"]}
+    runtime_env = {"env_vars": {"MLFLOW_TRACKING_URI": ours["MLFLOW_TRACKING_URI"]}}
+    out = subprocess.run([str(BIN / "ray"), "job", "submit", "--working-dir", str(ROOT),
                           "--runtime-env-json", json.dumps(runtime_env), "--",
                           "jsonwalker", "train", "--config", "configs/smoke.yaml",
                           "--set", "service.valid_episodes=1", "service.final_episodes=1",   # the path, not the numbers
                           "env.max_episode_steps=100", "train.total_steps=4096", "train.checkpoint_every=2",
                           "tracking.video_steps=30"],
-                         env=env, cwd=tmp_path, capture_output=True, text=True, timeout=480)
+                         env=job_env, cwd=tmp_path, capture_output=True, text=True, timeout=480)
     log = out.stdout + out.stderr
     assert out.returncode == 0, log[-6000:]
     assert "succeeded" in log and "Connected to Ray cluster" in log   # it joined the cluster, no embedded Ray
     assert "| model | multitask | zero-shot |" in log
 
-    mlflow.set_tracking_uri(uri)
-    client = mlflow.MlflowClient()
+    client = mlflow.MlflowClient(tracking_uri=ours["MLFLOW_TRACKING_URI"])     # through the script's server
     (run,) = client.search_runs([client.get_experiment_by_name("smoke").experiment_id])
     assert run.info.status == "FINISHED" and run.data.params["env.bodies"] == "paper-bipedal:train"
     assert len(client.list_artifacts(run.info.run_id, "checkpoints")) >= 2
@@ -115,3 +122,12 @@ def test_ray_job_submit_runs_the_smoke_job(ray_head, tmp_path, new_store):
     assert champion.source.removeprefix("models:/") == run.data.tags["jsonwalker.champion_model_id"]
     results = {f.path for f in client.list_artifacts(run.info.run_id, "results")}
     assert {"results/results.md", "results/results.csv", "results/per_body.png"} <= results
+
+    down = _script("down", env, tmp_path, timeout=180)
+    assert down.returncode == 0, down.stdout + down.stderr
+    time.sleep(1)
+    assert not _naming(ours["JW_RAY_TEMP"]), "processes of the stopped head are left"
+    assert not _alive(int(ours["JW_HEAD_PID"])) and not _alive(int(ours["JW_MLFLOW_PID"]))
+    assert all(_alive(pid) for pid in other), "down stopped the other Ray"
+    assert ray.get(ray.remote(lambda: 7).remote(), timeout=120) == 7
+    assert not (state / "env").exists() and (state / "mlflow.db").is_file()    # the runs stay
