@@ -113,9 +113,9 @@ up() {
     fi
     mkdir -p "$STATE"
     STATE=$(cd "$STATE" && pwd)
-    "$VENV/bin/ray" get-auth-token --generate >/dev/null    # ~/.ray/auth_token, kept if there is one
     ports=$(pick_ports) || exit 1
     eval "$ports"
+    "$VENV/bin/ray" get-auth-token --generate >/dev/null    # ~/.ray/auth_token, kept if there is one
     local attempt rc
     for attempt in 1 2 3; do
         rc=0
