@@ -185,10 +185,10 @@ down() {
     fi
     mapfile -t rest < <(naming "$JW_RAY_TEMP")
     stop_pids TERM "${rest[@]}"
-    if alive "$JW_MLFLOW_PID"; then
-        kill -TERM -- "-$JW_MLFLOW_PID" 2>/dev/null || true   # the server's session: its workers too
+    if [[ -n $JW_MLFLOW_PID ]]; then              # its process group (setsid): the server and its workers
+        kill -TERM -- "-$JW_MLFLOW_PID" 2>/dev/null || true
         local end=$((SECONDS + 20))
-        while alive "$JW_MLFLOW_PID" && ((SECONDS < end)); do sleep 1; done
+        while kill -0 -- "-$JW_MLFLOW_PID" 2>/dev/null && ((SECONDS < end)); do sleep 1; done
         kill -KILL -- "-$JW_MLFLOW_PID" 2>/dev/null || true
     fi
     mapfile -t rest < <(naming "$JW_RAY_TEMP")

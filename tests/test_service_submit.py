@@ -79,6 +79,18 @@ def cluster(tmp_path, new_store):
                 pass
 
 
+def _listening_on(port: int) -> set[str]:
+    """The local addresses (hex, as /proc/net/tcp{,6} write them) with a socket listening on port."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        for line in Path(table).read_text().splitlines()[1:]:
+            local, state = line.split()[1], line.split()[3]
+            address, hexport = local.rsplit(":", 1)
+            if state == "0A" and int(hexport, 16) == port:      # 0A: LISTEN
+                found.add(address)
+    return found
+
+
 def _argv(pid: int) -> list[str]:
     return Path(f"/proc/{pid}/cmdline").read_bytes().decode(errors="replace").split("\0")
 
@@ -99,6 +111,8 @@ def test_cluster_up_submit_down_leaves_another_ray_running(ray_session, cluster,
     other = _session_servers(ray_session)
     assert len(other) == 2, f"the session Ray's GCS and raylet: {other}"
     ours = _state(state / "env")
+    for name in ("DASHBOARD_PORT", "MLFLOW_PORT"):        # the job API and the store: loopback only (Security)
+        assert _listening_on(int(ours[name])) == {"0100007F"}, name
     job_env = {**env, "RAY_API_SERVER_ADDRESS": ours["RAY_API_SERVER_ADDRESS"]}
     runtime_env = {"env_vars": {"MLFLOW_TRACKING_URI": ours["MLFLOW_TRACKING_URI"]}}
     out = subprocess.run([str(BIN / "ray"), "job", "submit", "--working-dir", str(ROOT),
@@ -131,3 +145,24 @@ def test_cluster_up_submit_down_leaves_another_ray_running(ray_session, cluster,
     assert all(_alive(pid) for pid in other), "down stopped the other Ray"
     assert ray.get(ray.remote(lambda: 7).remote(), timeout=120) == 7
     assert not (state / "env").exists() and (state / "mlflow.db").is_file()    # the runs stay
+
+
+def test_cluster_up_refuses_a_taken_port(tmp_path):
+    """A second Ray on the dashboard agent's port makes every `ray job submit` fail ("No available agent to
+    submit job"): `up` names the port instead, before it starts anything or makes a token."""
+    import socket
+
+    held = socket.socket()
+    held.bind(("127.0.0.1", 0))
+    held.listen()
+    port = held.getsockname()[1]
+    env = {**os.environ, "HOME": str(tmp_path / "home"), "JSONWALKER_CLUSTER_DIR": str(tmp_path / "cluster"),
+           "VENV": str(BIN.parent), "AGENT_PORT": str(port)}
+    try:
+        up = _script("up", env, tmp_path, timeout=600)
+    finally:
+        held.close()
+        _script("down", env, tmp_path, timeout=180)     # had it started anything
+    assert up.returncode == 1
+    assert f"AGENT_PORT={port} is taken" in up.stderr
+    assert not (tmp_path / "cluster" / "env").exists() and not (tmp_path / "home" / ".ray").exists()
