@@ -251,6 +251,25 @@ def last_third(points: list[tuple[int, float]]) -> tuple[float, float] | None:
     return (before[-1] if before else points[0][1]), points[-1][1]
 
 
+def ceiling_lines(out: Path) -> list[str]:
+    """The ceiling (benchmarks/ceiling.py's `ceiling/specialists.csv`): each specialist at its largest budget."""
+    path = out / "ceiling" / "specialists.csv"
+    if not path.is_file():
+        return []
+    best: dict[str, dict] = {}
+    for r in csv.DictReader(path.open()):
+        if r["body"] not in best or int(r["env_steps"]) > int(best[r["body"]]["env_steps"]):
+            best[r["body"]] = r
+    solved = sum(r["solved"] == "True" for r in best.values())
+    lines = ["", f"The ceiling (`ceiling/ceiling.md`): a specialist (the canonical recipe on one body) on bodies "
+                 f"no row solves; {solved} of {len(best)} solved so far:", "",
+             "| body | segments | leg position | specialist mean (100 episodes) | solved | env steps |", "|---|---|---|---|---|---|"]
+    for r in best.values():
+        lines.append(f"| {r['body']} | {r['segments']} | {float(r['leg_position']):.2f} | {float(r['mean']):.1f} "
+                     f"| {'yes' if r['solved'] == 'True' else 'no'} | {int(r['env_steps']):,} |")
+    return lines
+
+
 def markdown(table: list[dict], metas: dict, out: Path = OUT) -> str:
     def pct(r: dict, key: str) -> str:
         return f"{100 * r[key]:.1f}% [{100 * r[key + '_low']:.0f}, {100 * r[key + '_high']:.0f}]"
@@ -275,6 +294,7 @@ def markdown(table: list[dict], metas: dict, out: Path = OUT) -> str:
         if third:
             lines.append(f"| {LABEL[r['model']]} | {100 * third[0]:.1f}% | {100 * third[1]:.1f}% "
                          f"| {100 * (third[1] - third[0]):+.1f} points |")
+    lines += ceiling_lines(out)
     missing = [m for m in ROWS if m not in metas]
     if missing:
         lines += ["", "Not trained yet: " + ", ".join(LABEL[m] for m in missing) + "."]

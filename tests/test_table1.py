@@ -72,6 +72,12 @@ def test_gather_says_whether_each_rows_validation_curve_is_flat_over_its_last_th
     import shutil
 
     shutil.copytree(ROOT / "results" / "table1" / "rows" / "mlp", tmp_path / "rows" / "mlp")
+    (tmp_path / "ceiling").mkdir()
+    (tmp_path / "ceiling" / "specialists.csv").write_text(
+        "body,split,segments,leg_position,mean,std,solved,env_steps,runs,commit\n"
+        "bipedal-s02-k0,train,2,1.000,93.4,36.5,False,2007040,a,x\n"
+        "bipedal-s02-k0,train,2,1.000,246.3,60.1,True,3006464,a b,y\n"
+        "bipedal-s10-k1,train,10,0.111,-101.0,3.0,False,3006464,c,z\n")
     curve = [(s, v) for s, v in table1.curves(tmp_path / "rows" / "mlp")["valid_solved"]]
     end = curve[-1][0]
     at_two_thirds = [v for s, v in curve if s <= 2 * end / 3][-1]
@@ -82,4 +88,7 @@ def test_gather_says_whether_each_rows_validation_curve_is_flat_over_its_last_th
     assert row == (f"| MLP (+LSTM) | {100 * at_two_thirds:.1f}% | {100 * curve[-1][1]:.1f}% "
                    f"| {100 * (curve[-1][1] - at_two_thirds):+.1f} points |")
     assert (tmp_path / "valid_solved.png").stat().st_size > 10_000
+    assert "1 of 2 solved so far" in text                      # the ceiling: each body at its largest budget
+    assert "| bipedal-s02-k0 | 2 | 1.00 | 246.3 | yes | 3,006,464 |" in text and "| 93.4 |" not in text
+    assert "| bipedal-s10-k1 | 10 | 0.11 | -101.0 | no | 3,006,464 |" in text
     assert table1.last_third([]) is None
