@@ -130,23 +130,29 @@ def test_two_resumes_of_one_run_cannot_both_hold_it(mlflow_store, tiny_job, tmp_
 
 
 def test_a_claim_dies_with_its_holder_and_one_of_two_racing_claimers_wins(mlflow_store, tmp_path):
-    """flock: a SIGKILLed holder leaves no stale claim; of claimers started together exactly one wins."""
+    """flock: a SIGKILLed holder leaves no stale claim; of claimers started together exactly one wins (and
+    holds the claim until it is killed; the losers exit once they have tried)."""
     run = mlflow.MlflowClient().create_run("0").info.run_id
     code = ("import sys, time, mlflow; from learner import tracking; tracking.setup(); "
             "mlflow.set_tracking_uri(sys.argv[1])\n"
             "try:\n    tracking.claim_run(sys.argv[2]); print('won', flush=True)\n"
-            "except ValueError as e:\n    print('lost', e, flush=True)\n"
+            "except ValueError as e:\n    print('lost', e, flush=True)\n    sys.exit()\n"
             "time.sleep(float(sys.argv[3]))")
     env = dict(os.environ, MLFLOW_TRACKING_URI=mlflow_store, PYTHONPATH=str(ROOT))
-    racers = [subprocess.Popen([sys.executable, "-c", code, mlflow_store, run, "8"], env=env, text=True,
+    racers = [subprocess.Popen([sys.executable, "-c", code, mlflow_store, run, "300"], env=env, text=True,
                                stdout=subprocess.PIPE) for _ in range(3)]
-    lines = [p.stdout.readline() for p in racers]
-    assert sorted(line.split()[0] for line in lines) == ["lost", "lost", "won"], lines
-    winner = racers[[line.startswith("won") for line in lines].index(True)]
-    assert all(f":{winner.pid} since" in line for line in lines if line.startswith("lost"))
-    winner.kill()                                       # SIGKILL: no chance to release anything
-    for p in racers:
-        p.wait(timeout=30)
+    try:
+        lines = [p.stdout.readline() for p in racers]
+        assert sorted(line.split()[0] for line in lines) == ["lost", "lost", "won"], lines
+        winner = racers[[line.startswith("won") for line in lines].index(True)]
+        assert all(f":{winner.pid} since" in line for line in lines if line.startswith("lost"))
+        winner.kill()                                   # SIGKILL: no chance to release anything
+        for p in racers:
+            p.wait(timeout=30)
+    finally:
+        for p in racers:
+            if p.poll() is None:
+                p.kill()
     from jsonwalker.learner.tracking import claim_run
 
     claim_run(run).release()                            # free at once: not stale until some timeout
@@ -334,7 +340,8 @@ def test_an_mlflow_error_at_the_end_neither_hides_the_crash_nor_leaves_actors(ra
 
 @pytest.mark.parametrize("sample_while_learning", [True, False])   # False: calls wait for the dead learner's weights
 def test_the_learner_actors_death_does_not_end_the_job(ray_session, mlflow_store, tiny_job, sample_while_learning):
-    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=2048", f"service.sample_while_learning={sample_while_learning}"])
+    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=1536", "tracking.video_every_minutes=0",
+                                          f"service.sample_while_learning={sample_while_learning}"])
     events = {}
 
     def chaos(driver, metrics):
@@ -402,13 +409,16 @@ def test_a_locked_mlflow_store_delays_metrics_but_loses_none(mlflow_store, tiny_
 
 def test_a_validation_job_that_keeps_killing_its_actors_is_dropped_with_a_record(ray_session, mlflow_store,
                                                                                    tiny_job):
-    # the chaos strikes between updates: training must not hold for the validations it keeps failing
-    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=8192", "train.checkpoint_every=2",
+    # the chaos strikes between updates: training must not hold for the validations it keeps failing; once
+    # the job is dropped and recorded, training ends (total_steps is only the bound)
+    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=8192", "train.checkpoint_every=4",
                                           "service.valid_episodes=20", "service.eval_chunk=20",
-                                          "service.max_validation_backlog=0"])
+                                          "service.max_validation_backlog=0", "tracking.video_every_minutes=0"])
     kills = []
 
     def chaos(driver, metrics):
+        if driver.validation_dropped:
+            driver.cfg.train.total_steps = driver.env_steps
         if len(kills) >= 3:
             return
         for ref, (i, task) in list(driver.pool.running.items()):
@@ -436,7 +446,8 @@ def test_a_lost_node_costs_its_fragments_not_the_job(mlflow_store, tiny_job, tmp
     env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
     env.update(MLFLOW_TRACKING_URI=mlflow_store, PYTHONPATH=str(ROOT))
     proc = subprocess.run([sys.executable, str(ROOT / "tests" / "programs" / "lose_a_node.py"), str(CONFIG),
-                           mlflow_store, *tiny_job, "train.total_steps=2048", "service.max_policy_lag=8"],
+                           mlflow_store, *tiny_job, "train.total_steps=2048", "service.max_policy_lag=8",
+                           "train.checkpoint_every=4", "service.final_episodes=1", "tracking.video_every_minutes=0"],
                           cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     line = next((x for x in proc.stdout.splitlines() if x.startswith("RESULT ")), None)
     assert line, proc.stdout[-3000:] + proc.stderr[-3000:]
