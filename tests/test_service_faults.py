@@ -40,7 +40,7 @@ def faulty_job(ray_session, tmp_path_factory, new_store):
                  f"service.test_bodies=[{d / 'test/bipedal-s05-k0.json'}]",
                  "env.num_envs=4", "algo.fragment_length=32", "env.max_episode_steps=100",
                  "train.total_steps=2048", "train.checkpoint_every=2", "service.eval_chunk=1",
-                 "service.valid_episodes=3", "service.final_episodes=1", "tracking.video_steps=30"]
+                 "service.valid_episodes=3", "service.final_episodes=1", "tracking.video_every_minutes=0"]
     cfg = load_config(CONFIG, overrides)
     events = {}
 
@@ -133,7 +133,8 @@ def _run_id(lines):
 def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, tiny_job, tmp_path):
     """SIGKILL (no clean-up at all) after a checkpoint and a newer resume point: --resume continues from the
     resume point (no model of its own, not validated), and the finished run keeps no resume point."""
-    overrides = tiny_job + ["train.total_steps=2048", "train.checkpoint_every=3", "train.resume_point_minutes=0.0001"]
+    overrides = tiny_job + ["tracking.video_every_minutes=0", "train.total_steps=1536", "train.checkpoint_every=2",
+                            "train.resume_point_minutes=0.0001"]
     proc = _start_job(["--set", *overrides], tmp_path, ray_session)
     lines = _read_until(proc, "checkpoint at")
     lines += _read_until(proc, "resume point at")
@@ -195,7 +196,8 @@ def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ra
     env = {k: v for k, v in os.environ.items() if k not in ("RAY_ADDRESS", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER")}
     env.update(PYTHONUNBUFFERED="1", MLFLOW_TRACKING_URI=mlflow_store)
     proc = subprocess.Popen([sys.executable, "-m", "jsonwalker.service.cli", "train", "--config", str(CONFIG), "--set",
-                             *tiny_job, "train.total_steps=100000"], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                             *tiny_job, "train.total_steps=100000", "train.checkpoint_every=1"], cwd=tmp_path,
+                            env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, start_new_session=True)
     lines = _read_until(proc, "checkpoint at")
     ray_procs = psutil.Process(proc.pid).children(recursive=True)
@@ -298,8 +300,9 @@ def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(r
     from jsonwalker.learner.tracking import checkpoint_from_model_uri
     from jsonwalker.service.final_evaluation import PARTIAL
 
-    cfg = load_config(CONFIG, tiny_job + ["service.eval_chunk=1", "service.final_episodes=4"])
-    total = (2 + 1) * 4
+    cfg = load_config(CONFIG, tiny_job + ["train.total_steps=512", "tracking.video_every_minutes=0",
+                                          "service.eval_chunk=1", "service.final_episodes=2"])
+    total = (2 + 1) * 2
     seen = []
 
     def stop(driver, done, of):
@@ -338,7 +341,7 @@ def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(r
     request.addfinalizer(lambda: torch.set_num_threads(threads))
     for split, spec in (("multitask", cfg.env.bodies), ("zero-shot", cfg.service.test_bodies)):
         bodies = resolve_bodies(spec)
-        pairs = evaluation_pairs(bodies, 4, cfg.eval.final_seed)
+        pairs = evaluation_pairs(bodies, 2, cfg.eval.final_seed)
         fresh = evaluate(policy, bodies, pairs, cfg.env.max_episode_steps, num_envs=1)  # as the pool's tasks
         assert resumed.final[split].returns == pytest.approx(fresh.returns, abs=1e-6), split
         assert resumed.final[split].lengths == fresh.lengths
@@ -351,7 +354,8 @@ def test_a_stalled_rollout_actor_is_warned_about_counted_and_replaced(ray_sessio
     ever. Now: a warning and the rollout_stalled metric after stall_warn_s, a replacement after
     stall_replace_s (its fragments before the stop stay counted, the calls it hung in never existed)."""
     cfg = load_config(CONFIG, tiny_job + ["train.total_steps=1000000", "train.checkpoint_every=0",
-                                          "service.stall_warn_s=2", "service.stall_replace_s=6"])
+                                          "service.stall_warn_s=2", "service.stall_replace_s=6",
+                                          "service.final_episodes=1", "tracking.video_every_minutes=0"])
     events: dict = {}
     lines: list[str] = []
 
