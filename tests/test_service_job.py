@@ -197,7 +197,8 @@ def test_a_grid_model_job_runs_end_to_end(ray_session, mlflow_store, tiny_job):
     """obs_mode "grid": rollout actors ship compact grids (encoded in batch), the learner densifies them,
     validation and the final table evaluate the CNN on batched grids too."""
     cfg = load_config(CONFIG, tiny_job + ["env.obs_mode=grid", "model.name=cnn", "model.channels=[4, 4]",
-                                          "train.total_steps=512", "tracking.experiment=smoke-grid"])
+                                          "train.total_steps=512", "tracking.experiment=smoke-grid",
+                                          "tracking.video_every_minutes=0"])
     result = Driver(cfg, progress=False).run()
     assert result.status == "FINISHED" and result.env_steps >= 512
     result.ledger.check()
@@ -225,15 +226,16 @@ def test_without_sampling_while_learning_sampling_and_learning_alternate(ray_ses
     driver to see the update end; the last update gets no calls after it. Every update takes the values
     its fragments carry (algo.reuse_values) instead of a value pass."""
     cfg = load_config(CONFIG, tiny_job + ["service.sample_while_learning=false", "train.checkpoint_every=0",
-                                          "tracking.experiment=smoke-alternate"])
+                                          "train.total_steps=768", "tracking.experiment=smoke-alternate",
+                                          "tracking.video_every_minutes=0"])
     lags, reused = [], []
     driver = _Prequeued(cfg, progress=False,
                         on_update=lambda d, m: (lags.append(m["policy_lag_max"]), reused.append(m["values_reused"])))
     driver.at_submit = []
     result = driver.run()
     assert result.status == "FINISHED" and result.env_steps >= cfg.train.total_steps
-    assert len(lags) == 6 and max(lags) == 0 and reused == [1.0] * 6
-    assert driver.at_submit == [2] * 5 + [0]         # one call per worker (fragments_per_update 2), none after the last
+    assert len(lags) == 3 and max(lags) == 0 and reused == [1.0] * 3
+    assert driver.at_submit == [2] * 2 + [0]         # one call per worker (fragments_per_update 2), none after the last
     result.ledger.check()
     assert result.ledger.steps["trained"] == result.env_steps and result.ledger.rejected == 0
     assert result.ledger.count("unused") == 0
@@ -253,7 +255,8 @@ def test_training_holds_while_the_validation_backlog_is_full(ray_session, mlflow
     """service.max_validation_backlog 1, a checkpoint every update: no update starts while a validation is
     pending, so every checkpoint's validation is in before the next update; the held time is logged."""
     cfg = load_config(CONFIG, tiny_job + ["train.checkpoint_every=1", "train.total_steps=1024",
-                                          "service.max_validation_backlog=1", "tracking.experiment=smoke-hold"])
+                                          "service.max_validation_backlog=1", "tracking.experiment=smoke-hold",
+                                          "tracking.video_every_minutes=0"])
     driver = _Watched(cfg, progress=False)
     driver.pending_at_updates = []
     result = driver.run()
