@@ -144,11 +144,26 @@ ray.shutdown()
 
 
 @needs_proc
-def test_embedded_ray_listens_on_loopback_only(tmp_path):
-    """A job's embedded Ray (service.cluster.connect_ray, no RAY_ADDRESS): every TCP socket its processes
-    listen on is bound to 127.0.0.1 / ::1, none to 0.0.0.0 / :: or the machine's address."""
-    proc, line = _start_job(tmp_path)
+def test_embedded_ray_is_its_own_and_listens_on_loopback_only(tmp_path):
+    """A job's embedded Ray (service.cluster.connect_ray, no RAY_ADDRESS), started beside a record of another
+    cluster, is one of its own that listens on loopback only (one job, as starting Ray takes seconds):
+
+    - its own (`address="local"`): a record of another cluster on the machine (Ray's `ray_current_cluster`
+      file, written by every `ray start`; here a stale one naming a dead port) is not joined. Before, ray.init
+      found it and refused the job's num_cpus ("When connecting to an existing cluster, num_cpus and num_gpus
+      must not be provided"). The record lives in a temp dir of this test's own (RAY_TMPDIR), so no other Ray
+      on the machine sees it.
+    - loopback only: every TCP socket its processes listen on is bound to 127.0.0.1 / ::1, none to
+      0.0.0.0 / :: or the machine's address."""
+    import shutil
+    import tempfile
+
+    temp = Path(tempfile.mkdtemp(prefix="rs", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
+    (temp / "ray").mkdir()
+    (temp / "ray" / "ray_current_cluster").write_text("127.0.0.1:1\n")
+    proc, line = _start_job(tmp_path, RAY_TMPDIR=str(temp))
     try:
+        assert line.split()[1] != "127.0.0.1:1"
         socks = _wait_for_sockets(proc.pid, RAY_PARTS)
         print(f"GCS {line.split()[1]}; listening sockets of the job's Ray:\n{_show(socks)}")
         names = {name for _, name, _, _ in socks}
@@ -159,6 +174,7 @@ def test_embedded_ray_listens_on_loopback_only(tmp_path):
         assert _loopback(line.split()[1].rsplit(":", 1)[0].strip("[]"))       # the GCS address jobs are told
     finally:
         _stop_job(proc)
+        shutil.rmtree(temp, ignore_errors=True)
 
 
 def _start_job(tmp_path: Path, **env_extra: str) -> tuple[subprocess.Popen, str]:
@@ -190,27 +206,6 @@ def _stop_job(proc: subprocess.Popen) -> None:
                 os.kill(pid, signal.SIGKILL)
             except OSError:
                 pass
-
-
-@needs_proc
-def test_the_embedded_ray_is_its_own_beside_a_record_of_another(tmp_path):
-    """Embedded means a Ray of its own (`address="local"`): a record of another cluster on the machine
-    (Ray's `ray_current_cluster` file, written by every `ray start`; here a stale one naming a dead port) is
-    not joined. Before, ray.init found it and refused the job's num_cpus ("When connecting to an existing
-    cluster, num_cpus and num_gpus must not be provided"). The record lives in a temp dir of this test's own
-    (RAY_TMPDIR), so no other Ray on the machine sees it."""
-    import shutil
-    import tempfile
-
-    temp = Path(tempfile.mkdtemp(prefix="rs", dir="/tmp"))  # short: Ray's socket paths must fit 107 bytes
-    (temp / "ray").mkdir()
-    (temp / "ray" / "ray_current_cluster").write_text("127.0.0.1:1\n")
-    proc, line = _start_job(tmp_path, RAY_TMPDIR=str(temp))
-    try:
-        assert line.split()[1] != "127.0.0.1:1"
-    finally:
-        _stop_job(proc)
-        shutil.rmtree(temp, ignore_errors=True)
 
 
 @needs_proc
