@@ -18,7 +18,7 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
-from typing import Iterator
+from typing import Iterable, Iterator
 
 BOOT = r"""
 import importlib, os, sys
@@ -37,7 +37,7 @@ def M(name):                             # the tree's module "learner.evaluate",
 
 
 def run_worker(tree: Path, worker: str, job: dict) -> dict:
-    """Run `worker` (which reads `job` from `JOB` and prints one JSON line last) with `tree`'s code."""
+    """Run `worker` with `tree`'s code: `job` as JSON in its sys.argv[1]; its last stdout line, JSON, returned."""
     out = subprocess.run([sys.executable, "-c", BOOT + worker, json.dumps(job), str(tree)], cwd=tree, capture_output=True,
                          text=True)
     if out.returncode:
@@ -58,3 +58,10 @@ def trees(root: Path, against: str | None) -> Iterator[dict[str, Path]]:
         yield {against: tmp / "tree", "this tree": root}
     finally:
         subprocess.run(["git", "worktree", "remove", "--force", str(tmp / "tree")], cwd=root, capture_output=True)
+
+
+def alternating(names: Iterable[str], rounds: int) -> Iterator[str]:
+    """Each candidate once per round, in A B, B A order: a machine getting faster or slower favours none."""
+    names = list(names)
+    for r in range(rounds):
+        yield from names[::-1] if r % 2 else names

@@ -24,7 +24,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from against import run_worker, trees  # noqa: E402
+from against import alternating, run_worker, trees  # noqa: E402
 
 WORKER = r"""
 import json, sys, time, torch
@@ -64,9 +64,8 @@ def main() -> None:
             job = {"model": model, "bodies": files, "episodes": a.episodes, "steps": a.steps, "envs": a.envs,
                    "threads": a.threads, "seed": a.seed, "extra": {}}
             runs: dict[str, list[dict]] = {name: [] for name in found}
-            for r in range(a.rounds):
-                for name in list(found)[::-1 if r % 2 else 1]:
-                    runs[name].append(run_worker(found[name], WORKER, job))
+            for name in alternating(found, a.rounds):
+                runs[name].append(run_worker(found[name], WORKER, job))
             base = None
             for name, rs in runs.items():
                 each = ", ".join(f"{x['episodes'] / x['seconds']:.3f}" for x in rs)

@@ -21,7 +21,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from against import run_worker, trees  # noqa: E402
+from against import alternating, run_worker, trees  # noqa: E402
 
 WORKER = r"""
 import json, sys, time, torch
@@ -72,12 +72,11 @@ def main() -> None:
             candidates[label] = (ROOT, sets.split())
         for preset in a.presets:
             runs: dict[str, list[dict]] = {name: [] for name in candidates}
-            for r in range(a.rounds):
-                for name in list(candidates)[::-1 if r % 2 else 1]:
-                    tree, sets = candidates[name]
-                    job = {"config": str(tree / "configs" / f"{preset}.yaml"), "set": a.set + sets,
-                           "iterations": a.iterations}
-                    runs[name].append(run_worker(tree, WORKER, job))
+            for name in alternating(candidates, a.rounds):
+                tree, sets = candidates[name]
+                job = {"config": str(tree / "configs" / f"{preset}.yaml"), "set": a.set + sets,
+                       "iterations": a.iterations}
+                runs[name].append(run_worker(tree, WORKER, job))
             base = None
             for name, rs in runs.items():
                 sps = statistics.median(x["env_steps"] / (x["sample_s"] + x["update_s"]) for x in rs)

@@ -38,6 +38,7 @@ class Agent:
         self.policy, self.obs_mode, self.name = policy.eval(), obs_mode, name
         self._body: Body | None = None
         self._tokens: TokenObservations | None = None
+        self._mask: torch.Tensor | None = None
         self._state: Any = None
         self._starts = torch.ones(1, dtype=torch.bool)
 
@@ -64,7 +65,8 @@ class Agent:
         """Start an episode in `env` (after its `reset`): its body is the one acted for, the memory is cleared."""
         walker = env.unwrapped
         self._body = walker.body
-        self._motors = policy_sizes(self.policy.spec, [walker.body]).action   # padded motors (tokens: the body's)
+        motors = policy_sizes(self.policy.spec, [walker.body]).action   # padded motors (tokens: the body's)
+        self._mask = torch.as_tensor(np.arange(motors)[None] < walker.body.action_size)
         self._tokens = TokenObservations([walker], tokens_bound([walker.body])) if self.obs_mode == "tokens" else None
         self._state = self.policy.initial_state(1)
         self._starts = torch.ones(1, dtype=torch.bool)
@@ -80,8 +82,7 @@ class Agent:
         else:
             o = obs if isinstance(obs, dict) else {"flat": obs}
             obs_t = obs_to_torch(with_flat_size({k: np.asarray(v)[None] for k, v in o.items()}, body.obs_size))
-        mask = torch.as_tensor(np.arange(self._motors)[None] < body.action_size)
-        step = self.policy.act(obs_t, self._state, self._starts, mask, deterministic=deterministic)
+        step = self.policy.act(obs_t, self._state, self._starts, self._mask, deterministic=deterministic)
         self._state, self._starts = step.state, torch.zeros(1, dtype=torch.bool)
         return np.clip(step.actions[0].numpy(), -1.0, 1.0)
 
