@@ -3,6 +3,7 @@ function the validation pool runs (deterministic episodes to the step limit, `--
 
     python benchmarks/evaluation_speed.py                              # zoo MLP and ConvLSTM, this tree
     python benchmarks/evaluation_speed.py --against 9e6ed53 --rounds 4  # this tree beside that commit's code
+    python benchmarks/evaluation_speed.py --envs 16 64 100              # this tree, envs stepped together
 
 The same zoo models, bodies, terrain seeds and episodes for every candidate (a commit's own zoo file can
 differ: each candidate loads the zoo entry of its own tree, so compare the code, not the weights, only where
@@ -10,7 +11,9 @@ the zoo entry is unchanged between them). With `--against COMMIT` the commit is 
 git worktree and measured by the same worker program with that tree first on `sys.path`; the candidates take
 turns round by round in A B, B A order, so a machine getting faster or slower favours neither. Reported:
 medians over rounds of episodes/s and env steps/s (wall clock, one process, `--threads` torch threads) and
-each candidate's ratio to the first. Returns are printed too: the same code gives the same returns.
+each candidate's ratio to the first. Returns are printed too: the same code gives the same returns. Several
+`--envs` make one candidate per count on this tree (the commit of `--against` runs the first): a policy
+forward batches that many envs.
 """
 
 from __future__ import annotations
@@ -50,7 +53,8 @@ def main() -> None:
                    help="bodies evaluated, comma-separated (bundled names or files)")
     p.add_argument("--episodes", type=int, default=4, help="episodes per body")
     p.add_argument("--steps", type=int, default=1600, help="episode step limit")
-    p.add_argument("--envs", type=int, default=16)
+    p.add_argument("--envs", type=int, nargs="+", default=[16], help="envs stepped together (several: one "
+                   "candidate each)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=2_000_000, help="terrain seed of each body's first episode")
     p.add_argument("--rounds", type=int, default=2)
@@ -60,12 +64,17 @@ def main() -> None:
 
     files = ",".join(str(bundled_path(b.strip()) or b.strip()) for b in a.bodies.split(","))  # any tree reads files
     with trees(ROOT, a.against) as found:
+        candidates = {name: (tree, a.envs[0]) for name, tree in found.items()}
+        if len(a.envs) > 1:
+            candidates = {name: tree_envs for name, tree_envs in candidates.items() if tree_envs[0] != ROOT}
+            candidates.update({f"{n} envs": (ROOT, n) for n in a.envs})
         for model in a.models:
-            job = {"model": model, "bodies": files, "episodes": a.episodes, "steps": a.steps, "envs": a.envs,
-                   "threads": a.threads, "seed": a.seed, "extra": {}}
-            runs: dict[str, list[dict]] = {name: [] for name in found}
-            for name in alternating(found, a.rounds):
-                runs[name].append(run_worker(found[name], WORKER, job))
+            runs: dict[str, list[dict]] = {name: [] for name in candidates}
+            for name in alternating(candidates, a.rounds):
+                tree, envs = candidates[name]
+                job = {"model": model, "bodies": files, "episodes": a.episodes, "steps": a.steps, "envs": envs,
+                       "threads": a.threads, "seed": a.seed, "extra": {}}
+                runs[name].append(run_worker(tree, WORKER, job))
             base = None
             for name, rs in runs.items():
                 each = ", ".join(f"{x['episodes'] / x['seconds']:.3f}" for x in rs)

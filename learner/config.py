@@ -109,6 +109,7 @@ class EvalConfig:
     every: int = 0                     # iterations between evaluations during training (0: only at the end)
     seed: int = 1_000_000              # validation episodes: terrain seeds seed, seed + 1, ... per body
     final_seed: int = 2_000_000        # final (multitask / zero-shot) episodes: a range of their own
+    num_envs: int = 64                 # envs an evaluation steps together, one policy forward for all (16: 0.8x)
 
 
 @dataclass
@@ -467,6 +468,8 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(0 < cfg.env.max_episode_steps <= MAX_STEPS,
          f"env.max_episode_steps must be > 0 and at most {MAX_STEPS:,}, not {cfg.env.max_episode_steps:,}")
     need(cfg.env.num_envs <= MAX_ENVS, f"env.num_envs must be at most {MAX_ENVS:,}, not {cfg.env.num_envs:,}")
+    need(isinstance(cfg.eval.num_envs, int) and 1 <= cfg.eval.num_envs <= MAX_ENVS,
+         f"eval.num_envs must be an integer from 1 to {MAX_ENVS:,}, not {str(cfg.eval.num_envs)[:40]!r}")
     for key, n in (("eval.episodes", cfg.eval.episodes), ("service.valid_episodes", cfg.service.valid_episodes),
                    ("service.final_episodes", cfg.service.final_episodes)):
         need(n <= MAX_EPISODES, f"{key} must be at most {MAX_EPISODES:,} episodes per body, not {n:,}")

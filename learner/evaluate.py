@@ -176,9 +176,20 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
             batch = with_flat_size({"flat": flat.copy()} if grids is None else grids.observe(flat), obs_sizes)
         obs_t = obs_to_torch(batch, device, None if grids is None else grids.grid_shape)
         mask = torch.as_tensor(np.arange(sizes.action)[None] < motors[:, None], device=device)
-        step = policy.act(obs_t, state, torch.as_tensor(starts, device=device), mask, deterministic=True)
-        state = step.state
-        actions = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
+        starts_t = torch.as_tensor(starts, device=device)
+        live = np.flatnonzero(np.asarray(job) >= 0)
+        if len(live) == n:
+            step = policy.act(obs_t, state, starts_t, mask, deterministic=True)
+            state = step.state
+            actions = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
+        else:  # the last episodes: the policy runs on the envs still in one, not on the finished ones' zeros
+            idx = torch.as_tensor(live, device=device)
+            step = policy.act({k: x[idx] for k, x in obs_t.items()}, {k: x[idx] for k, x in state.items()},
+                              starts_t[idx], mask[idx], deterministic=True)
+            for k, x in step.state.items():
+                state[k][idx] = x
+            actions = np.zeros((n, sizes.action), np.float32)
+            actions[live] = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
         advanced = 0
         for i, env in enumerate(envs):
             if job[i] < 0:

@@ -213,4 +213,4 @@ def _evaluate(cfg: Config, learner: Learner, bodies):
 
     pairs = evaluation_pairs(bodies, cfg.eval.episodes, cfg.eval.seed)
     return evaluate(learner.policy, bodies, pairs, cfg.env.max_episode_steps, cfg.env.hardcore,
-                    num_envs=cfg.env.num_envs, obs_mode=cfg.env.obs_mode, device=learner.device)
+                    num_envs=cfg.eval.num_envs, obs_mode=cfg.env.obs_mode, device=learner.device)

@@ -636,7 +636,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "final evaluations' seeds start")
     p.add_argument("--steps", type=_count(1, MAX_STEPS), default=1600, help="episode step limit")
     p.add_argument("--hardcore", action="store_true", help="BipedalWalkerHardcore's terrain (stumps, pits, stairs)")
-    p.add_argument("--envs", type=_count(1, MAX_ENVS), default=16,
+    p.add_argument("--envs", type=_count(1, MAX_ENVS), default=64,
                    help="envs stepped together (keep it fixed to compare results bit for bit)")
     p.add_argument("--out", help="also write the results to this file, .csv (per body) or .json (per episode); "
                                  "without it nothing is written")

@@ -73,7 +73,7 @@ class Evaluator:
             self.version = version
         e = self.cfg.env
         result = evaluate(self.policy, self.bodies(spec), pairs, e.max_episode_steps, e.hardcore,
-                          num_envs=e.num_envs, obs_mode=e.obs_mode)
+                          num_envs=self.cfg.eval.num_envs, obs_mode=e.obs_mode)
         return {"returns": result.returns, "lengths": result.lengths, "pid": os.getpid()}
 
 

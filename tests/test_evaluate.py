@@ -39,6 +39,32 @@ def test_same_model_same_pairs_same_numbers(setup):
     assert fewer.returns == pytest.approx(a.returns[:2], abs=1e-3)
 
 
+
+@pytest.mark.parametrize("extra", [[], ["model.name=transformer", "env.obs_mode=tokens", "model.d_model=16",
+                                        "model.layers=1", "model.heads=2", "model.ff=16"]])
+def test_the_policy_runs_only_on_envs_still_in_an_episode(extra):
+    """Once the pairs run out, finished envs leave the policy's batch: it computes each env step of each
+    episode exactly once (the rows it is given add up to the episodes' lengths), the recurrent state of the
+    envs still running carried through the shrinking batch, and the numbers stay deterministic."""
+    cfg = load_config(None, ["env.bodies=[bipedal, humanoid]", "model.hidden=[32, 32]", "model.lstm=16", *extra])
+    torch.manual_seed(0)
+    policy = build_policy(cfg)
+    bodies = resolve_bodies(cfg.env.bodies)
+    pairs = evaluation_pairs(bodies, episodes=3, seed=100)
+    rows: list[int] = []
+    act = policy.act
+
+    def counting(obs, state, starts, mask=None, deterministic=False):
+        rows.append(len(starts))
+        return act(obs, state, starts, mask, deterministic)
+
+    policy.act = counting
+    obs_mode = cfg.env.obs_mode
+    r = evaluate(policy, bodies, pairs, max_episode_steps=80, num_envs=4, obs_mode=obs_mode)
+    assert sum(rows) == sum(r.lengths) and max(rows) == 4 and min(rows) < 4
+    again = evaluate(policy, bodies, pairs, max_episode_steps=80, num_envs=4, obs_mode=obs_mode)
+    assert again.returns == r.returns and again.lengths == r.lengths
+
 def test_summary_statistics_and_files(tmp_path):
     r = EvalResult(["a", "b"], [(0, 1), (0, 2), (1, 1), (1, 2)], [350.0, 150.0, 310.0, 305.0], [1, 2, 3, 4])
     assert r.per_body["a"] == pytest.approx({"mean": 250.0, "std": 100.0, "min": 150.0, "max": 350.0, "episodes": 2,
