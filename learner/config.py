@@ -469,7 +469,7 @@ def validate(cfg: Config, source: str = "config") -> None:
          f"env.max_episode_steps must be > 0 and at most {MAX_STEPS:,}, not {cfg.env.max_episode_steps:,}")
     need(cfg.env.num_envs <= MAX_ENVS, f"env.num_envs must be at most {MAX_ENVS:,}, not {cfg.env.num_envs:,}")
     need(isinstance(cfg.eval.num_envs, int) and 1 <= cfg.eval.num_envs <= MAX_ENVS,
-         f"eval.num_envs must be an integer from 1 to {MAX_ENVS:,}, not {str(cfg.eval.num_envs)[:40]!r}")
+         f"eval.num_envs must be an integer from 1 to {MAX_ENVS:,}, not {cfg.eval.num_envs!r}")
     for key, n in (("eval.episodes", cfg.eval.episodes), ("service.valid_episodes", cfg.service.valid_episodes),
                    ("service.final_episodes", cfg.service.final_episodes)):
         need(n <= MAX_EPISODES, f"{key} must be at most {MAX_EPISODES:,} episodes per body, not {n:,}")

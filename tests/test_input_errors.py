@@ -137,6 +137,8 @@ def test_good_overrides_still_apply():
     ("algo.lr=.nan", r"algo\.lr must be a finite number > 0, not nan"),
     ("algo.lr=.inf", r"algo\.lr must be a finite number > 0, not inf"),
     ("env.max_episode_steps=0", r"env\.max_episode_steps must be > 0"),
+    ("eval.num_envs=0", r"eval\.num_envs must be an integer from 1 to 1,024, not 0"),
+    ("eval.num_envs=5000", r"eval\.num_envs must be an integer from 1 to 1,024, not 5000"),
     ("train.checkpoint_every=-1", r"train\.checkpoint_every must be >= 0"),
     ("train.resume_point_minutes=-1", r"train\.resume_point_minutes must be >= 0"),
     ("train.resume_point_minutes=.nan", r"train\.resume_point_minutes must be >= 0 .*not nan"),
