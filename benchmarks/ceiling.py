@@ -174,10 +174,16 @@ def report() -> None:
             counts.append(len(rows))
         ax.bar(np.arange(len(bins)) + (i - (len(models) - 1) / 2) * width, fr, width, label=LABEL[m])
     largest = _done()
+    tally: dict[tuple[int, bool], int] = {}
     for s in (s for s in specialists if int(s["env_steps"]) == largest[s["body"]]):
         x = next(j for j, (lo, hi) in enumerate(bins) if lo <= float(s["leg_position"]) <= hi)
-        ax.scatter(x, 1.04 if s["solved"] == "True" else -0.04, marker="*", s=140, color="black", zorder=5)
-    ax.scatter([], [], marker="*", s=140, color="black", label="specialist (top: solved, bottom: not)")
+        tally[x, s["solved"] == "True"] = tally.get((x, s["solved"] == "True"), 0) + 1
+    for (x, solved), n in tally.items():
+        y = 1.04 if solved else -0.04
+        ax.scatter(x, y, marker="*", s=140, color="black", zorder=5)
+        ax.annotate(f"{n}", (x, y), xytext=(7, -4), textcoords="offset points", fontsize=8)
+    ax.scatter([], [], marker="*", s=140, color="black", label="specialists (top: solved, bottom: not;\n"
+                                                              "the number beside: how many)")
     ax.set_xticks(range(len(bins)), [f"{n}\n{c} bodies" for n, c in zip(names, counts)])
     ax.set_xlabel("legs' position on the hull (hull_segment / (segments - 1)); hulls of 2+ segments")
     ax.set_ylabel("fraction of bodies solved (train + test)")
