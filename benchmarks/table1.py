@@ -270,6 +270,43 @@ def ceiling_lines(out: Path) -> list[str]:
     return lines
 
 
+# issue 32's levers: studies/NAME (benchmarks/recipe_study.py, the row first) -> (row, the change)
+LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (`algo.per_body_advantages`)"),
+          "mlp-prioritized": ("mlp", "body sampling toward bodies not walking yet (`env.body_sampling: prioritized`)")}
+
+
+def lever_lines(out: Path) -> list[str]:
+    """What was tried to close the gap: each lever study's validation at its run's end beside the row's at the
+    same env steps (the last value logged at or before), from the study's committed curves.csv."""
+    rows = []
+    for name, (row, change) in LEVERS.items():
+        path = out / "studies" / name / "curves.csv"
+        if not path.is_file():
+            continue
+        series: dict[tuple[str, str], list[tuple[int, float]]] = {}
+        labels: list[str] = []
+        for r in csv.DictReader(path.open()):
+            labels += [r["label"]] if r["label"] not in labels else []
+            series.setdefault((r["label"], r["metric"]), []).append((int(r["env_steps"]), float(r["value"])))
+        base, lever = labels[0], labels[1]
+        end = max(s for s, _ in series.get((lever, "valid/solved_fraction"), [(0, 0.0)]))
+
+        def at(label: str, metric: str) -> float | None:
+            before = [v for s, v in sorted(series.get((label, metric), [])) if s <= end]
+            return before[-1] if before else None
+
+        rows.append(f"| {LABEL[row]} | {change} | {end:,} | {100 * at(lever, 'valid/solved_fraction'):.1f}% / "
+                    f"{at(lever, 'valid/return_mean'):.1f} | {100 * at(base, 'valid/solved_fraction'):.1f}% / "
+                    f"{at(base, 'valid/return_mean'):.1f} | `studies/{name}` |")
+    if not rows:
+        return []
+    return ["", "Levers tried to close the gap (one study run each against the row's run, through the service on "
+                "the row's preset and schedule; `studies/README.md`): validation solved / return at the study's "
+                "end and the row's at the same env steps:", "",
+            "| row | change | env steps | validation (the change) | validation (the row) | study |",
+            "|---|---|---|---|---|---|", *rows]
+
+
 def markdown(table: list[dict], metas: dict, out: Path = OUT) -> str:
     def pct(r: dict, key: str) -> str:
         return f"{100 * r[key]:.1f}% [{100 * r[key + '_low']:.0f}, {100 * r[key + '_high']:.0f}]"
@@ -295,6 +332,7 @@ def markdown(table: list[dict], metas: dict, out: Path = OUT) -> str:
             lines.append(f"| {LABEL[r['model']]} | {100 * third[0]:.1f}% | {100 * third[1]:.1f}% "
                          f"| {100 * (third[1] - third[0]):+.1f} points |")
     lines += ceiling_lines(out)
+    lines += lever_lines(out)
     missing = [m for m in ROWS if m not in metas]
     if missing:
         lines += ["", "Not trained yet: " + ", ".join(LABEL[m] for m in missing) + "."]

@@ -92,3 +92,27 @@ def test_gather_says_whether_each_rows_validation_curve_is_flat_over_its_last_th
     assert "| bipedal-s02-k0 | 2 | 1.00 | 246.3 | yes | 3,006,464 |" in text and "| 93.4 |" not in text
     assert "| bipedal-s10-k1 | 10 | 0.11 | -101.0 | no | 3,006,464 |" in text
     assert table1.last_third([]) is None
+
+
+def test_gather_lists_each_lever_study_beside_the_row_at_the_same_env_steps(tmp_path):
+    """A lever study's committed curves.csv (the row first, as recipe_study.py writes it): table1.md gives the
+    study's validation at its last validation and the row's last value at or before that step."""
+    import shutil
+
+    shutil.copytree(ROOT / "results" / "table1" / "rows" / "mlp", tmp_path / "rows" / "mlp")
+    study = tmp_path / "studies" / "mlp-prioritized"
+    study.mkdir(parents=True)
+    rows = ["label,run,metric,env_steps,value"]
+    for step, row_solved, lever_solved in ((1000, 0.1, 0.0), (2000, 0.3, 0.2), (3000, 0.5, None)):
+        rows += [f"the row,rows/mlp,valid/solved_fraction,{step},{row_solved}",
+                 f"the row,rows/mlp,valid/return_mean,{step},{100 * row_solved}"]
+        if lever_solved is not None:
+            rows += [f"lever,abc,valid/solved_fraction,{step},{lever_solved}",
+                     f"lever,abc,valid/return_mean,{step},{100 * lever_solved - 5}"]
+    (study / "curves.csv").write_text("\n".join(rows) + "\n")
+    table1.gather(tmp_path)
+    text = (tmp_path / "table1.md").read_text()
+    line = next(x for x in text.splitlines() if "`studies/mlp-prioritized`" in x)
+    assert line == ("| MLP (+LSTM) | body sampling toward bodies not walking yet (`env.body_sampling: prioritized`) "
+                    "| 2,000 | 20.0% / 15.0 | 30.0% / 30.0 | `studies/mlp-prioritized` |")
+    assert "mlp-per-body-advantages" not in text          # a study not committed is not listed
