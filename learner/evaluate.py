@@ -10,7 +10,9 @@
 Episodes use the policy's mean action and start from a reset recurrent state; pair k of a body uses terrain
 seed `seed + k`, so every body is judged on the same terrains. The same policy, pairs and `num_envs`
 give the same numbers, bit for bit; another `num_envs` changes only the float rounding of batched
-inference. A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
+inference (which a walker's episode can amplify into another trajectory: compare means, not episodes).
+`num_envs` envs step together, one policy forward for all of them (the service and `jsonwalker evaluate`
+use `eval.num_envs`, 64); once the pairs run out, the forward covers only the envs still in an episode. A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
 `success_rate` is the fraction of its episodes with return >= 300 (Gymnasium's threshold).
 """
 
