@@ -24,6 +24,8 @@ algo:
   ent_coef: 0.0
   max_grad_norm: 0.5
 train:
+  sampler_workers: 2               # --serial only: the envs step in 2 processes (MLP preset 1.37x, ConvLSTM 1.12x
+                                   # on 2 free cores: docs/performance.md); the service ignores it
   total_steps: 6000000
   checkpoint_every: 60             # iterations: a validated checkpoint every 491,520 env steps
   threads: 1                       # the learner's torch threads: 2 threads on 2 shared cores ran at half speed
