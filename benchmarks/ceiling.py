@@ -30,6 +30,7 @@ import csv
 import subprocess
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -174,10 +175,8 @@ def report() -> None:
             counts.append(len(rows))
         ax.bar(np.arange(len(bins)) + (i - (len(models) - 1) / 2) * width, fr, width, label=LABEL[m])
     largest = _done()
-    tally: dict[tuple[int, bool], int] = {}
-    for s in (s for s in specialists if int(s["env_steps"]) == largest[s["body"]]):
-        x = next(j for j, (lo, hi) in enumerate(bins) if lo <= float(s["leg_position"]) <= hi)
-        tally[x, s["solved"] == "True"] = tally.get((x, s["solved"] == "True"), 0) + 1
+    tally = Counter((next(j for j, (lo, hi) in enumerate(bins) if lo <= float(s["leg_position"]) <= hi),
+                     s["solved"] == "True") for s in specialists if int(s["env_steps"]) == largest[s["body"]])
     for (x, solved), n in tally.items():
         y = 1.04 if solved else -0.04
         ax.scatter(x, y, marker="*", s=140, color="black", zorder=5)

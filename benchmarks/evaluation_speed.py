@@ -37,9 +37,8 @@ ck, envs, ev = M("learner.checkpoint"), M("learner.envs"), M("learner.evaluate")
 policy, cfg = ck.policy_from_checkpoint(ck.resolve_checkpoint("zoo:" + args["model"]))
 bodies = envs.resolve_bodies(args["bodies"])
 pairs = ev.evaluation_pairs(bodies, args["episodes"], args["seed"])
-kw = {"num_envs": args["envs"], "obs_mode": cfg.env.obs_mode, **args["extra"]}
 t0 = time.perf_counter()
-r = ev.evaluate(policy, bodies, pairs, args["steps"], **kw)
+r = ev.evaluate(policy, bodies, pairs, args["steps"], num_envs=args["envs"], obs_mode=cfg.env.obs_mode)
 seconds = time.perf_counter() - t0
 print(json.dumps({"seconds": seconds, "episodes": len(pairs), "env_steps": sum(r.lengths),
                   "mean_return": r.mean}))
@@ -64,16 +63,17 @@ def main() -> None:
 
     files = ",".join(str(bundled_path(b.strip()) or b.strip()) for b in a.bodies.split(","))  # any tree reads files
     with trees(ROOT, a.against) as found:
-        candidates = {name: (tree, a.envs[0]) for name, tree in found.items()}
-        if len(a.envs) > 1:
-            candidates = {name: tree_envs for name, tree_envs in candidates.items() if tree_envs[0] != ROOT}
+        if len(a.envs) == 1:
+            candidates = {name: (tree, a.envs[0]) for name, tree in found.items()}
+        else:  # the commit (if any) at the first count, then this tree at each
+            candidates = {name: (tree, a.envs[0]) for name, tree in found.items() if tree != ROOT}
             candidates.update({f"{n} envs": (ROOT, n) for n in a.envs})
         for model in a.models:
             runs: dict[str, list[dict]] = {name: [] for name in candidates}
             for name in alternating(candidates, a.rounds):
                 tree, envs = candidates[name]
                 job = {"model": model, "bodies": files, "episodes": a.episodes, "steps": a.steps, "envs": envs,
-                       "threads": a.threads, "seed": a.seed, "extra": {}}
+                       "threads": a.threads, "seed": a.seed}
                 runs[name].append(run_worker(tree, WORKER, job))
             base = None
             for name, rs in runs.items():

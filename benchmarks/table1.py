@@ -284,12 +284,13 @@ def lever_lines(out: Path) -> list[str]:
         if not path.is_file():
             continue
         series: dict[tuple[str, str], list[tuple[int, float]]] = {}
-        labels: list[str] = []
         for r in csv.DictReader(path.open()):
-            labels += [r["label"]] if r["label"] not in labels else []
             series.setdefault((r["label"], r["metric"]), []).append((int(r["env_steps"]), float(r["value"])))
-        base, lever = labels[0], labels[1]
-        end = max(s for s, _ in series.get((lever, "valid/solved_fraction"), [(0, 0.0)]))
+        base, lever = list(dict.fromkeys(label for label, _ in series))[:2]
+        validated = series.get((lever, "valid/solved_fraction"))
+        if not validated:
+            raise SystemExit(f"{path}: no validation of '{lever}' (valid/solved_fraction) to set beside the row")
+        end = max(s for s, _ in validated)
 
         def at(label: str, metric: str) -> float | None:
             before = [v for s, v in sorted(series.get((label, metric), [])) if s <= end]

@@ -109,7 +109,8 @@ class EvalConfig:
     every: int = 0                     # iterations between evaluations during training (0: only at the end)
     seed: int = 1_000_000              # validation episodes: terrain seeds seed, seed + 1, ... per body
     final_seed: int = 2_000_000        # final (multitask / zero-shot) episodes: a range of their own
-    num_envs: int = 64                 # envs an evaluation steps together, one policy forward for all (16: 0.8x)
+    num_envs: int = 64                 # envs an evaluation steps together, one policy forward for all (64
+                                       # against 16: 1.25x, docs/performance.md)
 
 
 @dataclass

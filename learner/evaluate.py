@@ -12,7 +12,8 @@ seed `seed + k`, so every body is judged on the same terrains. The same policy, 
 give the same numbers, bit for bit; another `num_envs` changes only the float rounding of batched
 inference (which a walker's episode can amplify into another trajectory: compare means, not episodes).
 `num_envs` envs step together, one policy forward for all of them (the service and `jsonwalker evaluate`
-use `eval.num_envs`, 64); once the pairs run out, the forward covers only the envs still in an episode. A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
+use `eval.num_envs`, 64); once the pairs run out, the forward covers only the envs still in an episode.
+A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
 `success_rate` is the fraction of its episodes with return >= 300 (Gymnasium's threshold).
 """
 
@@ -183,15 +184,14 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
         if len(live) == n:
             step = policy.act(obs_t, state, starts_t, mask, deterministic=True)
             state = step.state
-            actions = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
         else:  # the last episodes: the policy runs on the envs still in one, not on the finished ones' zeros
             idx = torch.as_tensor(live, device=device)
             step = policy.act({k: x[idx] for k, x in obs_t.items()}, {k: x[idx] for k, x in state.items()},
                               starts_t[idx], mask[idx], deterministic=True)
             for k, x in step.state.items():
                 state[k][idx] = x
-            actions = np.zeros((n, sizes.action), np.float32)
-            actions[live] = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
+        actions = np.zeros((n, sizes.action), np.float32)
+        actions[live] = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
         advanced = 0
         for i, env in enumerate(envs):
             if job[i] < 0:

@@ -116,3 +116,12 @@ def test_gather_lists_each_lever_study_beside_the_row_at_the_same_env_steps(tmp_
     assert line == ("| MLP (+LSTM) | body sampling toward bodies not walking yet (`env.body_sampling: prioritized`) "
                     "| 2,000 | 20.0% / 15.0 | 30.0% / 30.0 | `studies/mlp-prioritized` |")
     assert "mlp-per-body-advantages" not in text          # a study not committed is not listed
+
+
+def test_a_lever_study_without_validation_is_an_error_naming_its_file(tmp_path):
+    study = tmp_path / "studies" / "mlp-prioritized"
+    study.mkdir(parents=True)
+    (study / "curves.csv").write_text("label,run,metric,env_steps,value\nthe row,rows/mlp,return_mean,10,1.0\n"
+                                      "lever,abc,return_mean,10,2.0\n")
+    with pytest.raises(SystemExit, match=r"mlp-prioritized/curves.csv: no validation of 'lever'"):
+        table1.lever_lines(tmp_path)
