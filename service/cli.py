@@ -243,6 +243,9 @@ def _render_model(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from jsonwalker.learner.config import load_config
 
+    if args.part and (args.serial or not args.max_minutes):
+        raise ValueError("--part: " + ("--serial runs no final evaluation, so it has nothing to skip; leave --part out"
+                                       if args.serial else "needs --max-minutes, the limit at which the part stops"))
     if args.config is not None:
         cfg = load_config(args.config, args.set)
     elif args.resume:  # the run's own config, from its newest checkpoint, with the --set overrides on top
@@ -276,7 +279,8 @@ def _train_service(args: argparse.Namespace, cfg) -> int:
     embedded Ray sized to the machine; live progress; Ctrl-C stops with a final checkpoint."""
     from jsonwalker.service.driver import train
 
-    result = train(cfg, resume=args.resume, max_seconds=args.max_minutes * 60, state_file=args.state_file)
+    result = train(cfg, resume=args.resume, max_seconds=args.max_minutes * 60, state_file=args.state_file,
+                   part=args.part)
     champion = result.champion
     print(f"{result.status.lower()}: {result.env_steps} env steps, {result.iterations} iterations, "
           f"{result.seconds:.0f} s; MLflow run {result.run_id}"
@@ -614,6 +618,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop training after this wall-clock time (0: no limit); without --serial the final "
                         "evaluation of the champion follows (service.final_episodes; a stop during it keeps the "
                         "episodes done and --resume finishes it)")
+    p.add_argument("--part", action="store_true",
+                   help="one part of a longer run (with --max-minutes and --state-file): a stop at the limit before "
+                        "train.total_steps skips the final evaluation, which the part that reaches it runs")
     p.set_defaults(run=_train)
 
     zoo_p = _command(sub, "zoo", "trained champions shipped with the package")

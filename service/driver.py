@@ -144,14 +144,14 @@ class Driver:
                  on_update: Callable[["Driver", dict[str, float]], None] | None = None,
                  log: Callable[[str], None] | None = None, max_seconds: float = 0.0,
                  on_evaluation: Callable[["Driver", int, int], None] | None = None,
-                 state_file: str | None = None):
+                 state_file: str | None = None, part: bool = False):
         if cfg is None and resume is None:
             raise ValueError("Driver needs a config or a run id to resume")
         self.cfg, self.resume, self.max_seconds = cfg, resume, max_seconds
         # `resume`: a run id reopens that run; a state file (learner.tracking) continues it in a new run
         self.reopen = None if resume and tracking.is_state_file(resume) else resume
         self.predecessor: dict[str, Any] | None = None
-        self.state_file = state_file
+        self.state_file, self.part = state_file, part
         self.show_progress, self.on_update, self.on_evaluation, self._log = progress, on_update, on_evaluation, log
         self.training_done = False
         self.t0 = time.perf_counter()
@@ -611,9 +611,9 @@ class Driver:
         self.log(f"{what} after {seconds:.0f} s held for validation")
         self.tracker.log_metrics({"validation_hold_s": self.hold_s}, step=self.env_steps)
 
-    def _finish(self) -> dict[str, str]:
-        """Training is done: last checkpoint, all validations, champion's final evaluation, the report."""
-        self._end_hold("training ends")
+    def _end_training(self, what: str) -> None:
+        """The last update in, the last checkpoint (and the state file) written, every validation done."""
+        self._end_hold(f"training {what}")
         while self.update is not None:
             self._collect_update(timeout=1.0)
         self.fleet.stop()
@@ -622,8 +622,23 @@ class Driver:
         ray.kill(self.learner)  # its CPUs (and GPU) go to the evaluations; the weights stay in the object store
         self.training_done = True
         self.pool.resize(max(self.pool.size, int(self.plan.cluster_cpus // max(self.pool.cpus, 1.0))))
-        self.log(f"training done at {self.env_steps} env steps; waiting for {self.pool.pending} validation(s)")
+        self.log(f"training {what} at {self.env_steps} env steps; waiting for {self.pool.pending} validation(s)")
         self._collect_validation(self.pool.wait_all())
+
+    def _end_part(self) -> None:
+        """`part`: stopped by the wall-clock limit before the budget: the state and the validations, no final
+        evaluation (the part that reaches train.total_steps evaluates its champion); tagged jsonwalker.part."""
+        self._end_training("stops (a part)")
+        total = self.cfg.train.total_steps
+        self.tracker.set_tags({"jsonwalker.part": f"{self.env_steps} of {total} env steps"})
+        how = (f"--resume {self.state_file} --state-file {self.state_file}" if self.state_file
+               else f"--resume {self.run_id}")
+        self.log(f"part done at {self.env_steps} of {total} env steps, no final evaluation; continue with: "
+                 f"jsonwalker train {how}")
+
+    def _finish(self) -> dict[str, str]:
+        """Training is done: last checkpoint, all validations, champion's final evaluation, the report."""
+        self._end_training("done")
         if self.champion is None:
             self.log("no validated checkpoint: no champion, no final evaluation")
             return {}
@@ -721,7 +736,10 @@ class Driver:
                                 self.log(f"stopping training: wall-clock limit of {self.max_seconds:.0f} s reached")
                                 break
                             self._step()
-                        report = self._finish()
+                        if self.part and self.env_steps < self.cfg.train.total_steps:
+                            self._end_part()
+                        else:
+                            report = self._finish()
                         self.fleet.ledger.check()
                         status = "FINISHED"
                     except KeyboardInterrupt:

@@ -71,3 +71,47 @@ def test_a_model_without_training_state_is_refused_as_a_state_file(tmp_path, mon
     err = capsys.readouterr().err
     assert "table1-mlp.pt: a model without its training state (no optimizer state)" in err
     assert mlflow.search_runs(search_all_experiments=True).empty       # refused before any run was created
+
+
+def test_a_part_stops_with_its_state_and_validations_and_no_final_evaluation(ray_session, mlflow_store, tiny_job,
+                                                                            tmp_path):
+    """`train --part --max-minutes M --state-file S`: stopped by the limit before its budget, the run keeps its
+    last checkpoint (validated) and its state, is tagged as a part and runs no final evaluation; the part that
+    reaches the budget does."""
+    from jsonwalker.learner.config import load_config
+    from jsonwalker.service.driver import Driver
+    from jsonwalker.service.selection import logged_models, model_metrics
+
+    cfg = load_config(CONFIGS / "smoke.yaml", tiny_job + ["tracking.video_every_minutes=0"])
+    state = tmp_path / "state.pt"
+
+    def limit_after_two_updates(driver, metrics):
+        if driver.iteration == 2:
+            driver.max_seconds = 1e-9       # the wall-clock limit, reached at the next check
+
+    result = Driver(cfg, progress=False, state_file=str(state), part=True, max_seconds=3600,
+                    on_update=limit_after_two_updates).run()
+    assert result.status == "FINISHED" and 0 < result.env_steps < cfg.train.total_steps
+    assert result.report == {}
+    client = mlflow.MlflowClient()
+    run = client.get_run(result.run_id)
+    assert run.data.tags["jsonwalker.part"] == f"{result.env_steps} of {cfg.train.total_steps} env steps"
+    assert not any(k.startswith("final/") for k in run.data.metrics)
+    assert not client.list_artifacts(result.run_id, "results")
+    models = logged_models(result.run_id)
+    assert models and all("Valid/return_mean" in model_metrics(m) for m in models)   # its validations done
+    assert load_checkpoint(state)["step"] == result.env_steps
+
+    rest = Driver(load_config(None, [], base=load_checkpoint(state)["config"]), resume=str(state), progress=False,
+                  part=True).run()                                   # no limit: the part that ends the budget
+    assert rest.status == "FINISHED" and rest.env_steps >= cfg.train.total_steps
+    assert {f.path for f in client.list_artifacts(rest.run_id, "results")} >= {"results/results.md"}
+    assert "jsonwalker.part" not in client.get_run(rest.run_id).data.tags
+
+
+@pytest.mark.parametrize("flags, message", [(["--serial", "--max-minutes", "5"], "--serial runs no final evaluation"),
+                                            ([], "needs --max-minutes")])
+def test_part_is_refused_where_it_means_nothing(flags, message, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["train", "--part", "--config", str(CONFIGS / "smoke.yaml"), *flags]) == 2
+    assert message in capsys.readouterr().err
