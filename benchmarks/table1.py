@@ -270,6 +270,32 @@ def ceiling_lines(out: Path) -> list[str]:
     return lines
 
 
+EARLIER = "budget-6M"    # the rows at the first budget, kept beside the headline's (gathered with --out)
+
+
+def budget_lines(table: list[dict], out: Path) -> list[str]:
+    """The budget's effect: each model's row at the first budget (`budget-6M/table1.csv`) beside this table's."""
+    path = out / EARLIER / "table1.csv"
+    if not path.is_file():
+        return []
+    earlier = {r["model"]: r for r in csv.DictReader(path.open())}
+    now = {r["model"]: r for r in table}
+
+    def cell(r: dict | None, key: str) -> str:
+        return "-" if r is None else f"{100 * float(r[key]):.1f}%"
+
+    lines = ["", f"The budget's effect: each row at its first budget (`{EARLIER}/table1.md`) beside this table's "
+                 '(multitask / zero-shot solved; "-": not trained at that budget yet):', "",
+             "| model | first budget | multitask | zero-shot | this table | multitask | zero-shot |",
+             "|---|---|---|---|---|---|---|"]
+    for model in (m for m in ROWS if m in earlier or m in now):
+        a, b = earlier.get(model), now.get(model)
+        steps = ["-" if r is None else f"{int(r['env_steps']):,}" for r in (a, b)]
+        lines.append(f"| {LABEL[model]} | {steps[0]} | {cell(a, 'multitask')} | {cell(a, 'zero_shot')} "
+                     f"| {steps[1]} | {cell(b, 'multitask')} | {cell(b, 'zero_shot')} |")
+    return lines
+
+
 # issue 32's levers: studies/NAME (benchmarks/recipe_study.py, the row first) -> (row, the change)
 LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (`algo.per_body_advantages`)"),
           "mlp-prioritized": ("mlp", "body sampling toward bodies not walking yet (`env.body_sampling: prioritized`)")}
@@ -332,6 +358,7 @@ def markdown(table: list[dict], metas: dict, out: Path = OUT) -> str:
         if third:
             lines.append(f"| {LABEL[r['model']]} | {100 * third[0]:.1f}% | {100 * third[1]:.1f}% "
                          f"| {100 * (third[1] - third[0]):+.1f} points |")
+    lines += budget_lines(table, out)
     lines += ceiling_lines(out)
     lines += lever_lines(out)
     missing = [m for m in ROWS if m not in metas]

@@ -125,3 +125,23 @@ def test_a_lever_study_without_validation_is_an_error_naming_its_file(tmp_path):
                                       "lever,abc,return_mean,10,2.0\n")
     with pytest.raises(SystemExit, match=r"mlp-prioritized/curves.csv: no validation of 'lever'"):
         table1.lever_lines(tmp_path)
+
+
+def test_gather_sets_each_row_beside_its_row_at_the_first_budget(tmp_path):
+    """results/table1/budget-6M/table1.csv (the first budget's rows) beside the headline's: a model trained at
+    both budgets shows both, one not yet retrained shows "-" on the new side."""
+    import shutil
+
+    shutil.copytree(ROOT / "results" / "table1" / "rows" / "mlp", tmp_path / "rows" / "mlp")
+    (tmp_path / table1.EARLIER).mkdir()
+    fields = ",".join(table1.FIELDS)
+    (tmp_path / table1.EARLIER / "table1.csv").write_text(
+        f"{fields}\nmlp,0.65,0.4667,0.53,0.77,0.3,0.63,6004736,132,0,93778c7\n"
+        f"convlstm,0.5167,0.3333,0.38,0.65,0.17,0.5,6004736,152,0,302e157\n")
+    table = table1.gather(tmp_path)
+    text = (tmp_path / "table1.md").read_text()
+    mlp = table[0]
+    assert (f"| MLP (+LSTM) | 6,004,736 | 65.0% | 46.7% | {mlp['env_steps']:,} | {100 * mlp['multitask']:.1f}% "
+            f"| {100 * mlp['zero_shot']:.1f}% |") in text
+    assert "| ConvLSTM | 6,004,736 | 51.7% | 33.3% | - | - | - |" in text
+    assert "FlatMLP | 6,004,736" not in text
