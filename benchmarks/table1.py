@@ -227,7 +227,7 @@ def gather(out: Path = OUT) -> list[dict]:
                                           "episodes", "solved", "success_rate"])
         w.writeheader()
         w.writerows(per_body)
-    (out / "table1.md").write_text(markdown(table, metas, out))
+    (out / "table1.md").write_text(markdown(table, metas, out, segment_lines(per_body, found)))
     figure3(out, found)
     valid_solved(out, found)
     by_segments(out, per_body, found)
@@ -267,6 +267,22 @@ def ceiling_lines(out: Path) -> list[str]:
     for r in best.values():
         lines.append(f"| {r['body']} | {r['segments']} | {float(r['leg_position']):.2f} | {float(r['mean']):.1f} "
                      f"| {'yes' if r['solved'] == 'True' else 'no'} | {int(r['env_steps']):,} |")
+    return lines
+
+
+def segment_lines(per_body: list[dict], found: list[str]) -> list[str]:
+    """Bodies solved per hull segment count and row (the numbers of by_segments.png), test counts marked."""
+    counts = sorted({int(b["segments"]) for b in per_body if b["segments"] != ""})
+    test_counts = {int(b["segments"]) for b in per_body if b["split"] == "zero-shot" and b["segments"] != ""}
+    lines = ["", "Bodies solved per hull segment count (`by_segments.png`; test counts never trained on):", "",
+             "| segments | split | " + " | ".join(LABEL[r] for r in found) + " |", "|---|---|" + "---|" * len(found)]
+    for c in counts:
+        cells = []
+        for row in found:
+            s = [b["solved"] == "True" for b in per_body if b["model"] == row and b["segments"] != ""
+                 and int(b["segments"]) == c]
+            cells.append(f"{sum(s)} / {len(s)}" if s else "-")
+        lines.append(f"| {c} | {'test' if c in test_counts else 'train'} | " + " | ".join(cells) + " |")
     return lines
 
 
@@ -334,7 +350,7 @@ def lever_lines(out: Path) -> list[str]:
             "|---|---|---|---|---|---|", *rows]
 
 
-def markdown(table: list[dict], metas: dict, out: Path = OUT) -> str:
+def markdown(table: list[dict], metas: dict, out: Path = OUT, by_segment: list[str] = ()) -> str:
     def pct(r: dict, key: str) -> str:
         return f"{100 * r[key]:.1f}% [{100 * r[key + '_low']:.0f}, {100 * r[key + '_high']:.0f}]"
 
@@ -358,6 +374,7 @@ def markdown(table: list[dict], metas: dict, out: Path = OUT) -> str:
         if third:
             lines.append(f"| {LABEL[r['model']]} | {100 * third[0]:.1f}% | {100 * third[1]:.1f}% "
                          f"| {100 * (third[1] - third[0]):+.1f} points |")
+    lines += list(by_segment)
     lines += budget_lines(table, out)
     lines += ceiling_lines(out)
     lines += lever_lines(out)

@@ -145,3 +145,20 @@ def test_gather_sets_each_row_beside_its_row_at_the_first_budget(tmp_path):
             f"| {100 * mlp['zero_shot']:.1f}% |") in text
     assert "| ConvLSTM | 6,004,736 | 51.7% | 33.3% | - | - | - |" in text
     assert "FlatMLP | 6,004,736" not in text
+
+
+def test_gather_counts_the_bodies_solved_per_segment_count(tmp_path):
+    """table1.md's per-segment table: each row's solved bodies out of those with that hull segment count, from
+    its per_body.csv (the numbers by_segments.png draws)."""
+    import csv
+    import shutil
+
+    shutil.copytree(ROOT / "results" / "table1" / "rows" / "mlp", tmp_path / "rows" / "mlp")
+    table1.gather(tmp_path)
+    seg = table1.segments()
+    per_body = list(csv.DictReader((tmp_path / "rows" / "mlp" / "per_body.csv").open()))
+    five = [b["solved"] == "True" for b in per_body if seg[b["body"]] == 5]
+    assert len(five) == 10 and all(b["split"] == "zero-shot" for b in per_body if seg[b["body"]] == 5)
+    text = (tmp_path / "table1.md").read_text()
+    assert f"| 5 | test | {sum(five)} / 10 |" in text
+    assert "| 1 | train | " in text
