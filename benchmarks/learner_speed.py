@@ -9,6 +9,7 @@
     python benchmarks/learner_speed.py --presets table1/convlstm --variants torch-tanh occupied  # the cells' tanh
     python benchmarks/learner_speed.py --presets table1/convlstm --variants autograd-conv occupied  # first layer
     python benchmarks/learner_speed.py --presets table1/convlstm --variants recompute-values occupied  # value pass
+    python benchmarks/learner_speed.py --presets table1/convlstm --variants occupied bf16-cells compiled-cells
 
 For each preset (configs/NAME.yaml, its own num_envs and fragment_length): the time of `Sampler.sample()`
 (batched inference + env steps), of `Learner.update()` (the whole PPO/A2C update on that fragment), and the
@@ -26,7 +27,9 @@ to the first:
 - `autograd-conv`: the first layer from the occupied cells as before learner.sparse_conv's hand-written
   backward: differentiable torch ops (zeros, index_add, the bias added after), a contiguous N x C x H x W copy;
 - `recompute-values`: the update recomputes the values and BPTT chunk states in a value pass even on data of
-  its own weights (training: `algo.reuse_values`, the sampler's numbers at lag 0; any preset).
+  its own weights (training: `algo.reuse_values`, the sampler's numbers at lag 0; any preset);
+- `bf16-cells`: each ConvLSTM cell step under CPU autocast to bfloat16 (training: float32 throughout);
+- `compiled-cells`: each ConvLSTM cell step through `torch.compile` (training: eager).
 """
 
 from __future__ import annotations
@@ -54,7 +57,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 VARIANTS = ("occupied", "dense", "two-pass", "unfused", "full-heads", "torch-tanh", "autograd-conv",
-            "recompute-values")
+            "recompute-values", "bf16-cells", "compiled-cells")
+
+
+def bf16_cell(forward):
+    """A ConvLSTMCell step under CPU autocast to bfloat16 (the gate convolutions in bf16; h and c back to
+    float32), for the `bf16-cells` variant."""
+    def step(self, *args, **kwargs):
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            h, c = forward(self, *args, **kwargs)
+        return h.float(), c.float()
+    return step
 
 
 def autograd_occupied_conv2d(x, weight, bias, padding, cells=None):
@@ -76,7 +89,7 @@ def variant(name: str) -> Iterator[None]:
     """ConvLSTMPolicy as the variant computes (class attributes, restored after)."""
     saved = (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.__dict__["evaluate_along"],
              ConvLSTMPolicy.fused_gates, GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid,
-             convnets.occupied_conv2d, Learner.__dict__["_reusable"])
+             convnets.occupied_conv2d, Learner.__dict__["_reusable"], ConvLSTMCell.forward)
     ConvLSTMPolicy.occupied_first_layer = name != "dense"
     ConvLSTMPolicy.fused_gates = name != "unfused"
     GridPolicy.heads_at_motors = name != "full-heads"
@@ -87,11 +100,27 @@ def variant(name: str) -> Iterator[None]:
         Learner._reusable = lambda self, frag: False
     if name == "two-pass":
         ConvLSTMPolicy.evaluate_along = Policy.evaluate_along
+    if name == "bf16-cells":
+        ConvLSTMCell.forward = bf16_cell(saved[-1])
+    if name == "compiled-cells":
+        ConvLSTMCell.forward = _compiled(saved[-1])
     try:
         yield
     finally:
         (ConvLSTMPolicy.occupied_first_layer, ConvLSTMPolicy.evaluate_along, ConvLSTMPolicy.fused_gates,
-         GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid, convnets.occupied_conv2d, Learner._reusable) = saved
+         GridPolicy.heads_at_motors, ConvLSTMCell.tanh_by_sigmoid, convnets.occupied_conv2d, Learner._reusable,
+         ConvLSTMCell.forward) = saved
+
+
+_COMPILED: dict = {}
+
+
+def _compiled(forward):
+    """torch.compile of a ConvLSTMCell step (inductor: the gates' elementwise ops fused into generated C++
+    loops, the convolutions oneDNN's), once per process, for the `compiled-cells` variant."""
+    if forward not in _COMPILED:
+        _COMPILED[forward] = torch.compile(forward, dynamic=True)
+    return _COMPILED[forward]
 
 
 def measure(preset: str, rounds: int, overrides: list[str], variants: tuple[str, ...] = ("occupied",)
