@@ -427,7 +427,8 @@ def figure3(out: Path, found: list[str]) -> None:
 
 
 def valid_solved(out: Path, found: list[str]) -> None:
-    """The validation solved fraction of every row against env steps, the last third of each run shaded."""
+    """The validation solved fraction of every row against env steps, the last third of each run shaded; the
+    same row at the first budget (`budget-6M/rows/ROW`, where there is one) dashed."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.8), dpi=110)
     for i, row in enumerate(found):
@@ -436,6 +437,10 @@ def valid_solved(out: Path, found: list[str]) -> None:
             ax.plot(pts[:, 0] / 1e6, pts[:, 1], color=f"C{i}", marker="o", markersize=3, label=LABEL[row])
             end = pts[-1, 0] / 1e6
             ax.axvspan(2 * end / 3, end, color=f"C{i}", alpha=0.06, zorder=0)
+        earlier = out / EARLIER / "rows" / row
+        if (earlier / "curves.csv").is_file() and (first := np.array(curves(earlier).get("valid_solved", []))).size:
+            ax.plot(first[:, 0] / 1e6, first[:, 1], color=f"C{i}", linestyle="--", linewidth=0.9, alpha=0.7,
+                    label=f"{LABEL[row]}, first budget ({first[-1, 0] / 1e6:.0f}M)")
     ax.set_xlabel("env steps (millions)")
     ax.set_ylabel("valid bodies solved (fraction)")
     ax.set_ylim(-0.02, 1.02)
