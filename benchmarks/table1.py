@@ -344,7 +344,7 @@ def lever_lines(out: Path) -> list[str]:
     if not rows:
         return []
     return ["", "Levers tried to close the gap (one study run each against the row's run, through the service on "
-                "the row's preset and schedule; `studies/README.md`): validation solved / return at the study's "
+                "the row's preset and its first budget's schedule, 6M; `studies/README.md`): validation solved / return at the study's "
                 "end and the row's at the same env steps:", "",
             "| row | change | env steps | validation (the change) | validation (the row) | study |",
             "|---|---|---|---|---|---|", *rows]

@@ -15,13 +15,19 @@ TABLE1 = zoo.ZOO_DIR.parents[2] / "results" / "table1"
 
 
 def test_the_table1_champions_are_shipped():
+    """Each champion's numbers are its row's, in the headline table or, for a row not yet retrained at the
+    headline budget, in the first budget's (results/table1/budget-6M), at the entry's env steps."""
     assert "table1-mlp" in ENTRIES
-    rows = {r["model"]: r for r in csv.DictReader(open(TABLE1 / "table1.csv"))}
+    rows = {(r["model"], int(r["env_steps"])): r for table in (TABLE1 / "table1.csv", TABLE1 / "budget-6M" / "table1.csv")
+            for r in csv.DictReader(open(table))}
+    headline = {r["model"]: int(r["env_steps"]) for r in csv.DictReader(open(TABLE1 / "table1.csv"))}
     for name in ENTRIES:
         e = zoo.entry(name)
         assert (zoo.ZOO_DIR / e.file).stat().st_size < 5e6
-        assert e.model in rows and float(rows[e.model]["multitask"]) == pytest.approx(e.results["multitask"])
-        assert float(rows[e.model]["zero_shot"]) == pytest.approx(e.results["zero_shot"])
+        assert e.model not in headline or e.env_steps == headline[e.model], (name, "not the headline row's champion")
+        key = (e.model, e.env_steps)
+        assert key in rows and float(rows[key]["multitask"]) == pytest.approx(e.results["multitask"])
+        assert float(rows[key]["zero_shot"]) == pytest.approx(e.results["zero_shot"])
         assert e.command.startswith("jsonwalker train --config configs/table1/") and e.commit
 
 

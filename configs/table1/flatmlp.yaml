@@ -27,7 +27,7 @@ algo:
 train:
   sampler_workers: 2               # --serial only: the envs step in 2 processes (MLP preset 1.37x, ConvLSTM 1.12x
                                    # on 2 free cores: docs/performance.md); the service ignores it
-  total_steps: 6000000
+  total_steps: 12000000           # the headline budget (issue 32); the first, 6M: results/table1/budget-6M
   checkpoint_every: 60             # iterations: a validated checkpoint every 491,520 env steps
   threads: 1                       # the learner's torch threads: 2 threads on 2 shared cores ran at half speed
 tracking:
