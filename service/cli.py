@@ -243,9 +243,12 @@ def _render_model(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     from jsonwalker.learner.config import load_config
 
-    if args.part and (args.serial or not args.max_minutes):
+    if args.part and (args.serial or not (args.max_minutes or args.stop_at)):
         raise ValueError("--part: " + ("--serial runs no final evaluation, so it has nothing to skip; leave --part out"
-                                       if args.serial else "needs --max-minutes, the limit at which the part stops"))
+                                       if args.serial else "needs --max-minutes or --stop-at, where the part stops"))
+    if args.stop_at and args.serial:
+        raise ValueError("--stop-at: the service's option (a study on a row's schedule); with --serial set "
+                         "train.total_steps or --max-minutes")
     if args.config is not None:
         cfg = load_config(args.config, args.set)
     elif args.resume:  # the run's own config, from its newest checkpoint, with the --set overrides on top
@@ -280,7 +283,7 @@ def _train_service(args: argparse.Namespace, cfg) -> int:
     from jsonwalker.service.driver import train
 
     result = train(cfg, resume=args.resume, max_seconds=args.max_minutes * 60, state_file=args.state_file,
-                   part=args.part)
+                   part=args.part, stop_at=args.stop_at)
     champion = result.champion
     print(f"{result.status.lower()}: {result.env_steps} env steps, {result.iterations} iterations, "
           f"{result.seconds:.0f} s; MLflow run {result.run_id}"
@@ -451,6 +454,17 @@ def _count(minimum: int, maximum: int) -> Callable[[str], int]:
     return parse
 
 
+def _env_steps(text: str) -> int:
+    """An argparse type: a count of env steps > 0 (1500000, 1.5e6 or 1_500_000)."""
+    try:
+        value = float(text.replace("_", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of env steps, got {text!r}") from None
+    if not value > 0 or math.isinf(value) or value != int(value):
+        raise argparse.ArgumentTypeError(f"must be a whole number of env steps > 0, got {text}")
+    return int(value)
+
+
 def _minutes(text: str) -> float:
     """An argparse type: a number of minutes >= 0."""
     try:
@@ -619,8 +633,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "evaluation of the champion follows (service.final_episodes; a stop during it keeps the "
                         "episodes done and --resume finishes it)")
     p.add_argument("--part", action="store_true",
-                   help="one part of a longer run (with --max-minutes and --state-file): a stop at the limit before "
-                        "train.total_steps skips the final evaluation, which the part that reaches it runs")
+                   help="one part of a longer run (with --max-minutes or --stop-at, and --state-file): a stop "
+                        "before train.total_steps skips the final evaluation, which the part that reaches it runs")
+    p.add_argument("--stop-at", type=_env_steps, default=0, metavar="ENV_STEPS",
+                   help="stop training at this many env steps, the schedule still train.total_steps's (a study "
+                        "of a row's first steps; with --part no final evaluation)")
     p.set_defaults(run=_train)
 
     zoo_p = _command(sub, "zoo", "trained champions shipped with the package")

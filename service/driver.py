@@ -144,14 +144,14 @@ class Driver:
                  on_update: Callable[["Driver", dict[str, float]], None] | None = None,
                  log: Callable[[str], None] | None = None, max_seconds: float = 0.0,
                  on_evaluation: Callable[["Driver", int, int], None] | None = None,
-                 state_file: str | None = None, part: bool = False):
+                 state_file: str | None = None, part: bool = False, stop_at: int = 0):
         if cfg is None and resume is None:
             raise ValueError("Driver needs a config or a run id to resume")
         self.cfg, self.resume, self.max_seconds = cfg, resume, max_seconds
         # `resume`: a run id reopens that run; a state file (learner.tracking) continues it in a new run
         self.reopen = None if resume and tracking.is_state_file(resume) else resume
         self.predecessor: dict[str, Any] | None = None
-        self.state_file, self.part = state_file, part
+        self.state_file, self.part, self.stop_at = state_file, part, stop_at
         self.show_progress, self.on_update, self.on_evaluation, self._log = progress, on_update, on_evaluation, log
         self.training_done = False
         self.t0 = time.perf_counter()
@@ -626,7 +626,7 @@ class Driver:
         self._collect_validation(self.pool.wait_all())
 
     def _end_part(self) -> None:
-        """`part`: stopped by the wall-clock limit before the budget: the state and the validations, no final
+        """`part`: stopped by the wall-clock limit or `stop_at` before the budget: the state and the validations, no final
         evaluation (the part that reaches train.total_steps evaluates its champion); tagged jsonwalker.part."""
         self._end_training("stops (a part)")
         total = self.cfg.train.total_steps
@@ -734,6 +734,10 @@ class Driver:
                             raise_if_signalled()
                             if self.max_seconds and time.perf_counter() - self.t0 > self.max_seconds:
                                 self.log(f"stopping training: wall-clock limit of {self.max_seconds:.0f} s reached")
+                                break
+                            if self.stop_at and self.env_steps >= self.stop_at:
+                                self.log(f"stopping training: {self.env_steps} env steps reached (--stop-at "
+                                         f"{self.stop_at}; the schedule's budget {self.cfg.train.total_steps})")
                                 break
                             self._step()
                         if self.part and self.env_steps < self.cfg.train.total_steps:

@@ -109,9 +109,32 @@ def test_a_part_stops_with_its_state_and_validations_and_no_final_evaluation(ray
     assert "jsonwalker.part" not in client.get_run(rest.run_id).data.tags
 
 
+def test_stop_at_ends_a_study_on_the_rows_schedule(ray_session, mlflow_store, tiny_job):
+    """`--stop-at N --part`: training stops at the first update at or past N env steps, its learning rate
+    still on train.total_steps's schedule, with no final evaluation."""
+    from jsonwalker.learner.config import load_config
+    from jsonwalker.service.driver import Driver
+
+    cfg = load_config(CONFIGS / "smoke.yaml", tiny_job + ["tracking.video_every_minutes=0", "algo.lr_schedule=linear"])
+    lrs = []
+    result = Driver(cfg, progress=False, part=True, stop_at=300, on_update=lambda d, m: lrs.append(m["lr"])).run()
+    assert result.status == "FINISHED" and 300 <= result.env_steps < 300 + 256 and result.report == {}
+    assert len(lrs) == result.iterations
+    assert lrs[-1] == pytest.approx(cfg.algo.lr * (1 - (result.env_steps - 256) / cfg.train.total_steps), rel=0.05)
+    tags = mlflow.MlflowClient().get_run(result.run_id).data.tags
+    assert tags["jsonwalker.part"] == f"{result.env_steps} of {cfg.train.total_steps} env steps"
+
+
 @pytest.mark.parametrize("flags, message", [(["--serial", "--max-minutes", "5"], "--serial runs no final evaluation"),
-                                            ([], "needs --max-minutes")])
+                                            ([], "needs --max-minutes or --stop-at")])
 def test_part_is_refused_where_it_means_nothing(flags, message, tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["train", "--part", "--config", str(CONFIGS / "smoke.yaml"), *flags]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["1.5", "0", "-3", "many"])
+def test_stop_at_takes_a_whole_number_of_env_steps(value, capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "--config", str(CONFIGS / "smoke.yaml"), "--stop-at", value])
+    assert exit_.value.code == 2 and "--stop-at" in capsys.readouterr().err
