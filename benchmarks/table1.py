@@ -313,15 +313,19 @@ def budget_lines(table: list[dict], out: Path) -> list[str]:
 
 
 # issue 32's levers: studies/NAME (benchmarks/recipe_study.py, the row first) -> (row, the change)
-LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (`algo.per_body_advantages`)"),
-          "mlp-prioritized": ("mlp", "body sampling toward bodies not walking yet (`env.body_sampling: prioritized`)")}
+# (the row's budget whose schedule the study ran on and whose run it is set beside)
+LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (`algo.per_body_advantages`)", "6M"),
+          "mlp-prioritized": ("mlp", "body sampling toward bodies not walking yet (`env.body_sampling: prioritized`)",
+                              "6M"),
+          "mlp-reward-clip": ("mlp", "rewards clipped to [-1, 1] (`algo.reward_clip: 1`, the paper's A2C)", "12M"),
+          "mlp-entropy": ("mlp", "the paper's entropy bonus (`algo.ent_coef: 0.01`)", "12M")}
 
 
 def lever_lines(out: Path) -> list[str]:
     """What was tried to close the gap: each lever study's validation at its run's end beside the row's at the
     same env steps (the last value logged at or before), from the study's committed curves.csv."""
     rows = []
-    for name, (row, change) in LEVERS.items():
+    for name, (row, change, budget) in LEVERS.items():
         path = out / "studies" / name / "curves.csv"
         if not path.is_file():
             continue
@@ -338,16 +342,16 @@ def lever_lines(out: Path) -> list[str]:
             before = [v for s, v in sorted(series.get((label, metric), [])) if s <= end]
             return before[-1] if before else None
 
-        rows.append(f"| {LABEL[row]} | {change} | {end:,} | {100 * at(lever, 'valid/solved_fraction'):.1f}% / "
+        rows.append(f"| {LABEL[row]} | {change} | {budget} | {end:,} | {100 * at(lever, 'valid/solved_fraction'):.1f}% / "
                     f"{at(lever, 'valid/return_mean'):.1f} | {100 * at(base, 'valid/solved_fraction'):.1f}% / "
                     f"{at(base, 'valid/return_mean'):.1f} | `studies/{name}` |")
     if not rows:
         return []
-    return ["", "Levers tried to close the gap (one study run each against the row's run, through the service on "
-                "the row's preset and its first budget's schedule, 6M; `studies/README.md`): validation solved / return at the study's "
-                "end and the row's at the same env steps:", "",
-            "| row | change | env steps | validation (the change) | validation (the row) | study |",
-            "|---|---|---|---|---|---|", *rows]
+    return ["", "Levers tried to close the gap (one study run each, through the service on the row's preset and "
+                "the schedule of the budget named, beside the row's run at that budget; `studies/README.md`): "
+                "validation solved / return at the study's end and the row's at the same env steps:", "",
+            "| row | change | budget | env steps | validation (the change) | validation (the row) | study |",
+            "|---|---|---|---|---|---|---|", *rows]
 
 
 def markdown(table: list[dict], metas: dict, out: Path = OUT, by_segment: list[str] = ()) -> str:

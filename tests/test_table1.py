@@ -114,7 +114,7 @@ def test_gather_lists_each_lever_study_beside_the_row_at_the_same_env_steps(tmp_
     text = (tmp_path / "table1.md").read_text()
     line = next(x for x in text.splitlines() if "`studies/mlp-prioritized`" in x)
     assert line == ("| MLP (+LSTM) | body sampling toward bodies not walking yet (`env.body_sampling: prioritized`) "
-                    "| 2,000 | 20.0% / 15.0 | 30.0% / 30.0 | `studies/mlp-prioritized` |")
+                    "| 6M | 2,000 | 20.0% / 15.0 | 30.0% / 30.0 | `studies/mlp-prioritized` |")
     assert "mlp-per-body-advantages" not in text          # a study not committed is not listed
 
 
