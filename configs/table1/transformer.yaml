@@ -3,7 +3,7 @@
 # self-attention blocks of width 64 (2 heads, feed-forward 128), an LSTM of 64 on the hull token, the action
 # mean and the value read from the motors' tokens; 103,314 parameters. The Table 1 recipe of
 # configs/table1/mlp.yaml (same algorithm, same env-step budget, same samples per update); its step size is
-# the MLP's until a short study sets it (issue 33). Speed on 2 cores shared with other jobs (load average 4-12,
+# the MLP's, which a study on the 12M schedule kept against 1e-3 (results/table1/studies/transformer-lr). Speed on 2 cores shared with other jobs (load average 4-12,
 # so rough): benchmarks/learner_speed.py --presets table1/mlp table1/convlstm table1/transformer --threads 1
 # --rounds 2, learner samples/s 595 / 210 / 411, serial env steps/s 361 / 148 / 269; a 2-minute --serial run
 # of this preset 270-390 env steps/s an update (learner 450-630 samples/s). One command:
@@ -25,7 +25,7 @@ algo:
   fragment_length: 256
   gamma: 0.99
   gae_lambda: 0.95
-  lr: 3.0e-4
+  lr: 3.0e-4                       # ahead of 1e-3 on the 12M schedule (results/table1/studies/transformer-lr)
   lr_schedule: linear
   epochs: 10
   minibatches: 4
