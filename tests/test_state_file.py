@@ -75,24 +75,23 @@ def test_a_model_without_training_state_is_refused_as_a_state_file(tmp_path, mon
 
 def test_a_part_stops_with_its_state_and_validations_and_no_final_evaluation(ray_session, mlflow_store, tiny_job,
                                                                             tmp_path):
-    """`train --part --max-minutes M --state-file S`: stopped by the limit before its budget, the run keeps its
-    last checkpoint (validated) and its state, is tagged as a part and runs no final evaluation; the part that
+    """`train --part --stop-at N --state-file S` (or --max-minutes: the same stop): training stops at the first
+    update at or past N env steps, its learning rate on train.total_steps's schedule; the run keeps its last
+    checkpoint (validated) and its state, is tagged as a part and runs no final evaluation; the part that
     reaches the budget does."""
     from jsonwalker.learner.config import load_config
     from jsonwalker.service.driver import Driver
     from jsonwalker.service.selection import logged_models, model_metrics
 
-    cfg = load_config(CONFIGS / "smoke.yaml", tiny_job + ["tracking.video_every_minutes=0"])
+    cfg = load_config(CONFIGS / "smoke.yaml", tiny_job + ["tracking.video_every_minutes=0", "algo.lr_schedule=linear",
+                                                          "service.final_episodes=1"])
     state = tmp_path / "state.pt"
-
-    def limit_after_two_updates(driver, metrics):
-        if driver.iteration == 2:
-            driver.max_seconds = 1e-9       # the wall-clock limit, reached at the next check
-
-    result = Driver(cfg, progress=False, state_file=str(state), part=True, max_seconds=3600,
-                    on_update=limit_after_two_updates).run()
-    assert result.status == "FINISHED" and 0 < result.env_steps < cfg.train.total_steps
-    assert result.report == {}
+    lrs = []
+    result = Driver(cfg, progress=False, state_file=str(state), part=True, stop_at=600,
+                    on_update=lambda d, m: lrs.append(m["lr"])).run()
+    assert result.status == "FINISHED" and 600 <= result.env_steps < 600 + 256 < cfg.train.total_steps
+    assert result.report == {} and len(lrs) == result.iterations
+    assert lrs[-1] == pytest.approx(cfg.algo.lr * (1 - (result.env_steps - 256) / cfg.train.total_steps), rel=0.05)
     client = mlflow.MlflowClient()
     run = client.get_run(result.run_id)
     assert run.data.tags["jsonwalker.part"] == f"{result.env_steps} of {cfg.train.total_steps} env steps"
@@ -107,22 +106,6 @@ def test_a_part_stops_with_its_state_and_validations_and_no_final_evaluation(ray
     assert rest.status == "FINISHED" and rest.env_steps >= cfg.train.total_steps
     assert {f.path for f in client.list_artifacts(rest.run_id, "results")} >= {"results/results.md"}
     assert "jsonwalker.part" not in client.get_run(rest.run_id).data.tags
-
-
-def test_stop_at_ends_a_study_on_the_rows_schedule(ray_session, mlflow_store, tiny_job):
-    """`--stop-at N --part`: training stops at the first update at or past N env steps, its learning rate
-    still on train.total_steps's schedule, with no final evaluation."""
-    from jsonwalker.learner.config import load_config
-    from jsonwalker.service.driver import Driver
-
-    cfg = load_config(CONFIGS / "smoke.yaml", tiny_job + ["tracking.video_every_minutes=0", "algo.lr_schedule=linear"])
-    lrs = []
-    result = Driver(cfg, progress=False, part=True, stop_at=300, on_update=lambda d, m: lrs.append(m["lr"])).run()
-    assert result.status == "FINISHED" and 300 <= result.env_steps < 300 + 256 and result.report == {}
-    assert len(lrs) == result.iterations
-    assert lrs[-1] == pytest.approx(cfg.algo.lr * (1 - (result.env_steps - 256) / cfg.train.total_steps), rel=0.05)
-    tags = mlflow.MlflowClient().get_run(result.run_id).data.tags
-    assert tags["jsonwalker.part"] == f"{result.env_steps} of {cfg.train.total_steps} env steps"
 
 
 @pytest.mark.parametrize("flags, message", [(["--serial", "--max-minutes", "5"], "--serial runs no final evaluation"),
