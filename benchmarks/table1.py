@@ -270,18 +270,25 @@ def ceiling_lines(out: Path) -> list[str]:
     return lines
 
 
+def solved_by_segment(per_body: list[dict], found: list[str]
+                      ) -> tuple[list[int], set[int], dict[str, dict[int, list[bool]]]]:
+    """The hull segment counts, those of the test bodies, and per row and count whether each body is solved
+    (what by_segments.png draws and table1.md counts)."""
+    known = [b for b in per_body if b["segments"] != ""]
+    counts = sorted({int(b["segments"]) for b in known})
+    test_counts = {int(b["segments"]) for b in known if b["split"] == "zero-shot"}
+    solved = {row: {c: [b["solved"] == "True" for b in known if b["model"] == row and int(b["segments"]) == c]
+                    for c in counts} for row in found}
+    return counts, test_counts, solved
+
+
 def segment_lines(per_body: list[dict], found: list[str]) -> list[str]:
     """Bodies solved per hull segment count and row (the numbers of by_segments.png), test counts marked."""
-    counts = sorted({int(b["segments"]) for b in per_body if b["segments"] != ""})
-    test_counts = {int(b["segments"]) for b in per_body if b["split"] == "zero-shot" and b["segments"] != ""}
+    counts, test_counts, solved = solved_by_segment(per_body, found)
     lines = ["", "Bodies solved per hull segment count (`by_segments.png`; test counts never trained on):", "",
              "| segments | split | " + " | ".join(LABEL[r] for r in found) + " |", "|---|---|" + "---|" * len(found)]
     for c in counts:
-        cells = []
-        for row in found:
-            s = [b["solved"] == "True" for b in per_body if b["model"] == row and b["segments"] != ""
-                 and int(b["segments"]) == c]
-            cells.append(f"{sum(s)} / {len(s)}" if s else "-")
+        cells = [f"{sum(solved[row][c])} / {len(solved[row][c])}" if solved[row][c] else "-" for row in found]
         lines.append(f"| {c} | {'test' if c in test_counts else 'train'} | " + " | ".join(cells) + " |")
     return lines
 
@@ -457,15 +464,11 @@ def valid_solved(out: Path, found: list[str]) -> None:
 
 def by_segments(out: Path, per_body: list[dict], found: list[str]) -> None:
     plt = _plt()
-    counts = sorted({int(b["segments"]) for b in per_body if b["segments"] != ""})
-    test_counts = sorted({int(b["segments"]) for b in per_body if b["split"] == "zero-shot"})
+    counts, test_counts, solved = solved_by_segment(per_body, found)
     fig, ax = plt.subplots(figsize=(8, 3.6), dpi=110)
     width = 0.8 / max(1, len(found))
     for i, row in enumerate(found):
-        frac = []
-        for c in counts:
-            s = [b["solved"] == "True" for b in per_body if b["model"] == row and b["segments"] != "" and int(b["segments"]) == c]
-            frac.append(np.mean(s) if s else np.nan)
+        frac = [np.mean(solved[row][c]) if solved[row][c] else np.nan for c in counts]
         ax.bar(np.arange(len(counts)) + (i - (len(found) - 1) / 2) * width, frac, width, color=f"C{i}", label=LABEL[row])
     for j, c in enumerate(counts):
         if c in test_counts:
