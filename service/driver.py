@@ -377,7 +377,7 @@ class Driver:
         if fresh:
             metrics_ref, weights_ref = self.learner.update.remote(*[r for _, r in fresh])
             self.update = (metrics_ref, weights_ref, fresh)
-            last = self.env_steps + sum(tag.env_steps for tag, _ in fresh) >= self.cfg.train.total_steps
+            last = self.env_steps + sum(tag.env_steps for tag, _ in fresh) >= self._target
             if not self.cfg.service.sample_while_learning and not last:
                 self.fleet.feed(self.version + 1, weights_ref, gate=self.fpu, ahead=False)
 
@@ -584,10 +584,16 @@ class Driver:
         self._collect_checkpoints()
         self._collect_validation()
         self.media.collect()
-        if self.env_steps < self.cfg.train.total_steps:
+        if self.env_steps < self._target:
             if not self._held():
                 self._maybe_update()
             self._feed_workers()  # held: the workers sample one update's worth (the buffer's gate) and wait
+
+    @property
+    def _target(self) -> int:
+        """Where training stops: the budget, or `stop_at` before it (no update starts past it)."""
+        total = self.cfg.train.total_steps
+        return min(total, self.stop_at) if self.stop_at else total
 
     def _held(self) -> bool:
         """Whether training waits for validation: `service.max_validation_backlog` checkpoints pending."""
