@@ -6,7 +6,7 @@ beside another commit's code.
 
 Each candidate runs the serial loop of `learner/serial.py` (weights to the sampler, `sampler.sample()`,
 `learner.update(fragment)`; `make_sampler`, so `train.sampler_workers` > 1 steps the envs in that many
-processes; torch threads `train.threads`) on its own tree's preset file with the `--set` overrides, in a
+processes, during the update with `train.sample_while_learning`; torch threads `train.threads`) on its own tree's preset file with the `--set` overrides, in a
 fresh process: one warm-up iteration, then `--iterations` timed (no MLflow). Candidates alternate round by
 round in A B, B A order; reported are the medians over rounds of env steps/s and each one's ratio to the first.
 """
@@ -33,11 +33,23 @@ learner = M("learner.learner").Learner(cfg)
 sampler = M("learner.sampler_pool").make_sampler(cfg, seed=cfg.env.seed)
 
 
+overlap = getattr(cfg.train, "sample_while_learning", False)
+sampling = False
+
+
 def iteration():
+    global sampling
     t0 = time.perf_counter()
-    sampler.set_weights(*reversed(learner.weights()))
-    frag = sampler.sample()
+    if sampling:
+        frag = sampler.collect()
+    else:
+        sampler.set_weights(*reversed(learner.weights()))
+        frag = sampler.sample()
     t1 = time.perf_counter()
+    if overlap:
+        sampler.set_weights(*reversed(learner.weights()))
+        sampler.start()
+        sampling = True
     learner.update(frag)
     return frag.env_steps, t1 - t0, time.perf_counter() - t1
 
@@ -47,6 +59,8 @@ steps = sample_s = update_s = 0.0
 for _ in range(args["iterations"]):
     n, s, u = iteration()
     steps, sample_s, update_s = steps + n, sample_s + s, update_s + u
+if sampling:
+    sampler.collect()
 sampler.close()
 print(json.dumps({"env_steps": steps, "sample_s": sample_s, "update_s": update_s}))
 """

@@ -122,6 +122,8 @@ class TrainConfig:
     device: str = "auto"               # auto (cuda when present) | cpu | cuda
     threads: int = 0                   # torch threads (0: leave torch's default)
     sampler_workers: int = 1           # serial mode: processes stepping the envs at once (learner.sampler_pool)
+    sample_while_learning: bool = False  # serial mode, sampler_workers > 1: the workers sample the next fragment
+                                       # (with the weights of the last update, policy lag 1) during the update
     seed: int = 0                      # torch seed
 
 
@@ -451,6 +453,9 @@ def validate(cfg: Config, source: str = "config") -> None:
     need(isinstance(cfg.train.sampler_workers, int) and 1 <= cfg.train.sampler_workers <= cfg.env.num_envs,
          f"train.sampler_workers must be an integer from 1 to env.num_envs ({cfg.env.num_envs}), "
          f"not {cfg.train.sampler_workers!r}")
+    need(not cfg.train.sample_while_learning or cfg.train.sampler_workers > 1,
+         "train.sample_while_learning needs train.sampler_workers > 1 (with one, the envs step in the learner's "
+         "process, which cannot sample while it learns)")
     need(cfg.env.grid_cells == 24 or grid_mode, "env.grid_cells needs a grid env.obs_mode")
     need(cfg.env.body_sampling in ("uniform", "prioritized"),
          f"env.body_sampling must be uniform or prioritized, not {str(cfg.env.body_sampling)[:40]!r}")

@@ -3,12 +3,14 @@
     pool = SamplerPool(cfg, seed=0, workers=2)   # cfg.env.num_envs envs, split 16 + 16 for 32
     pool.set_weights(state_dict, version)        # to every worker
     frag = pool.sample()                          # the workers step at once; one Fragment, their envs side by side
+    pool.start(); ...; frag = pool.collect()      # the same, the caller working meanwhile (sample_while_learning)
     pool.close()
 
 Why: a `Sampler` steps its envs one after the other in one process, so on a 2-core machine the serial loop
 leaves a core idle while it samples (Box2D and the env's Python hold the GIL). With W workers the env steps
 of one fragment run W at a time; the learner's update, in the parent, still has every core to itself (the
-workers wait on their pipes meanwhile). Worker k samples bodies, terrains and actions with seed
+workers wait on their pipes meanwhile), unless `train.sample_while_learning` has them sample the next fragment
+during it (`start`, then `collect`). Worker k samples bodies, terrains and actions with seed
 `seed + 104729 * k` (its Sampler's stream and torch's), so the same seed gives the same fragments. The
 workers are spawned (not forked: the parent holds torch threads), so a script that makes a pool needs the
 `if __name__ == "__main__":` guard (the `jsonwalker` command has it); they run torch on one thread each. A
@@ -82,7 +84,7 @@ class SamplerPool:
         if not 1 <= workers <= n:
             raise ValueError(f"train.sampler_workers must be between 1 and env.num_envs ({n}), not {workers}")
         ctx = mp.get_context("spawn")
-        self.conns, self.procs = [], []
+        self.conns, self.procs, self.sampling = [], [], False
         try:
             for k, share in enumerate(shares(n, workers)):
                 part = dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, num_envs=share))
@@ -135,8 +137,18 @@ class SamplerPool:
         self._gather()
 
     def sample(self) -> Fragment:
+        self.start()
+        return self.collect()
+
+    def start(self) -> None:
+        """The workers begin a fragment with the weights they have; `collect` waits for it."""
         self._send_all(("sample", None))
-        return concat(self._gather())
+        self.sampling = True
+
+    def collect(self) -> Fragment:
+        frag = concat(self._gather())
+        self.sampling = False
+        return frag
 
     def close(self) -> None:
         for conn in self.conns:
@@ -144,8 +156,8 @@ class SamplerPool:
                 conn.send(("close", None))
             except (BrokenPipeError, OSError):
                 pass
-        for proc in self.procs:
-            proc.join(timeout=10)
+        for proc in self.procs:   # a worker still sending a fragment nobody collects would never read "close"
+            proc.join(timeout=0 if self.sampling else 10)
             if proc.is_alive():
                 proc.terminate()
                 proc.join(timeout=5)

@@ -3,7 +3,8 @@
 The loop the distributed service is measured against, and the easiest one to debug:
 
     sample a fragment with the current weights -> learner.update(fragment) -> log metrics
-    (with train.sampler_workers W > 1 the envs step in W processes at once: learner.sampler_pool)
+    (with train.sampler_workers W > 1 the envs step in W processes at once: learner.sampler_pool; with
+    train.sample_while_learning as well they sample the next fragment during the update, at policy lag 1)
     every train.checkpoint_every iterations: checkpoint to MLflow; every eval.every: deterministic eval
     every train.resume_point_minutes between checkpoints: a resume point (the state only, learner.tracking)
 
@@ -116,6 +117,7 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
 
     try:  # from the run's creation on, any stop or failure ends it (KILLED, FAILED) and closes the sampler
         sampler = make_sampler(cfg, seed=cfg.env.seed + 7919 * learner.iteration)
+        overlap, sampling = cfg.train.sample_while_learning, False
         if track:
             from jsonwalker.learner.tracking import Tracker
 
@@ -127,9 +129,16 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
                 log(f"stopping: wall-clock limit of {max_seconds:.0f} s reached")
                 break
             t0 = time.perf_counter()
-            sampler.set_weights(*reversed(learner.weights()))
-            frag = sampler.sample()
+            if sampling:
+                frag = sampler.collect()
+            else:
+                sampler.set_weights(*reversed(learner.weights()))
+                frag = sampler.sample()
             t1 = time.perf_counter()
+            sampling = overlap and learner.env_steps + frag.env_steps < cfg.train.total_steps
+            if sampling:  # the next fragment, with the weights before this update: trained after it, at lag 1
+                sampler.set_weights(*reversed(learner.weights()))
+                sampler.start()
             metrics = learner.update(frag)
             t2 = time.perf_counter()
             for r, n in zip(frag.episodes["return"], frag.episodes["length"]):

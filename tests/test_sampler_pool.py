@@ -75,3 +75,25 @@ def test_a_worker_that_dies_is_named_with_its_signal():
             pool.sample()
     finally:
         pool.close()
+
+
+def test_sampling_while_learning_trains_each_later_fragment_at_lag_one_and_repeats_with_its_seed(mlflow_store):
+    """`train.sample_while_learning`: the workers sample fragment k+1 during update k, with the weights before
+    it; the run reaches its budget, the same seed gives the same run, and it needs more than one worker."""
+    import mlflow
+
+    from jsonwalker.learner.serial import train_serial
+
+    with pytest.raises(ConfigError, match="train.sample_while_learning needs train.sampler_workers > 1"):
+        load_config(None, [*OVERRIDES, "train.sample_while_learning=true"])
+    cfg = load_config(None, [*OVERRIDES, "train.sampler_workers=2", "train.sample_while_learning=true",
+                             "train.total_steps=192", "train.checkpoint_every=0", "eval.every=0"])
+    client = mlflow.MlflowClient()
+    runs = [train_serial(cfg, log=lambda line: None) for _ in range(2)]
+    for result in runs:
+        assert result.status == "FINISHED" and result.env_steps == 192 and result.iterations == 4
+        lag = [m.value for m in sorted(client.get_metric_history(result.run_id, "service/policy_lag_max"),
+                                       key=lambda m: m.step)]
+        assert lag == [0.0, 1.0, 1.0, 1.0]
+    kls = [[m.value for m in client.get_metric_history(r.run_id, "learner/approx_kl")] for r in runs]
+    assert kls[0] == kls[1] and len(kls[0]) == 4
