@@ -53,7 +53,8 @@ def main() -> int:
     from jsonwalker.learner.envs import resolve_bodies
     from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
     from jsonwalker.learner.serial import train_serial
-    from jsonwalker.learner.tracking import Tracker, latest_checkpoint
+    from jsonwalker.learner.stored_checkpoints import latest_checkpoint
+    from jsonwalker.learner.tracking import Tracker
     from jsonwalker.learner.checkpoint import policy_from_checkpoint
 
     cfg = load_config(args.config, ["eval.episodes=100", *args.set])

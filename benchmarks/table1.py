@@ -102,9 +102,9 @@ def export_part(row: str, run_id: str, out_dir: Path = OUT) -> Path:
     """Commit one part of a row trained across stores (`rows/ROW/parts/RUN_ID.json`), finished or not."""
     import mlflow
 
-    from jsonwalker.learner import tracking
+    from jsonwalker.learner.mlflow_store import setup
 
-    tracking.setup()
+    setup()
     path = out_dir / "rows" / row / "parts" / f"{run_id}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     record = part(mlflow.MlflowClient(), run_id)
@@ -141,9 +141,11 @@ def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, o
            zoo_dir: Path | None = None, notes: str = "") -> Path:
     import mlflow
 
-    from jsonwalker.learner import tracking, zoo as zoo_mod
+    from jsonwalker.learner import zoo as zoo_mod
+    from jsonwalker.learner.mlflow_store import setup
+    from jsonwalker.learner.stored_checkpoints import checkpoint_from_model_uri
 
-    tracking.setup()
+    setup()
     client = mlflow.MlflowClient()
     run = client.get_run(run_id)
     if run.info.status != "FINISHED":
@@ -173,7 +175,7 @@ def export(row: str, run_id: str, command: str, commit: str, zoo: bool = True, o
     if len(parts) > 1:
         meta["parts"] = [{k: p[k] for k in ("run_id", "start_step", "end_step", "minutes", "commit")} for p in parts]
     if champion:
-        ckpt = tracking.checkpoint_from_model_uri(f"models:/{champion}")
+        ckpt = checkpoint_from_model_uri(f"models:/{champion}")
         meta["champion_step"] = int(ckpt["step"])
     (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     if zoo and champion:

@@ -14,6 +14,9 @@ One transition's path, module by module:
     learner.py      Learner: update(fragments) -> metrics; weights() -> (version, state dict); checkpoint()
     checkpoint.py   the checkpoint dict on disk; resolve a model URI / run id / file to one
     tracking.py     MLflow runs, metrics, checkpoints as LoggedModels, registry aliases
+    mlflow_store.py the store: its URI, SQLite checks (garbage, locked, half-migrated), retried writes
+    run_claims.py   one live job per run (flock claims, heartbeat checks); end statuses a store refused
+    stored_checkpoints.py  checkpoints read back: what --resume continues, models:/ URIs, state files
     evaluate.py     deterministic episodes on fixed (body, seed) pairs; solved / success rates
     agent.py        a trained policy in one's own loop (jsonwalker.load_policy)
     render.py       an episode of a policy as video frames (optional grid overlay)

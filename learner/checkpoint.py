@@ -210,10 +210,10 @@ def resolve_checkpoint(model: str) -> dict[str, Any]:
         from jsonwalker.learner import zoo
 
         return zoo.checkpoint(model[len("zoo:"):])
-    from jsonwalker.learner import tracking
+    from jsonwalker.learner import stored_checkpoints
 
     if model.startswith(("models:/", "runs:/")):
-        return tracking.checkpoint_from_model_uri(model)
+        return stored_checkpoints.checkpoint_from_model_uri(model)
     scheme = re.match(r"[A-Za-z][A-Za-z0-9+.-]*:", model)   # no such file: http://, file:///folder, s3:, ...
     if scheme:
         raise ValueError(f"{clean(model)}: unsupported model URI scheme {shown(scheme.group(0))} (a model is a "
@@ -223,6 +223,6 @@ def resolve_checkpoint(model: str) -> dict[str, Any]:
         raise ValueError(f"no such file, run or model: {model} (no such file; a model is a .pt file, an MLflow "
                          "run id, models:/NAME@ALIAS or zoo:NAME)")
     try:
-        return tracking.latest_checkpoint(model)
-    except tracking.NotFoundError as exc:
+        return stored_checkpoints.latest_checkpoint(model)
+    except stored_checkpoints.NotFoundError as exc:
         raise ValueError(f"no such file, run or model: {model} (no such file, and {exc})") from None

@@ -14,7 +14,7 @@ of learner.tracking.METRIC_NAMES, e.g. Train/return_mean): return_mean
 sample_steps_per_s, learner_samples_per_s, the losses, entropy, approx_kl, clip_fraction, grad_norm,
 explained_variance, lr, policy_lag_*.
 `resume` continues a run from its newest intact checkpoint: same step count, optimizer and normaliser state;
-given a state file (`state_file` of an earlier job, learner.tracking) it continues that state in a new run.
+given a state file (`state_file` of an earlier job, learner.stored_checkpoints) it continues that state in a new run.
 
 The run stays true: everything that can fail on the input (config, bodies, the checkpoint to resume and
 its fit) is checked before the MLflow run is created or reopened; a crash ends it FAILED; Ctrl-C (SIGTERM)
@@ -63,7 +63,7 @@ def train_serial(cfg: Config, resume: str | None = None, track: bool = True, max
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
         if track and resume:   # a resume that failed before its run reopened gives its claim back
-            from jsonwalker.learner.tracking import release_run
+            from jsonwalker.learner.run_claims import release_run
 
             release_run(resume)
 
@@ -79,7 +79,7 @@ def _train(cfg: Config, resume: str | None, track: bool, max_seconds: float,
 
         check_registry_names(cfg, serial=True)
     if track and resume:
-        from jsonwalker.learner.tracking import is_state_file, open_for_resume, open_state_file
+        from jsonwalker.learner.stored_checkpoints import is_state_file, open_for_resume, open_state_file
 
         if is_state_file(resume):
             ckpt, notes, predecessor = open_state_file(resume)

@@ -4,22 +4,15 @@
     tracker.log_metrics({"return_mean": ...}, step=env_steps)   # logged as Train/return_mean (METRIC_NAMES)
     model_id = tracker.log_checkpoint(ckpt, policy)     # artifact checkpoints/step-NNNNNNNNN.pt + a LoggedModel
     tracker.log_checkpoint(ckpt, resume_point=True)     # checkpoints/resume-step-NNNNNNNNN.pt only
-    ckpt = latest_checkpoint(run_id)                    # what --resume RUN_ID continues from
-    ckpt, notes, predecessor = open_state_file("mlp.pt")  # what --resume FILE.pt continues, in a new run
     register_model("models:/<model id>", "canonical-mlp", alias="champion")
 
-Tracking URI: `MLFLOW_TRACKING_URI` when set, else `sqlite:///mlflow.db` in the working directory (refused inside
-`ray job submit`, whose working directory is a temporary copy). SQLite stores are switched to WAL journaling, so
-`mlflow ui` reading the file never locks the job out, after `check_sqlite_store` has refused, in one line naming
-the file, one that is garbage, read-only, locked for 30 s or half-migrated.
+The store (its URI, checks, retries) is learner.mlflow_store; who may write a run, learner.run_claims; reading
+checkpoints back (`--resume`, `models:/` URIs), learner.stored_checkpoints.
 
 Failures: every write is retried with backoff; metrics are buffered while the store is unreachable (a locked
 SQLite file, a tracking server's 5xx) and flushed when it answers again, so MLflow is never a reason for
-training to stop. A live job heartbeats (`jsonwalker.driver`, `jsonwalker.heartbeat` tags every 30 s) and
-`--resume` refuses a run that another live driver is writing; the claim on a run is atomic (`claim_run`: a
-lock file beside the store, held with flock from the resume's first read to the run's end). Checkpoint
-uploads are verified (the stored file's SHA-256 against the local one) and `resume_checkpoint` takes the
-newest intact checkpoint.
+training to stop. A live job heartbeats (`jsonwalker.driver`, `jsonwalker.heartbeat` tags every 30 s,
+learner.run_claims). Checkpoint uploads are verified (the stored file's SHA-256 against the local one).
 Each checkpoint is logged twice, on purpose: as a run artifact (`checkpoints/step-<env steps>.pt`, the
 framework-neutral dict of learner.checkpoint, which resume reads) and as an MLflow 3 `LoggedModel`
 (`mlflow.pytorch.log_model`, pickle format, `step=` env steps) carrying the same file under
@@ -47,67 +40,23 @@ Metric keys: `METRIC_NAMES` (code name -> MLflow key, grouped by prefix: `Train/
 
 from __future__ import annotations
 
-import functools
-import hashlib
 import os
-import re
 import shutil
 import socket
-import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
 from typing import Any, Callable
 
-from jsonwalker.bodies.text import clean, read_regular_file, shown
-from jsonwalker.learner.checkpoint import load_checkpoint, save_checkpoint
+from jsonwalker.bodies.text import clean, shown
+from jsonwalker.learner.checkpoint import save_checkpoint
 from jsonwalker.learner.config import Config, body_splits, flatten, to_dict
+from jsonwalker.learner.mlflow_store import log_stderr, retry, setup, sha256, short_error
+from jsonwalker.learner.run_claims import HEARTBEAT_S, claim_run, record_unended, release_run
+from jsonwalker.learner.stored_checkpoints import CHECKPOINT_DIR, CHECKPOINT_FILE, RESUME_POINT, is_resume_point
 
-CHECKPOINT_DIR = "checkpoints"
-CHECKPOINT_FILE = "checkpoint.pt"
-RESUME_POINT = "resume-"          # prefix of a resume point's file name in CHECKPOINT_DIR
 LINEAGE_TAG = "jsonwalker.lineage"  # the runs a run continues (oldest first) and itself, comma-separated
-CHECKPOINT_NAME = re.compile(rf"(?:.*/)?({re.escape(RESUME_POINT)})?step-(\d+)\.pt")
-
-
-def checkpoint_step(name: str) -> int | None:
-    """The env steps in a checkpoint file's name (`.../step-000012288.pt`, `.../resume-step-000012288.pt`);
-    None for any other name."""
-    m = CHECKPOINT_NAME.fullmatch(name)
-    return int(m.group(2)) if m else None
-
-
-def is_resume_point(name: str) -> bool:
-    m = CHECKPOINT_NAME.fullmatch(name)
-    return bool(m and m.group(1))
-
-
-def setup() -> str:
-    """Configure MLflow for this process; returns the tracking URI."""
-    os.environ.setdefault("MLFLOW_DISABLE_TELEMETRY", "true")
-    import logging
-    import warnings
-
-    import mlflow
-
-    warnings.filterwarnings("ignore", message=".*pickle.*", module="mlflow")
-    logging.getLogger("mlflow.pytorch").setLevel(logging.ERROR)
-    logging.getLogger("mlflow.store.db.utils").setLevel(logging.CRITICAL)  # a locked store: our one line says it
-    logging.getLogger("mlflow.system_metrics").setLevel(logging.WARNING)
-
-    uri = os.environ.get("MLFLOW_TRACKING_URI") or "sqlite:///mlflow.db"
-    if uri.startswith("sqlite:///"):
-        path = uri[len("sqlite:///"):]
-        if not os.path.isabs(path) and in_ray_job():
-            raise ValueError(f"MLflow store {uri}: a relative SQLite path inside `ray job submit` lands in Ray's "
-                             "temporary working directory and vanishes with it; pass an absolute one, e.g. "
-                             "--runtime-env-json '{\"env_vars\": {\"MLFLOW_TRACKING_URI\": \"sqlite:////ABS/PATH/"
-                             "mlflow.db\"}}', or a tracking server's http:// URI")
-        _sqlite_wal(path)
-    mlflow.set_tracking_uri(uri)
-    finish_unended()
-    return uri
 
 
 def _system_metrics() -> bool:
@@ -121,233 +70,6 @@ def _system_metrics() -> bool:
 
     mlflow.set_system_metrics_sampling_interval(SYSTEM_METRICS_INTERVAL_S)
     return True
-
-
-def in_ray_job() -> bool:
-    """Whether this process is the entrypoint of a `ray job submit` job (Ray sets its job config for it)."""
-    import json
-
-    raw = os.environ.get("RAY_JOB_CONFIG_JSON_ENV_VAR")
-    if not raw:
-        return False
-    try:
-        return bool(json.loads(raw).get("metadata", {}).get("job_submission_id"))
-    except (ValueError, AttributeError):
-        return False
-
-
-_WAL_DONE: set[str] = set()
-
-
-STORE_LOCK_WAIT_S = 30.0     # how long a locked SQLite store is waited for at the start before it is reported
-
-
-def _sqlite_wal(path: str) -> None:
-    """Check a SQLite store once per file (`check_sqlite_store`), then put it in WAL mode (persistent): readers
-    then never block the writer."""
-    import sqlite3
-
-    full = os.path.abspath(path)
-    if full in _WAL_DONE or path.startswith(":memory:"):
-        return
-    check_sqlite_store(full)
-    _WAL_DONE.add(full)
-    if not os.path.isfile(full):
-        return
-    try:
-        con = sqlite3.connect(full, timeout=30)
-        try:
-            con.execute("PRAGMA journal_mode=WAL")
-        finally:
-            con.close()
-    except sqlite3.Error:
-        pass  # check_sqlite_store found it writable a moment ago; MLflow's own error names anything newer
-
-
-SQLITE_HEADER = b"SQLite format 3\x00"
-
-
-def check_sqlite_store(path: str, lock_wait_s: float = STORE_LOCK_WAIT_S) -> None:
-    """ValueError, one line naming the store's path and the cause, for a SQLite store MLflow could only fail
-    on slowly (retries with backoff: 40 s for a garbage file) or obscurely: a missing folder, not a file, not
-    an SQLite database (garbage, a truncated copy), read-only, locked by another writer for `lock_wait_s`, or
-    half-migrated (a schema migration stopped part-way, e.g. on a full disk: every later job then fails with
-    `duplicate column name`). A missing file is fine: MLflow creates it."""
-    import sqlite3
-
-    where = f"MLflow store {path}"
-    folder = os.path.dirname(path)
-    if not os.path.exists(path):
-        if not os.path.isdir(folder):
-            raise ValueError(f"{where}: no folder {folder} to create it in")
-        return
-    if not os.path.isfile(path):
-        raise ValueError(f"{where}: not a file (a folder or device); MLFLOW_TRACKING_URI must name an SQLite file")
-    try:
-        with open(path, "rb") as f:
-            head = f.read(len(SQLITE_HEADER))
-    except OSError as exc:
-        raise ValueError(f"{where}: cannot read it: {exc.strerror or exc}") from None
-    if head and head != SQLITE_HEADER:
-        raise ValueError(f"{where}: not an SQLite database (its first bytes are not SQLite's header: garbage or "
-                         "another kind of file); restore it from a backup, or point MLFLOW_TRACKING_URI elsewhere")
-    try:
-        con = sqlite3.connect(path, timeout=lock_wait_s, isolation_level=None)
-    except sqlite3.Error as exc:
-        raise ValueError(f"{where}: cannot open it: {exc}") from None
-    try:
-        try:
-            con.execute("BEGIN IMMEDIATE")   # the write lock, at once or within lock_wait_s; released below
-            version = con.execute("PRAGMA user_version").fetchone()[0]
-            con.execute(f"PRAGMA user_version = {int(version)}")   # a write (of the same value): read-only fails
-            con.execute("ROLLBACK")
-        except sqlite3.OperationalError as exc:
-            text = str(exc).lower()
-            if "readonly" in text or "read-only" in text:
-                raise ValueError(f"{where}: read-only (the file or its folder cannot be written); a job needs to "
-                                 "write its runs there") from None
-            if "locked" in text or "busy" in text:
-                raise ValueError(f"{where}: locked by another process for {lock_wait_s:.0f} s (a writer that "
-                                 "holds it: another job, a hung tool); stop it or wait") from None
-            raise ValueError(f"{where}: {exc}") from None
-        except sqlite3.DatabaseError as exc:
-            raise ValueError(f"{where}: not a usable SQLite database ({exc}); restore it from a backup") from None
-        _check_migrations(con, where)
-    finally:
-        con.close()
-
-
-def _check_migrations(con: Any, where: str) -> None:
-    """Refuse a store whose recorded schema version lags columns that a later migration adds (the migration
-    ran part-way and its version was never recorded): MLflow would re-run it into `duplicate column name`."""
-    import sqlite3
-
-    try:
-        tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
-        if "alembic_version" not in tables:
-            if tables & {"experiments", "runs"}:
-                raise ValueError(f"{where}: half-made (MLflow's tables without their schema version: its creation "
-                                 "stopped part-way, e.g. on a full disk); delete it if it holds nothing, else "
-                                 "restore it from a backup")
-            return
-        row = con.execute("SELECT version_num FROM alembic_version").fetchone()
-    except sqlite3.DatabaseError as exc:
-        raise ValueError(f"{where}: not a usable SQLite database ({exc}); restore it from a backup") from None
-    if row is None:
-        raise ValueError(f"{where}: half-made (no schema version recorded: its creation stopped part-way, e.g. on a "
-                         "full disk); delete it if it holds nothing, else restore it from a backup")
-    added = _columns_added_after(row[0])
-    present = [(t, c) for t, c in added
-               if t in tables and c in {r[1] for r in con.execute(f"PRAGMA table_info('{t}')")}]
-    if present:
-        t, c = present[0]
-        raise ValueError(f"{where}: half-migrated (schema version {row[0]}, but column {t}.{c} of a later migration "
-                         "is there already: a migration stopped part-way, e.g. on a full disk, and every job would "
-                         "fail with 'duplicate column name'); restore it from a backup made before the upgrade")
-
-
-def _added(node: Any, index: int) -> list[str]:
-    """Column names of the add_column calls at or under `node` (the Column is argument `index`)."""
-    import ast
-
-    out = []
-    for call in ast.walk(node):
-        if (isinstance(call, ast.Call) and isinstance(call.func, ast.Attribute) and call.func.attr == "add_column"
-                and len(call.args) > index):
-            col = call.args[index]
-            if isinstance(col, ast.Call) and col.args and isinstance(col.args[0], ast.Constant):
-                out.append(col.args[0].value)
-    return out
-
-
-@functools.lru_cache(maxsize=8)
-def _columns_added_after(version: str) -> tuple[tuple[str, str], ...]:
-    """(table, column) that MLflow's migrations after `version` add with add_column, read from their source
-    (MLflow's head: none; parsed once per process)."""
-    import ast
-
-    import mlflow.store.db_migrations as migrations
-
-    folder = Path(migrations.__file__).parent / "versions"
-    texts = {file: file.read_text(encoding="utf-8") for file in folder.glob("*.py")}
-    downs = {m.group(1) for t in texts.values() for m in re.finditer(r"^down_revision\s*=\s*['\"](\w+)['\"]", t, re.M)}
-    if version not in downs:
-        return ()   # nothing follows it: MLflow's head (the usual case: no parsing)
-    graph: dict[str, tuple[str | None, list[tuple[str, str]]]] = {}
-    for text in texts.values():
-        tree = ast.parse(text)
-        rev = down = None
-        cols: list[tuple[str, str]] = []
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Assign) and isinstance(node.targets[0], ast.Name):
-                name = node.targets[0].id
-                if name in ("revision", "down_revision") and isinstance(node.value, ast.Constant):
-                    rev, down = (node.value.value, down) if name == "revision" else (rev, node.value.value)
-            if isinstance(node, ast.With):   # with op.batch_alter_table("runs") as batch_op: batch_op.add_column(...)
-                for item in node.items:
-                    call = item.context_expr
-                    if (isinstance(call, ast.Call) and isinstance(call.func, ast.Attribute)
-                            and call.func.attr == "batch_alter_table" and call.args
-                            and isinstance(call.args[0], ast.Constant)):
-                        cols += [(call.args[0].value, c) for c in _added(node, 0)]
-            elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-                    and node.func.attr == "add_column" and len(node.args) >= 2
-                    and isinstance(node.args[0], ast.Constant)):
-                cols += [(node.args[0].value, c) for c in _added(node, 1)]
-        if rev:
-            graph[rev] = (down, cols)
-    later, seen = [], {version}
-    changed = True
-    while changed:  # every revision whose chain of down_revisions reaches `version`
-        changed = False
-        for rev, (down, cols) in graph.items():
-            if rev not in seen and down in seen:
-                seen.add(rev)
-                later += cols
-                changed = True
-    return tuple(later)
-
-
-def _transient(exc: BaseException) -> bool:
-    """An MLflow failure worth retrying: anything but a request the store refused on its merits."""
-    code = getattr(exc, "error_code", "")
-    text = str(exc).lower()
-    if any(s in text for s in ("out-of-date database schema", "duplicate column name", "file is not a database",
-                               "readonly database", "no such table")):
-        return False   # the store itself is broken or old: waiting does not mend it
-    return code not in ("INVALID_PARAMETER_VALUE", "RESOURCE_DOES_NOT_EXIST", "RESOURCE_ALREADY_EXISTS",
-                        "BAD_REQUEST", "PERMISSION_DENIED", "UNAUTHENTICATED")
-
-
-def retry(fn: Callable[[], Any], what: str, attempts: int = 6, wait: float = 1.0,
-          log: Callable[[str], None] | None = None) -> Any:
-    """fn(), retried with exponential backoff (1, 2, 4, ... s) on transient errors; the last error is raised."""
-    for attempt in range(attempts):
-        try:
-            return fn()
-        except Exception as exc:
-            if attempt == attempts - 1 or not _transient(exc):
-                raise
-            (log or _stderr)(f"MLflow: {what} failed ({_short(exc)}); retrying in {wait:.0f} s")
-            time.sleep(wait)
-            wait = min(2 * wait, 30.0)
-
-
-def _short(exc: BaseException) -> str:
-    text = " ".join(str(getattr(exc, "message", exc)).split())
-    return f"{type(exc).__name__}: {text[:200]}"
-
-
-def _stderr(message: str) -> None:
-    print(message, file=sys.stderr, flush=True)
-
-
-def sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 EXPERIMENT_KIND, MODEL_DEVELOPMENT = "mlflow.experimentKind", "custom_model_development"
@@ -487,16 +209,12 @@ def git_commit() -> tuple[str, bool]:
     return head.stdout.strip(), bool(dirty)
 
 
-HEARTBEAT_S = 30.0           # a live job's heartbeat period
-HEARTBEAT_STALE_S = 120.0    # a RUNNING run with an older heartbeat has no live driver
-
-
 class Tracker:
     """The job's MLflow run: buffered, retried writes and a heartbeat thread (see the module docstring)."""
 
     def __init__(self, run_id: str, experiment_id: str, log: Callable[[str], None] | None = None):
         self.run_id, self.experiment_id = run_id, experiment_id
-        self.log = log or _stderr
+        self.log = log or log_stderr
         self._pending: list[tuple[int, int, dict[str, float]]] = []     # (step, ms, metrics) not yet stored
         self._held: set[int] = set()                                     # steps of checkpoints to come (hold)
         self._retry_at = 0.0
@@ -616,9 +334,9 @@ class Tracker:
                 client.log_batch(self.run_id, metrics=metrics[i:i + 1000])
         except Exception as exc:
             if self._outage is None:
-                self.log(f"MLflow: storing metrics failed ({_short(exc)}); buffering them and retrying, training "
+                self.log(f"MLflow: storing metrics failed ({short_error(exc)}); buffering them and retrying, training "
                          "goes on")
-            self._outage = _short(exc)
+            self._outage = short_error(exc)
             self._retry_at = time.monotonic() + self._backoff
             self._backoff = min(2 * self._backoff, 60.0)
             return False
@@ -693,7 +411,7 @@ class Tracker:
             self._can_delete = False
             self.log("MLflow: this artifact store cannot delete files; older resume points are kept")
         except Exception as exc:  # next time, then; never a reason to stop training
-            self.log(f"MLflow: older resume points not deleted: {_short(exc)}")
+            self.log(f"MLflow: older resume points not deleted: {short_error(exc)}")
 
     def set_tags(self, tags: dict[str, str]) -> None:
         import mlflow
@@ -728,8 +446,8 @@ class Tracker:
             retry(lambda: mlflow.MlflowClient().set_terminated(self.run_id, status), f"ending the run as {status}",
                   attempts=3, log=self.log)
         except Exception as exc:
-            where = _record_unended(self.run_id, status)
-            self.log(f"MLflow: could not mark run {self.run_id} {status}: {_short(exc)}; "
+            where = record_unended(self.run_id, status)
+            self.log(f"MLflow: could not mark run {self.run_id} {status}: {short_error(exc)}; "
                      + (f"recorded in {where}: the next jsonwalker command on this store sets it"
                         if where else "it stays RUNNING until --resume ends it"))
             ok = False
@@ -744,182 +462,6 @@ class Tracker:
         return ok
 
 
-UNENDED = ".unended"   # <claims folder>/RUN_ID.unended: the end status a store refused (a full disk, a lock)
-
-
-def _record_unended(run_id: str, status: str) -> Path | None:
-    """Keep the end status the store refused beside it, for `finish_unended`; None if that cannot be written."""
-    try:
-        folder = claims_folder(run_id)
-        if folder is None:
-            return None
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / f"{run_id}{UNENDED}"
-        path.write_text(status)
-        return path
-    except Exception:
-        return None
-
-
-_UNENDED_DONE: set[str] = set()
-
-
-def finish_unended(log: Callable[[str], None] | None = None) -> list[str]:
-    """Set the end status of this store's runs whose own job could not (`Tracker.end` recorded it beside the
-    store): each still RUNNING with no live job holding its claim. Once per process and store, from `setup`;
-    never raises. The runs it ended."""
-    import mlflow
-
-    uri = mlflow.get_tracking_uri()
-    if uri in _UNENDED_DONE or not uri.startswith("sqlite:///"):
-        return []
-    _UNENDED_DONE.add(uri)
-    folder = Path(os.path.abspath(uri[len("sqlite:///"):].split("?")[0])).parent / ".jsonwalker-claims"
-    ended = []
-    for path in sorted(folder.glob(f"*{UNENDED}")) if folder.is_dir() else []:
-        run_id = path.name[:-len(UNENDED)]
-        try:
-            status = path.read_text().strip()
-            client = mlflow.MlflowClient()
-            if client.get_run(run_id).info.status == "RUNNING":
-                held = run_id in _CLAIMS
-                try:
-                    claim = claim_run(run_id)
-                except ValueError:
-                    continue   # a live job writes it (a resume): it ends the run itself
-                try:
-                    client.set_terminated(run_id, status)
-                finally:
-                    if not held:
-                        claim.release()
-                ended.append(run_id)
-                (log or _stderr)(f"MLflow: run {run_id} marked {status}, as its job could not when it ended")
-            path.unlink()
-        except Exception:
-            continue   # the store still refuses: next time
-    return ended
-
-
-def assert_not_live(run_id: str) -> None:
-    """Refuse to reopen a run that a live driver is writing: RUNNING and, when its driver ran on this host,
-    that process is alive; on another host, its heartbeat is fresh (under HEARTBEAT_STALE_S)."""
-    setup()
-    import mlflow
-    from mlflow.exceptions import MlflowException
-
-    try:
-        run = mlflow.MlflowClient().get_run(run_id)
-    except MlflowException:
-        return  # resume_checkpoint names a missing run
-    if run.info.status != "RUNNING":
-        return
-    tags = run.data.tags
-    age = time.time() - float(tags.get("jsonwalker.heartbeat", 0) or 0)
-    driver = tags.get("jsonwalker.driver", "")
-    host, _, pid = driver.rpartition(":")
-    if host == socket.gethostname() and pid.isdigit():
-        live = int(pid) != os.getpid() and _alive(int(pid)) and age < 3600
-    else:
-        live = bool(driver) and age < HEARTBEAT_STALE_S
-    if live:
-        raise ValueError(f"run {run_id} is being written by a live job ({driver}, heartbeat {age:.0f} s ago): "
-                         "stop it first (Ctrl-C, `kill PID` or `ray job stop`), then resume")
-
-
-class RunClaim:
-    """This process's exclusive claim on one run: an open lock file held with `flock` (see `claim_run`)."""
-
-    def __init__(self, run_id: str, path: Path | None, fd: int | None):
-        self.run_id, self.path, self._fd = run_id, path, fd
-
-    def release(self) -> None:
-        _CLAIMS.pop(self.run_id, None)
-        if self._fd is not None:
-            os.close(self._fd)   # closing drops the flock; the file stays (unlinking it would race a claimer)
-            self._fd = None
-
-
-_CLAIMS: dict[str, RunClaim] = {}
-
-
-def claims_folder(run_id: str) -> Path | None:
-    """Where the lock files of a store's runs live: beside a SQLite store's file, or in a local artifact root;
-    None for a tracking server whose artifacts this host cannot see as files."""
-    import mlflow
-
-    uri = mlflow.get_tracking_uri()
-    if uri.startswith("sqlite:///"):
-        return Path(os.path.abspath(uri[len("sqlite:///"):].split("?")[0])).parent / ".jsonwalker-claims"
-    try:
-        artifacts = mlflow.MlflowClient().get_run(run_id).info.artifact_uri
-    except Exception:
-        return None
-    if artifacts.startswith("file://"):
-        artifacts = artifacts[len("file://"):]
-    if "://" in artifacts or ":" in artifacts.split("/")[0]:
-        return None
-    return Path(artifacts).parent.parent / ".jsonwalker-claims"   # .../EXPERIMENT/RUN/artifacts -> the root
-
-
-def claim_run(run_id: str) -> RunClaim:
-    """Claim `run_id` for this process (idempotent); ValueError naming the holder if another process has it.
-
-    The claim is an exclusive, non-blocking `flock` on `<claims folder>/RUN_ID.lock`, which records the
-    holder's host:pid. The kernel takes the lock atomically (of two `--resume RUN` started at once exactly
-    one wins) and drops it when the holder exits however it ends (SIGKILL included), so a claim is never
-    stale on its host. Across hosts that share a SQLite store or artifact root on a network file system, the
-    lock is as good as that file system's (NFSv4 and Linux's NFSv3 client with lockd make flock a lock on
-    the server; a file system without locking makes it per host). A tracking server whose artifacts are not
-    files here gives no folder to lock in: there only the heartbeat check of `assert_not_live` applies,
-    which is not atomic (two resumes started within seconds of each other can both pass it).
-    """
-    import fcntl
-
-    held = _CLAIMS.get(run_id)
-    if held is not None:
-        return held
-    folder = claims_folder(run_id)
-    if folder is None:
-        claim = RunClaim(run_id, None, None)
-        _CLAIMS[run_id] = claim
-        return claim
-    folder.mkdir(parents=True, exist_ok=True)
-    path = folder / f"{run_id}.lock"
-    fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        holder = os.pread(fd, 200, 0).decode("utf-8", "replace").strip() or "another process (starting)"
-        os.close(fd)
-        raise ValueError(f"run {run_id} is being written by a live job ({holder}; claim {path}): stop it first "
-                         "(Ctrl-C, `kill PID` or `ray job stop`), then resume") from None
-    except BaseException:
-        os.close(fd)
-        raise
-    os.ftruncate(fd, 0)
-    os.pwrite(fd, f"{socket.gethostname()}:{os.getpid()} since {time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode(), 0)
-    claim = RunClaim(run_id, path, fd)
-    _CLAIMS[run_id] = claim
-    return claim
-
-
-def release_run(run_id: str) -> None:
-    """Give up this process's claim on `run_id`, if it holds one."""
-    claim = _CLAIMS.get(run_id)
-    if claim is not None:
-        claim.release()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def ui_url(experiment_id: str, run_id: str) -> str:
     """Where the run opens in the MLflow UI, in its model-training mode (MLflow 3.18 starts in GenAI mode):
     on the tracking server for an http(s) store, else on `mlflow ui`'s default address."""
@@ -928,169 +470,6 @@ def ui_url(experiment_id: str, run_id: str) -> str:
     uri = mlflow.get_tracking_uri()
     base = uri.rstrip("/") if uri.startswith(("http://", "https://")) else "http://127.0.0.1:5000"
     return f"{base}/#/experiments/{experiment_id}/runs/{run_id}?workflowType=machine_learning"
-
-
-class NotFoundError(ValueError):
-    """A run, logged model, registered model, version or alias that the MLflow store does not hold."""
-
-
-def _mlflow_error(what: str, exc: Exception, store: str) -> ValueError:
-    """An MlflowException as one line naming `what`: NotFoundError when the store lacks it, else ValueError."""
-    message = " ".join(str(getattr(exc, "message", exc)).split())
-    code = getattr(exc, "error_code", "")
-    if code == "RESOURCE_DOES_NOT_EXIST" or "not found" in message.lower():
-        return NotFoundError(f"{what}: {message} (MLflow store {store})")
-    return ValueError(f"{what}: {message}")
-
-
-def open_for_resume(run_id: str) -> tuple[dict[str, Any], list[str]]:
-    """What `--resume RUN_ID` continues from: the run's newest intact checkpoint, and lines saying which one and
-    which newer ones were skipped. ValueError if another job holds the run's claim (claim_run; the claim is
-    this process's from here to Tracker.end) or a live job is writing it (assert_not_live)."""
-    setup()
-    claim = claim_run(run_id)
-    try:
-        assert_not_live(run_id)
-        ckpt, source, skipped = resume_checkpoint(run_id)
-    except BaseException:
-        claim.release()
-        raise
-    return ckpt, [f"skipped checkpoint {s}: not intact" for s in skipped] + [f"resuming from {source}"]
-
-
-def open_state_file(path: str | Path) -> tuple[dict[str, Any], list[str], dict[str, Any]]:
-    """What `--resume FILE.pt` continues from: (checkpoint, lines to log, the predecessor for Tracker.start).
-    ValueError naming the file if it holds no training state (a zoo model or a LoggedModel's file has no
-    optimizer state: it can be evaluated, not continued)."""
-    ckpt = load_checkpoint(path)
-    if not ckpt.get("optimizer"):
-        raise ValueError(f"{path}: a model without its training state (no optimizer state): --resume FILE needs "
-                         "a file written by `train --state-file` or a run's checkpoints/step-*.pt")
-    run = str(ckpt.get("run_id") or "")
-    lineage = [str(r) for r in ckpt.get("lineage") or ([run] if run else [])]
-    predecessor = {"run": run, "lineage": lineage, "file": str(path), "step": int(ckpt["step"])}
-    return ckpt, [f"continuing {'run ' + run if run else 'a run'} from {path} at {int(ckpt['step'])} env steps, "
-                  "in a new run"], predecessor
-
-
-def is_state_file(source: str) -> bool:
-    """`--resume SOURCE` names a file (continued in a new run), not a run id (reopened)."""
-    return Path(source).is_file()
-
-
-def resume_checkpoint(run_id: str) -> tuple[dict[str, Any], str, list[str]]:
-    """The newest intact checkpoint a run logged: (checkpoint, its artifact path, the newer ones skipped as
-    unreadable, each with why). NotFoundError if the store has no such run; ValueError if none is intact."""
-    store = setup()
-    import mlflow
-    from mlflow.exceptions import MlflowException
-
-    client = mlflow.MlflowClient()
-    try:
-        client.get_run(run_id)
-        files = [f.path for f in client.list_artifacts(run_id, CHECKPOINT_DIR) if checkpoint_step(f.path) is not None]
-    except MlflowException as exc:
-        if getattr(exc, "error_code", "") == "RESOURCE_DOES_NOT_EXIST":
-            raise NotFoundError(f"no MLflow run with id {run_id!r} in {store}") from None
-        raise _mlflow_error(f"run {run_id}", exc, store) from None
-    if not files:
-        raise ValueError(f"run {run_id} has no checkpoints (artifacts under '{CHECKPOINT_DIR}/')")
-    skipped = []
-    # newest first; at equal steps a checkpoint before a resume point
-    for name in sorted(files, key=lambda f: (checkpoint_step(f), not is_resume_point(f)), reverse=True):
-        with tempfile.TemporaryDirectory() as tmp:
-            try:
-                local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=name, dst_path=tmp)
-                return load_checkpoint(local), name, skipped
-            except MlflowException as exc:
-                raise _mlflow_error(f"run {run_id}", exc, store) from None
-            except ValueError as exc:
-                skipped.append(f"{name} ({str(exc).rpartition(': ')[2] or exc})")
-    raise ValueError(f"run {run_id}: none of its {len(files)} checkpoints is intact: {'; '.join(skipped)}")
-
-
-def latest_checkpoint(run_id: str) -> dict[str, Any]:
-    """The newest intact checkpoint (most env steps) logged by a run; NotFoundError if the store has no such run."""
-    return resume_checkpoint(run_id)[0]
-
-
-def _logged_model_id(uri: str) -> str | None:
-    """The LoggedModel id a models:/ URI names (directly, or through a registered version or alias)."""
-    import mlflow
-
-    rest = uri[len("models:/"):] if uri.startswith("models:/") else None
-    if not rest:
-        return None
-    client = mlflow.MlflowClient()
-    if rest.startswith("m-") and "/" not in rest and "@" not in rest:
-        return rest
-    name, sep, alias = rest.partition("@")
-    if sep:
-        return getattr(client.get_model_version_by_alias(name, alias), "model_id", None)
-    name, _, version = rest.partition("/")
-    return getattr(client.get_model_version(name, version), "model_id", None) if version.isdigit() else None
-
-
-def check_logged_model(uri: str) -> None:
-    """ValueError unless the LoggedModel behind a models:/ URI finished logging (status READY: a log that a full
-    disk or a kill cut short stays PENDING, its files torn)."""
-    import mlflow
-    from mlflow.entities import LoggedModelStatus
-
-    model_id = _logged_model_id(uri)
-    if model_id is None:
-        return
-    model = mlflow.MlflowClient().get_logged_model(model_id)
-    status = getattr(model.status, "value", model.status)
-    if model.status != LoggedModelStatus.READY:
-        raise ValueError(f"{uri}: logged model {model_id} is {status}, not READY: its logging never finished "
-                         "(a full disk, a kill), so its files may be torn; use another checkpoint of its run")
-
-
-def checkpoint_from_model_uri(uri: str) -> dict[str, Any]:
-    """The checkpoint inside a logged model: models:/NAME@ALIAS, models:/NAME/VERSION, models:/<id>, runs:/.
-    NotFoundError (a ValueError) naming the URI if the store lacks the run, model, version or alias; ValueError
-    for a model whose logging never finished (check_logged_model) or whose checkpoint file is not the one
-    logged (the SHA-256 its metadata records)."""
-    store = setup()
-    import mlflow
-    from mlflow.exceptions import MlflowException
-
-    try:
-        check_logged_model(uri)
-    except MlflowException as exc:
-        raise _mlflow_error(uri, exc, store) from None
-    with tempfile.TemporaryDirectory() as tmp:
-        try:
-            local = Path(mlflow.artifacts.download_artifacts(artifact_uri=uri, dst_path=tmp))
-        except MlflowException as exc:
-            raise _mlflow_error(uri, exc, store) from None
-        found = [local] if local.is_file() else sorted(local.rglob(CHECKPOINT_FILE)) or sorted(local.rglob("*.pt"))
-        if not found:
-            raise ValueError(f"{uri}: no {CHECKPOINT_FILE} in the model's files")
-        if len(found) > 1:  # a folder of checkpoints: taking the first would be a silent guess
-            raise ValueError(f"{uri}: {len(found)} checkpoint files under it ({found[0].name}, ...); name one, "
-                             "e.g. runs:/RUN_ID/checkpoints/step-N.pt")
-        recorded = _recorded_sha256(local)
-        if recorded and sha256(found[0]) != recorded:
-            raise ValueError(f"{uri}: its {found[0].name} is not the file logged (SHA-256 differs from the model's "
-                             "metadata: a torn or altered upload); use another checkpoint of its run")
-        return load_checkpoint(found[0])
-
-
-def _recorded_sha256(local: Path) -> str | None:
-    """The checkpoint SHA-256 a LoggedModel's MLmodel metadata records (Tracker.log_checkpoint), if any."""
-    mlmodel = local / "MLmodel" if local.is_dir() else None
-    if mlmodel is None or not mlmodel.is_file():
-        return None
-    import yaml
-
-    try:
-        meta = (yaml.safe_load(read_regular_file(mlmodel, 1 << 20, "MLmodel file")) or {}).get("metadata") or {}
-    except (OSError, yaml.YAMLError, AttributeError):
-        return None
-    value = meta.get("sha256") if isinstance(meta, dict) else None
-    return value if isinstance(value, str) else None
 
 
 def check_registry_names(cfg: Config, serial: bool = False) -> None:

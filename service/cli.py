@@ -252,7 +252,7 @@ def _train(args: argparse.Namespace) -> int:
     if args.config is not None:
         cfg = load_config(args.config, args.set)
     elif args.resume:  # the run's own config, from its newest checkpoint, with the --set overrides on top
-        from jsonwalker.learner.tracking import is_state_file, open_state_file, resume_checkpoint
+        from jsonwalker.learner.stored_checkpoints import is_state_file, open_state_file, resume_checkpoint
 
         if is_state_file(args.resume):
             cfg = load_config(None, args.set, base=open_state_file(args.resume)[0]["config"],

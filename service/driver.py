@@ -82,7 +82,7 @@ import ray
 import torch
 
 from jsonwalker.bodies.body import unique_names
-from jsonwalker.learner import tracking
+from jsonwalker.learner import run_claims, stored_checkpoints, tracking
 from jsonwalker.learner.checkpoint import episodes_of, with_episodes
 from jsonwalker.learner.config import Config, body_splits, config_from_dict, flatten, to_dict
 from jsonwalker.learner.envs import resolve_bodies
@@ -148,8 +148,8 @@ class Driver:
         if cfg is None and resume is None:
             raise ValueError("Driver needs a config or a run id to resume")
         self.cfg, self.resume, self.max_seconds = cfg, resume, max_seconds
-        # `resume`: a run id reopens that run; a state file (learner.tracking) continues it in a new run
-        self.reopen = None if resume and tracking.is_state_file(resume) else resume
+        # `resume`: a run id reopens that run; a state file (learner.stored_checkpoints) continues it in a new run
+        self.reopen = None if resume and stored_checkpoints.is_state_file(resume) else resume
         self.predecessor: dict[str, Any] | None = None
         self.state_file, self.part, self.stop_at = state_file, part, stop_at
         self.show_progress, self.on_update, self.on_evaluation, self._log = progress, on_update, on_evaluation, log
@@ -171,12 +171,12 @@ class Driver:
         """Everything that can fail on the user's input, before any MLflow run is created or reopened: the
         checkpoint to resume (newest intact, not a run a live job writes) and the config against it; the
         train, validation, test and multitask bodies against the policy's sizes. A refused resume releases
-        the run's claim (tracking.claim_run)."""
+        the run's claim (run_claims.claim_run)."""
         try:
             return self._check_input()
         except BaseException:
             if self.resume:   # refused: the run's claim goes back with it
-                tracking.release_run(self.resume)
+                run_claims.release_run(self.resume)
             raise
 
     def _check_input(self) -> tuple[dict[str, Any] | None, list[str]]:
@@ -186,9 +186,9 @@ class Driver:
         ckpt, notes = None, []
         if self.resume:
             if self.reopen:
-                ckpt, notes = tracking.open_for_resume(self.resume)
+                ckpt, notes = stored_checkpoints.open_for_resume(self.resume)
             else:
-                ckpt, notes, self.predecessor = tracking.open_state_file(self.resume)
+                ckpt, notes, self.predecessor = stored_checkpoints.open_state_file(self.resume)
             saved = config_from_dict(ckpt["config"], f"run {self.resume}")
             if self.cfg is None:
                 self.cfg = saved
@@ -272,7 +272,7 @@ class Driver:
         self.tracker.set_tags({"jsonwalker.mode": "service", "jsonwalker.rollout_workers": str(p.rollout_workers),
                                "jsonwalker.learner_device": info["device"]})
         if self.reopen:  # champion so far; checkpoints the killed job never validated are validated now
-            from jsonwalker.learner.tracking import checkpoint_from_model_uri
+            from jsonwalker.learner.stored_checkpoints import checkpoint_from_model_uri
 
             self.checkpoints, todo = self.selection.restore(self.run_id)
             if not any(c["step"] == self.env_steps for c in self.checkpoints):   # resumed from a resume point
@@ -650,7 +650,7 @@ class Driver:
             return {}
         weights = self.champion.get("weights")
         if weights is None:  # a champion of the run's earlier (resumed) part
-            from jsonwalker.learner.tracking import checkpoint_from_model_uri
+            from jsonwalker.learner.stored_checkpoints import checkpoint_from_model_uri
 
             weights = ray.put(checkpoint_from_model_uri(f"models:/{self.champion['model_id']}")["model"])
         episodes, seed = self.cfg.service.final_episodes, self.cfg.eval.final_seed
@@ -763,7 +763,7 @@ class Driver:
             for what, close in (("ending the MLflow run", lambda: self.tracker.end(status) if hasattr(self, "tracker")
                                  else None), ("stopping the actors", self._shutdown),
                                 ("stopping Ray", ray.shutdown if started else lambda: None),
-                                ("releasing the run", lambda: tracking.release_run(self.resume) if self.resume
+                                ("releasing the run", lambda: run_claims.release_run(self.resume) if self.resume
                                  else None)):
                 try:  # each step runs, and none hides the error that got us here
                     close()

@@ -84,7 +84,7 @@ class JobMedia:
     def _tag_model(self, model_id: str, path: str) -> None:
         import mlflow
 
-        from jsonwalker.learner.tracking import retry
+        from jsonwalker.learner.mlflow_store import retry
 
         try:
             retry(lambda: mlflow.MlflowClient().set_logged_model_tags(model_id, {"video": f"run artifact {path}"}),

@@ -49,9 +49,9 @@ from jsonwalker.learner.tracking import run_metric
 def prepare_experiment(name: str) -> str:
     """Configure tracking; with a SQLite store, a new experiment keeps its artifacts beside the database
     file (so a job started anywhere, e.g. in a `ray job submit` working dir, writes where the db is)."""
-    from jsonwalker.learner import tracking
+    from jsonwalker.learner.mlflow_store import setup
 
-    uri = tracking.setup()
+    uri = setup()
     import mlflow
 
     if uri.startswith("sqlite:///") and mlflow.get_experiment_by_name(name) is None:
@@ -132,7 +132,7 @@ def competing_registry(name: str, alias: str, protocol: dict[str, str] | None) -
     import mlflow
     from mlflow.exceptions import MlflowException
 
-    from jsonwalker.learner.tracking import retry
+    from jsonwalker.learner.mlflow_store import retry
 
     client = mlflow.MlflowClient()
     ours = (protocol or {}).get("protocol", "")
@@ -267,7 +267,7 @@ class ModelSelection:
             return
         import mlflow
 
-        from jsonwalker.learner.tracking import retry
+        from jsonwalker.learner.mlflow_store import retry
 
         episodes = {v["episodes"] for v in result.per_body.values()}
         target = f"`{self.name}@{self.alias}`"
@@ -298,7 +298,8 @@ class ModelSelection:
         say it no longer holds it (their history kept)."""
         import mlflow
 
-        from jsonwalker.learner.tracking import register_model, retry
+        from jsonwalker.learner.mlflow_store import retry
+        from jsonwalker.learner.tracking import register_model
 
         client = mlflow.MlflowClient()
         c["registered_version"] = version = register_model(f"models:/{c['model_id']}", self.name)

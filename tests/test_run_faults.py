@@ -108,7 +108,8 @@ def test_two_resumes_of_one_run_cannot_both_hold_it(mlflow_store, tiny_job, tmp_
     """The claim is atomic: while this process holds run R (between open_for_resume's first read and the run's
     end, before any tag says so), a second `train --resume R` is refused naming the holder and writes nothing.
     Before, both passed the status/heartbeat check (a FINISHED run has neither) and wrote every step twice."""
-    from jsonwalker.learner.tracking import open_for_resume, release_run
+    from jsonwalker.learner.run_claims import release_run
+    from jsonwalker.learner.stored_checkpoints import open_for_resume
 
     _, done = _serial(tiny_job + ["train.total_steps=512"])
     client = mlflow.MlflowClient()
@@ -133,9 +134,9 @@ def test_a_claim_dies_with_its_holder_and_one_of_two_racing_claimers_wins(mlflow
     """flock: a SIGKILLed holder leaves no stale claim; of claimers started together exactly one wins (and
     holds the claim until it is killed; the losers exit once they have tried)."""
     run = mlflow.MlflowClient().create_run("0").info.run_id
-    code = ("import sys, time, mlflow; from learner import tracking; tracking.setup(); "
+    code = ("import sys, time, mlflow; from learner import mlflow_store, run_claims; mlflow_store.setup(); "
             "mlflow.set_tracking_uri(sys.argv[1])\n"
-            "try:\n    tracking.claim_run(sys.argv[2]); print('won', flush=True)\n"
+            "try:\n    run_claims.claim_run(sys.argv[2]); print('won', flush=True)\n"
             "except ValueError as e:\n    print('lost', e, flush=True)\n    sys.exit()\n"
             "time.sleep(float(sys.argv[3]))")
     env = dict(os.environ, MLFLOW_TRACKING_URI=mlflow_store, PYTHONPATH=str(ROOT))
@@ -153,7 +154,7 @@ def test_a_claim_dies_with_its_holder_and_one_of_two_racing_claimers_wins(mlflow
         for p in racers:
             if p.poll() is None:
                 p.kill()
-    from jsonwalker.learner.tracking import claim_run
+    from jsonwalker.learner.run_claims import claim_run
 
     claim_run(run).release()                            # free at once: not stale until some timeout
 
@@ -179,7 +180,7 @@ def test_a_sigterm_the_moment_the_run_exists_ends_it_killed(mlflow_store, tiny_j
 
 
 def test_resume_takes_the_newest_intact_checkpoint_and_says_which(mlflow_store, tiny_job, tmp_path):
-    from jsonwalker.learner.tracking import resume_checkpoint
+    from jsonwalker.learner.stored_checkpoints import resume_checkpoint
 
     _, done = _serial(tiny_job + ["train.total_steps=1024", "train.checkpoint_every=1"])
     files = sorted((tmp_path / "mlruns").rglob("checkpoints/step-*.pt"))
@@ -197,7 +198,7 @@ def test_a_job_that_dies_between_checkpoints_resumes_from_its_newest_resume_poin
     checkpoints/resume-step-N.pt (no LoggedModel, never validated); a job that dies without a clean stop
     resumes from the newest one, and each newer stored state deletes the older resume points."""
     from jsonwalker.learner.learner import Learner
-    from jsonwalker.learner.tracking import resume_checkpoint
+    from jsonwalker.learner.stored_checkpoints import resume_checkpoint
 
     base = load_config(CONFIG, tiny_job)
     per = base.env.num_envs * base.algo.fragment_length
@@ -236,15 +237,15 @@ def test_a_job_that_dies_between_checkpoints_resumes_from_its_newest_resume_poin
 
 
 def test_a_relative_sqlite_store_is_refused_inside_ray_job_submit(monkeypatch, tmp_path):
-    from jsonwalker.learner import tracking
+    from jsonwalker.learner.mlflow_store import setup
 
     monkeypatch.chdir(tmp_path)
     monkeypatch.setenv("RAY_JOB_CONFIG_JSON_ENV_VAR", json.dumps({"metadata": {"job_submission_id": "raysubmit_1"}}))
     monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
     with pytest.raises(ValueError, match="relative SQLite path inside `ray job submit`.*MLFLOW_TRACKING_URI"):
-        tracking.setup()
+        setup()
     monkeypatch.setenv("MLFLOW_TRACKING_URI", f"sqlite:///{tmp_path / 'mlflow.db'}")
-    assert tracking.setup().endswith("mlflow.db")
+    assert setup().endswith("mlflow.db")
     assert not (tmp_path / "mlflow.db").exists() or sqlite3.connect(tmp_path / "mlflow.db").execute(
         "PRAGMA journal_mode").fetchone()[0] == "wal"
 
@@ -254,7 +255,7 @@ def test_a_relative_sqlite_store_is_refused_inside_ray_job_submit(monkeypatch, t
 
 def test_sigterm_during_a_checkpoint_upload_still_ends_with_a_complete_final_checkpoint(
         ray_session, mlflow_store, tiny_job, monkeypatch):
-    from jsonwalker.learner.tracking import resume_checkpoint
+    from jsonwalker.learner.stored_checkpoints import resume_checkpoint
 
     cfg = load_config(CONFIG, tiny_job + ["train.total_steps=100000"])
     real = mlflow.log_artifact

@@ -10,7 +10,9 @@ from pathlib import Path
 
 from jsonwalker.learner.config import load_config
 from jsonwalker.learner.serial import train_serial
-from jsonwalker.learner.tracking import latest_checkpoint, metric_key, setup
+from jsonwalker.learner.mlflow_store import setup
+from jsonwalker.learner.stored_checkpoints import latest_checkpoint
+from jsonwalker.learner.tracking import metric_key
 from jsonwalker.service.cli import main
 
 torch.set_num_threads(1)

@@ -144,7 +144,7 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     run_id = _run_id(lines)
     client = mlflow.MlflowClient()
     assert client.get_run(run_id).info.status == "RUNNING"  # killed: never ended
-    from jsonwalker.learner.tracking import resume_checkpoint
+    from jsonwalker.learner.stored_checkpoints import resume_checkpoint
 
     ckpt, source, _ = resume_checkpoint(run_id)
     assert source == f"checkpoints/resume-step-{ckpt['step']:09d}.pt"
@@ -297,7 +297,7 @@ def test_a_job_stopped_during_its_final_evaluation_resumes_it_where_it_stopped(r
     from jsonwalker.learner.envs import resolve_bodies
     from jsonwalker.learner.evaluate import evaluate, evaluation_pairs
     from jsonwalker.learner.learner import build_policy
-    from jsonwalker.learner.tracking import checkpoint_from_model_uri
+    from jsonwalker.learner.stored_checkpoints import checkpoint_from_model_uri
     from jsonwalker.service.final_evaluation import PARTIAL
 
     cfg = load_config(CONFIG, tiny_job + ["train.total_steps=512", "tracking.video_every_minutes=0",

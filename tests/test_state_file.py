@@ -7,7 +7,9 @@ import pytest
 import torch
 
 from jsonwalker.learner.checkpoint import load_checkpoint
-from jsonwalker.learner.tracking import LINEAGE_TAG, latest_checkpoint, metric_history, setup
+from jsonwalker.learner.mlflow_store import setup
+from jsonwalker.learner.stored_checkpoints import latest_checkpoint
+from jsonwalker.learner.tracking import LINEAGE_TAG, metric_history
 from jsonwalker.service.cli import main
 
 torch.set_num_threads(1)

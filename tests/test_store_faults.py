@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from jsonwalker.learner.tracking import check_sqlite_store
+from jsonwalker.learner.mlflow_store import check_sqlite_store
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -111,7 +111,7 @@ def test_an_end_status_the_store_refused_is_recorded_when_it_answers(mlflow_stor
     RUNNING for ever. Now the status is kept beside the store and the next command on it sets it."""
     import mlflow
 
-    from jsonwalker.learner import tracking
+    from jsonwalker.learner import run_claims, tracking
     from jsonwalker.learner.config import load_config
 
     tracker = tracking.Tracker.start(load_config(None, ["tracking.experiment=unended"]), log=lambda m: None)
@@ -127,7 +127,7 @@ def test_an_end_status_the_store_refused_is_recorded_when_it_answers(mlflow_stor
     client = mlflow.MlflowClient()
     assert client.get_run(tracker.run_id).info.status == "RUNNING"
     assert (tmp_path / ".jsonwalker-claims" / f"{tracker.run_id}.unended").read_text() == "FAILED"
-    tracking._UNENDED_DONE.clear()                                   # as in the next jsonwalker command
-    assert tracking.finish_unended(log=lambda m: None) == [tracker.run_id]
+    run_claims._UNENDED_DONE.clear()                                   # as in the next jsonwalker command
+    assert run_claims.finish_unended(log=lambda m: None) == [tracker.run_id]
     assert client.get_run(tracker.run_id).info.status == "FAILED"
     assert not (tmp_path / ".jsonwalker-claims" / f"{tracker.run_id}.unended").exists()
