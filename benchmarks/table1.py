@@ -19,7 +19,9 @@ over bodies), `per_body.csv`, `figure3.png` (training and validation return agai
 paper's Figure 3), `valid_solved.png` (the validation solved fraction against env steps: a budget is long
 enough when it is flat over the run's last third, which table1.md states per row) and `by_segments.png`
 (solved fraction per hull segment count, test counts marked). `--out` gathers another results folder the
-same way (`results/table1/budget-6M/`: the rows at the first budget, kept beside the headline's).
+same way: the earlier tables kept beside the headline's (`EARLIER`: `results/table1/budget-6M/`, the rows at
+the first budget; `results/table1/unclipped-12M/`, at 12M before rewards were clipped), whose rows table1.md
+sets beside each headline row.
 """
 
 from __future__ import annotations
@@ -295,29 +297,30 @@ def segment_lines(per_body: list[dict], found: list[str]) -> list[str]:
     return lines
 
 
-EARLIER = "budget-6M"    # the rows at the first budget, kept beside the headline's (gathered with --out)
+# the rows of earlier tables, each gathered with --out in a folder of its own and kept beside the headline's
+EARLIER = {"budget-6M": "the first budget, 6M env steps", "unclipped-12M": "12M env steps, rewards unclipped"}
 
 
-def budget_lines(table: list[dict], out: Path) -> list[str]:
-    """The budget's effect: each model's row at the first budget (`budget-6M/table1.csv`) beside this table's."""
-    path = out / EARLIER / "table1.csv"
-    if not path.is_file():
+def earlier_lines(table: list[dict], out: Path) -> list[str]:
+    """Each model's rows in the earlier tables (`EARLIER/table1.csv`, where they exist) beside this table's."""
+    earlier = {name: {r["model"]: r for r in csv.DictReader((out / name / "table1.csv").open())}
+               for name in EARLIER if (out / name / "table1.csv").is_file()}
+    if not earlier:
         return []
-    earlier = {r["model"]: r for r in csv.DictReader(path.open())}
     now = {r["model"]: r for r in table}
 
     def cell(r: dict | None, key: str) -> str:
         return "-" if r is None else f"{100 * float(r[key]):.1f}%"
 
-    lines = ["", f"The budget's effect: each row at its first budget (`{EARLIER}/table1.md`) beside this table's "
-                 '(multitask / zero-shot solved; "-": not trained at that budget yet):', "",
-             "| model | first budget | multitask | zero-shot | this table | multitask | zero-shot |",
-             "|---|---|---|---|---|---|---|"]
-    for model in (m for m in ROWS if m in earlier or m in now):
-        a, b = earlier.get(model), now.get(model)
-        steps = ["-" if r is None else f"{int(r['env_steps']):,}" for r in (a, b)]
-        lines.append(f"| {LABEL[model]} | {steps[0]} | {cell(a, 'multitask')} | {cell(a, 'zero_shot')} "
-                     f"| {steps[1]} | {cell(b, 'multitask')} | {cell(b, 'zero_shot')} |")
+    lines = ["", "Each row beside its runs in the earlier tables (`FOLDER/table1.md`; the same preset but for what the "
+                 'table names; "-": not trained for this table yet), multitask / zero-shot solved:', "",
+             "| model | table | env steps | multitask | zero-shot |", "|---|---|---|---|---|"]
+    for model in (m for m in ROWS if m in now or any(m in rows for rows in earlier.values())):
+        tables = [(f"`{name}`: {EARLIER[name]}", rows.get(model)) for name, rows in earlier.items()
+                  if model in rows] + [("this table", now.get(model))]
+        for label, r in tables:
+            steps = "-" if r is None else f"{int(r['env_steps']):,}"
+            lines.append(f"| {LABEL[model]} | {label} | {steps} | {cell(r, 'multitask')} | {cell(r, 'zero_shot')} |")
     return lines
 
 
@@ -387,7 +390,7 @@ def markdown(table: list[dict], metas: dict, out: Path = OUT, by_segment: list[s
             lines.append(f"| {LABEL[r['model']]} | {100 * third[0]:.1f}% | {100 * third[1]:.1f}% "
                          f"| {100 * (third[1] - third[0]):+.1f} points |")
     lines += list(by_segment)
-    lines += budget_lines(table, out)
+    lines += earlier_lines(table, out)
     lines += ceiling_lines(out)
     lines += lever_lines(out)
     missing = [m for m in ROWS if m not in metas]
@@ -440,7 +443,7 @@ def figure3(out: Path, found: list[str]) -> None:
 
 def valid_solved(out: Path, found: list[str]) -> None:
     """The validation solved fraction of every row against env steps, the last third of each run shaded; the
-    same row at the first budget (`budget-6M/rows/ROW`, where there is one) dashed."""
+    same row in the earlier tables (`EARLIER`: `budget-6M/rows/ROW` dashed, `unclipped-12M/rows/ROW` dotted)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.8), dpi=110)
     for i, row in enumerate(found):
@@ -449,10 +452,11 @@ def valid_solved(out: Path, found: list[str]) -> None:
             ax.plot(pts[:, 0] / 1e6, pts[:, 1], color=f"C{i}", marker="o", markersize=3, label=LABEL[row])
             end = pts[-1, 0] / 1e6
             ax.axvspan(2 * end / 3, end, color=f"C{i}", alpha=0.06, zorder=0)
-        earlier = out / EARLIER / "rows" / row
-        if (earlier / "curves.csv").is_file() and (first := np.array(curves(earlier).get("valid_solved", []))).size:
-            ax.plot(first[:, 0] / 1e6, first[:, 1], color=f"C{i}", linestyle="--", linewidth=0.9, alpha=0.7,
-                    label=f"{LABEL[row]}, first budget ({first[-1, 0] / 1e6:.0f}M)")
+        for name, style in zip(EARLIER, ("--", ":")):
+            folder = out / name / "rows" / row
+            if (folder / "curves.csv").is_file() and (pts := np.array(curves(folder).get("valid_solved", []))).size:
+                ax.plot(pts[:, 0] / 1e6, pts[:, 1], color=f"C{i}", linestyle=style, linewidth=0.9, alpha=0.7,
+                        label=f"{LABEL[row]}, {EARLIER[name]}")
     ax.set_xlabel("env steps (millions)")
     ax.set_ylabel("valid bodies solved (fraction)")
     ax.set_ylim(-0.02, 1.02)

@@ -127,24 +127,29 @@ def test_a_lever_study_without_validation_is_an_error_naming_its_file(tmp_path):
         table1.lever_lines(tmp_path)
 
 
-def test_gather_sets_each_row_beside_its_row_at_the_first_budget(tmp_path):
-    """results/table1/budget-6M/table1.csv (the first budget's rows) beside the headline's: a model trained at
-    both budgets shows both, one not yet retrained shows "-" on the new side."""
+def test_gather_sets_each_row_beside_its_rows_in_the_earlier_tables(tmp_path):
+    """The earlier tables (budget-6M/table1.csv, unclipped-12M/table1.csv) beside the headline's: a model in
+    several shows each, one not yet retrained shows "-" for this table, a model in none is left out."""
     import shutil
 
     shutil.copytree(ROOT / "results" / "table1" / "rows" / "mlp", tmp_path / "rows" / "mlp")
-    (tmp_path / table1.EARLIER).mkdir()
     fields = ",".join(table1.FIELDS)
-    (tmp_path / table1.EARLIER / "table1.csv").write_text(
-        f"{fields}\nmlp,0.65,0.4667,0.53,0.77,0.3,0.63,6004736,132,0,93778c7\n"
-        f"convlstm,0.5167,0.3333,0.38,0.65,0.17,0.5,6004736,152,0,302e157\n")
+    for name, body in (("budget-6M", "mlp,0.65,0.4667,0.53,0.77,0.3,0.63,6004736,132,0,93778c7\n"
+                                     "convlstm,0.5167,0.3333,0.38,0.65,0.17,0.5,6004736,152,0,302e157\n"),
+                       ("unclipped-12M", "mlp,0.6167,0.3667,0.5,0.73,0.2,0.53,12001280,107,0,af3fdd7\n")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "table1.csv").write_text(f"{fields}\n{body}")
     table = table1.gather(tmp_path)
     text = (tmp_path / "table1.md").read_text()
     mlp = table[0]
-    assert (f"| MLP (+LSTM) | 6,004,736 | 65.0% | 46.7% | {mlp['env_steps']:,} | {100 * mlp['multitask']:.1f}% "
-            f"| {100 * mlp['zero_shot']:.1f}% |") in text
-    assert "| ConvLSTM | 6,004,736 | 51.7% | 33.3% | - | - | - |" in text
-    assert "FlatMLP | 6,004,736" not in text
+    lines = [line for line in text.splitlines() if line.startswith("| MLP (+LSTM) | ")]
+    first = lines.index("| MLP (+LSTM) | `budget-6M`: the first budget, 6M env steps | 6,004,736 | 65.0% | 46.7% |")
+    assert lines[first + 1] == "| MLP (+LSTM) | `unclipped-12M`: 12M env steps, rewards unclipped | 12,001,280 | 61.7% | 36.7% |"
+    assert lines[first + 2] == (f"| MLP (+LSTM) | this table | {mlp['env_steps']:,} | {100 * mlp['multitask']:.1f}% "
+                                f"| {100 * mlp['zero_shot']:.1f}% |")
+    assert "| ConvLSTM | `budget-6M`: the first budget, 6M env steps | 6,004,736 | 51.7% | 33.3% |" in text
+    assert "| ConvLSTM | this table | - | - | - |" in text
+    assert "| FlatMLP | " not in text
 
 
 def test_gather_counts_the_bodies_solved_per_segment_count(tmp_path):
