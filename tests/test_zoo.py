@@ -15,11 +15,14 @@ TABLE1 = zoo.ZOO_DIR.parents[2] / "results" / "table1"
 
 
 def test_the_table1_champions_are_shipped():
-    """Each champion's numbers are its row's, in the headline table or, for a row not yet retrained at the
-    headline budget, in the first budget's (results/table1/budget-6M), at the entry's env steps."""
+    """Each champion's numbers are its row's, in the headline table or, for a row not yet retrained for it, in
+    an earlier table's (results/table1/budget-6M, unclipped-12M), at the entry's env steps (the headline's row
+    first where two tables have a model at the same env steps)."""
     assert "table1-mlp" in ENTRIES
-    rows = {(r["model"], int(r["env_steps"])): r for table in (TABLE1 / "table1.csv", TABLE1 / "budget-6M" / "table1.csv")
-            for r in csv.DictReader(open(table))}
+    rows: dict = {}
+    for table in (TABLE1 / "table1.csv", TABLE1 / "budget-6M" / "table1.csv", TABLE1 / "unclipped-12M" / "table1.csv"):
+        for r in csv.DictReader(open(table)) if table.is_file() else []:
+            rows.setdefault((r["model"], int(r["env_steps"])), r)
     headline = {r["model"]: int(r["env_steps"]) for r in csv.DictReader(open(TABLE1 / "table1.csv"))}
     for name in ENTRIES:
         e = zoo.entry(name)
