@@ -29,14 +29,15 @@ def _jsonwalker(argv, cwd, store):
 
 
 def test_a_garbage_store_is_one_line_at_once(tmp_path):
-    """Before: 40 s of retries, then MLflow's own message."""
+    """Before: 40 s of retries (each a line on stderr), then MLflow's own message."""
     store = tmp_path / "mlflow.db"
     store.write_bytes(b"\x00garbage\xff" * 4000)
     (tmp_path / "x.yaml").write_text("train:\n  total_steps: 64\n")
     run, seconds = _jsonwalker(["train", "--serial", "--config", "x.yaml"], tmp_path, store)
     assert run.returncode == 2 and run.stderr.count("\n") == 1, run.stderr
     assert run.stderr.startswith(f"jsonwalker: error: MLflow store {store}: not an SQLite database")
-    assert seconds < 30 and store.read_bytes() == b"\x00garbage\xff" * 4000
+    assert seconds < 60   # no retries (each is a line on stderr, above); a CLI start on a loaded machine: 5-40 s
+    assert store.read_bytes() == b"\x00garbage\xff" * 4000
 
 
 def test_a_half_migrated_store_says_so(tmp_path, new_store):
