@@ -28,8 +28,6 @@ from jsonwalker.bodies import BodyError, load_body
 from jsonwalker.bodies.geometry import transform
 from jsonwalker.bodies.walker import JSONWalker
 
-pytestmark = pytest.mark.xdist_group("test_body_errors")   # its module fixture: one child over the corpus, one worker
-
 ROOT = Path(__file__).resolve().parents[1]
 BROKEN = Path(__file__).resolve().parent / "data" / "broken"
 MANIFEST = json.loads((BROKEN / "expected.json").read_text(encoding="utf-8"))

@@ -17,8 +17,6 @@ from jsonwalker.bodies import datasets, randomizer
 from jsonwalker.bodies.datasets import DEFAULT_SPLITS, SPLITS, generate_dataset, load_dataset, regenerate
 from jsonwalker.bodies.walker import JSONWalker
 
-pytestmark = pytest.mark.xdist_group("test_datasets")   # its module fixture: one dataset, one worker
-
 ROOT = Path(__file__).resolve().parents[1]
 GRID_HALF_EXTENT_M = 10.88 / 2
 

@@ -24,8 +24,6 @@ from jsonwalker.learner.tracking import metric_history
 from jsonwalker.service.driver import Driver
 from jsonwalker.service.selection import logged_models, model_metrics
 
-pytestmark = pytest.mark.xdist_group("test_service_faults")   # its module fixture: one chaos job, one worker
-
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "configs" / "smoke.yaml"
 
