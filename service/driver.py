@@ -741,7 +741,7 @@ class Driver:
                             if self.max_seconds and time.perf_counter() - self.t0 > self.max_seconds:
                                 self.log(f"stopping training: wall-clock limit of {self.max_seconds:.0f} s reached")
                                 break
-                            if self.stop_at and self.env_steps >= self.stop_at:
+                            if self.env_steps >= self._target:   # stop_at, before the budget
                                 self.log(f"stopping training: {self.env_steps} env steps reached (--stop-at "
                                          f"{self.stop_at}; the schedule's budget {self.cfg.train.total_steps})")
                                 break
