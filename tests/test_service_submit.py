@@ -166,3 +166,21 @@ def test_cluster_up_refuses_a_taken_port(tmp_path):
     assert up.returncode == 1
     assert f"AGENT_PORT={port} is taken" in up.stderr
     assert not (tmp_path / "cluster" / "env").exists() and not (tmp_path / "home" / ".ray").exists()
+
+
+def test_the_working_dir_package_is_the_code_not_the_history(tmp_path):
+    """`ray job submit --working-dir .` zips the checkout with Ray's own packaging (.gitignore and .rayignore
+    applied): the code, configs and bundled bodies go, the git history and the committed results do not (they
+    made it 100 MB, every submission)."""
+    import zipfile
+
+    from ray._private.runtime_env.packaging import create_package
+
+    package = tmp_path / "working_dir.zip"
+    create_package(str(ROOT), package, include_gitignore=True)
+    names = zipfile.ZipFile(package).namelist()
+    tops = {n.split("/")[0] for n in names}
+    assert {"configs", "bodies", "learner", "service", "pyproject.toml"} <= tops
+    assert {"configs/smoke.yaml", "bodies/data/bipedal.json", "learner/data/zoo/index.json"} <= set(names)
+    assert not tops & {".git", "results", "docs", ".venv", "site"}, tops & {".git", "results", "docs", ".venv", "site"}
+    assert package.stat().st_size < 20e6, f"{package.stat().st_size / 1e6:.1f} MB"
