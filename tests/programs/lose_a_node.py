@@ -14,7 +14,9 @@ from jsonwalker.service.driver import Driver
 
 config, store, *overrides = sys.argv[1:]
 cluster = Cluster(initialize_head=True, head_node_args={           # the head runs no actor
-    "num_cpus": 0, "_system_config": {"max_direct_call_object_size": 1024}})   # fragments live in plasma
+    "num_cpus": 0, "_system_config": {"max_direct_call_object_size": 1024,     # fragments live in plasma
+                                      "health_check_period_ms": 1000,          # the dead node noticed in 3 s,
+                                      "health_check_failure_threshold": 3}})   # not Ray's default 15
 nodes = [cluster.add_node(num_cpus=1) for _ in range(2)]             # 4 actors of 0.5 CPU fill both
 cluster.wait_for_nodes()
 ray.init(address=cluster.address)
