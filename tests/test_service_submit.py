@@ -119,6 +119,9 @@ def test_cluster_up_submit_down_leaves_another_ray_running(ray_session, cluster,
                           "--runtime-env-json", json.dumps(runtime_env), "--",
                           "jsonwalker", "train", "--config", "configs/smoke.yaml",
                           "--set", "service.valid_episodes=1", "service.final_episodes=1",   # the path, not the numbers
+                          "service.multitask_bodies=[paper-bipedal:bipedal-s01-k0, paper-bipedal:bipedal-s04-k3]",
+                          "service.valid_bodies=[paper-bipedal:bipedal-s03-k0]",
+                          "service.test_bodies=[paper-bipedal:bipedal-s05-k0]",
                           "env.max_episode_steps=100", "train.total_steps=4096", "train.checkpoint_every=2",
                           "tracking.video_steps=30"],
                          env=job_env, cwd=tmp_path, capture_output=True, text=True, timeout=480)
@@ -168,16 +171,18 @@ def test_cluster_up_refuses_a_taken_port(tmp_path):
     assert not (tmp_path / "cluster" / "env").exists() and not (tmp_path / "home" / ".ray").exists()
 
 
-def test_the_working_dir_package_is_the_code_not_the_history(tmp_path):
-    """`ray job submit --working-dir .` zips the checkout with Ray's own packaging (.gitignore and .rayignore
-    applied): the code, configs and bundled bodies go, the git history and the committed results do not (they
-    made it 100 MB, every submission)."""
+def test_the_working_dir_package_is_the_code_not_the_results(tmp_path):
+    """`ray job submit --working-dir .` zips the checkout with Ray's packaging, its default excludes, .gitignore
+    and .rayignore applied: the code, configs and bundled bodies go; the committed results and docs (26 and 2 MB
+    of the 36 it was) and, on a Ray older than its default excludes, the git history do not."""
     import zipfile
 
+    from ray._private import ray_constants
     from ray._private.runtime_env.packaging import create_package
 
     package = tmp_path / "working_dir.zip"
-    create_package(str(ROOT), package, include_gitignore=True)
+    create_package(str(ROOT), package, include_gitignore=True,
+                   excludes=ray_constants.get_runtime_env_default_excludes())
     names = zipfile.ZipFile(package).namelist()
     tops = {n.split("/")[0] for n in names}
     assert {"configs", "bodies", "learner", "service", "pyproject.toml"} <= tops
