@@ -177,14 +177,10 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     stored = {f.path for f in client.list_artifacts(run_id, "checkpoints")}
     assert stored == {f"checkpoints/step-{int(m.params['env_steps']):09d}.pt" for m in models}, stored
 
-    # the state file (--state-file) holds the run's last state; --resume FILE continues it in a new run
+    # the state file (--state-file) holds the resumed run's last state, its lineage the one run (test_state_file
+    # continues a state file through the service in a new run)
     saved = load_checkpoint(state)
     assert (saved["step"], saved["run_id"], saved["lineage"]) == (result.env_steps, run_id, [run_id])
-    more = load_config(CONFIG, overrides[:-3] + [f"train.total_steps={result.env_steps + 256}"])
-    cont = Driver(more, resume=str(state), progress=False).run()
-    assert cont.run_id != run_id and cont.status == "FINISHED" and cont.env_steps == result.env_steps + 256
-    tags = client.get_run(cont.run_id).data.tags
-    assert tags["jsonwalker.predecessor_run"] == run_id and tags["jsonwalker.lineage"] == f"{run_id},{cont.run_id}"
 
 
 def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ray(mlflow_store, tiny_job, tmp_path):

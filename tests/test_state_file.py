@@ -107,7 +107,10 @@ def test_a_part_stops_with_its_state_and_validations_and_no_final_evaluation(ray
                   part=True).run()                                   # no limit: the part that ends the budget
     assert rest.status == "FINISHED" and rest.env_steps >= cfg.train.total_steps
     assert {f.path for f in client.list_artifacts(rest.run_id, "results")} >= {"results/results.md"}
-    assert "jsonwalker.part" not in client.get_run(rest.run_id).data.tags
+    tags = client.get_run(rest.run_id).data.tags
+    assert "jsonwalker.part" not in tags and rest.run_id != result.run_id
+    assert tags["jsonwalker.predecessor_run"] == result.run_id
+    assert tags[LINEAGE_TAG] == f"{result.run_id},{rest.run_id}"
 
 
 @pytest.mark.parametrize("flags, message", [(["--serial", "--max-minutes", "5"], "--serial runs no final evaluation"),
