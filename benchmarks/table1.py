@@ -329,7 +329,8 @@ def earlier_lines(table: list[dict], out: Path) -> list[str]:
 LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (`algo.per_body_advantages`)", "6M"),
           "mlp-prioritized": ("mlp", "body sampling toward bodies not walking yet (`env.body_sampling: prioritized`)",
                               "6M"),
-          "mlp-reward-clip": ("mlp", "rewards clipped to [-1, 1] (`algo.reward_clip: 1`, the paper's A2C)", "12M")}
+          "mlp-reward-clip": ("mlp", "rewards clipped to [-1, 1] (`algo.reward_clip: 1`, the paper's A2C; kept: every "
+                                       "row's recipe since, the row beside it is `unclipped-12M`'s)", "12M")}
 
 
 def lever_lines(out: Path) -> list[str]:

@@ -33,6 +33,7 @@ algo:
   vf_coef: 0.5
   ent_coef: 0.0
   max_grad_norm: 0.5
+  reward_clip: 1.0                 # rewards clipped to [-1, 1], as the paper's A2C: results/table1/studies/mlp-reward-clip
 train:
   sampler_workers: 2               # --serial only: the envs step in 2 processes (MLP preset 1.37x, ConvLSTM 1.12x
                                    # on 2 free cores: docs/performance.md); the service ignores it
