@@ -18,7 +18,7 @@ its state in `results/table1/ceiling/state/BODY.pt` (commit it) and goes on from
 result is that of its env-step budget, however loaded or short the sessions were; a finished one is
 evaluated, written to `specialists.csv` (one row per body and budget) and its final state kept in
 `state/done/`, from which a larger `--steps` goes on (its linear schedule restarted over the remainder). `report` reads that file and the rows'
-`results/table1/per_body.csv`. A
+`per_body.csv`, of the headline table (`results/table1/`) and of the first budget (`results/table1/budget-6M/`). A
 body's leg position is the manifest's `hull_segment / (segments - 1)`: 0 at the hull's rear end, 1 at its
 front, 0.5 for a one-segment hull.
 """
@@ -159,9 +159,10 @@ def report() -> None:
     import numpy as np
 
     records = manifest()
-    per_body = list(csv.DictReader((ROOT / "results/table1/per_body.csv").open()))
+    per_body = [dict(r, model=(r["model"], budget)) for budget, path in TABLES if path.is_file()
+                for r in csv.DictReader(path.open())]
     specialists = _rows()
-    models = [m for m in LABEL if any(r["model"] == m for r in per_body)]
+    models = [(m, b) for b, _ in TABLES for m in LABEL if any(r["model"] == (m, b) for r in per_body)]
     bins = [(0.0, 0.0001), (0.0001, 0.2), (0.2, 0.6001), (0.6001, 0.9999), (0.9999, 1.0)]
     names = ["0 (rear end)", "(0, 0.2)", "[0.2, 0.6]", "(0.6, 1)", "1 (front end)"]
     fig, ax = plt.subplots(figsize=(8, 4.2))
@@ -173,7 +174,8 @@ def report() -> None:
                     and int(records[r["body"]]["segments"]) > 1]
             fr.append(np.mean([r["solved"] == "True" for r in rows]) if rows else np.nan)
             counts.append(len(rows))
-        ax.bar(np.arange(len(bins)) + (i - (len(models) - 1) / 2) * width, fr, width, label=LABEL[m])
+        ax.bar(np.arange(len(bins)) + (i - (len(models) - 1) / 2) * width, fr, width, label=_label(m),
+               hatch="//" if m[1] != TABLES[0][0] else None)
     largest = _done()
     tally = Counter((next(j for j, (lo, hi) in enumerate(bins) if lo <= float(s["leg_position"]) <= hi),
                      s["solved"] == "True") for s in specialists if int(s["env_steps"]) == largest[s["body"]])
@@ -188,14 +190,14 @@ def report() -> None:
     ax.set_ylabel("fraction of bodies solved (train + test)")
     ax.set_ylim(-0.1, 1.1)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax.set_title("Table 1 rows (6M env steps) against where the legs sit")
+    ax.set_title("Table 1 rows against where the legs sit (hatched: the first budget, 6M)", fontsize=10)
     fig.tight_layout()
     fig.savefig(OUT / "solved_by_leg_position.png", dpi=120)
     lines = ["# The ceiling: specialists on bodies no row solves", "",
              "Made by `python benchmarks/ceiling.py report` from `specialists.csv` (written by `ceiling.py train`)"
-             " and `../per_body.csv`.", "",
+             " and the rows' `per_body.csv` (`../per_body.csv`: the headline table; `../budget-6M/per_body.csv`).", "",
              "| body | split | segments | leg position | specialist mean (100 ep.) | solved | env steps | "
-             + " | ".join(LABEL[m] for m in models) + " |",
+             + " | ".join(_label(m) for m in models) + " |",
              "|" + "---|" * (7 + len(models))]
     for s in specialists:
         row_means = [next((f"{float(r['mean']):.0f}" for r in per_body if r["model"] == m and r["body"] == s["body"]),
@@ -205,9 +207,17 @@ def report() -> None:
                      + " | ".join(row_means) + " |")
     notes = [f"- {b}, {n:,} env steps: {text}." for (b, n), text in NOTES.items()
              if any(r["body"] == b and int(r["env_steps"]) == n for r in specialists)]
-    lines += ["", "The rows' columns: their mean return (100 episodes) on the body, by the 6M champions.", *notes]
+    lines += ["", f"The rows' columns: their champions' mean return (100 episodes) on the body; {TABLES[0][0]}: the "
+              "headline table's rows, 6M: the first budget's.", *notes]
     (OUT / "ceiling.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {OUT / 'ceiling.md'} and {OUT / 'solved_by_leg_position.png'}")
+
+
+TABLES = [("12M", ROOT / "results/table1/per_body.csv"), ("6M", ROOT / "results/table1/budget-6M/per_body.csv")]
+
+
+def _label(model: tuple[str, str]) -> str:
+    return f"{LABEL[model[0]]}, {model[1]}"
 
 
 def main() -> None:
