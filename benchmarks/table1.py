@@ -92,9 +92,13 @@ def part(client, run_id: str) -> dict:
     from jsonwalker.learner import tracking
 
     run = client.get_run(run_id)
+    start = _start_step(run)
+    # a continuation validates the earlier parts' best again at that checkpoint's own step: the earlier part's
+    # curve has it already
     curves = [[curve, int(m.step), float(m.value)] for key, curve in CURVES.items()
-              for m in sorted(tracking.metric_history(client, run_id, key), key=lambda m: m.step)]
-    return {"run_id": run_id, "start_step": _start_step(run),
+              for m in sorted(tracking.metric_history(client, run_id, key), key=lambda m: m.step)
+              if int(m.step) > start or not start]
+    return {"run_id": run_id, "start_step": start,
             "end_step": max((s for c, s, _ in curves if c == "train"), default=0),
             "minutes": round(active_minutes(client, run), 1), "status": run.info.status,
             "commit": run.data.tags.get("mlflow.source.git.commit", ""), "curves": curves}

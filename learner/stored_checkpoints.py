@@ -80,7 +80,8 @@ def open_state_file(path: str | Path) -> tuple[dict[str, Any], list[str], dict[s
                          "a file written by `train --state-file` or a run's checkpoints/step-*.pt")
     run = str(ckpt.get("run_id") or "")
     lineage = [str(r) for r in ckpt.get("lineage") or ([run] if run else [])]
-    predecessor = {"run": run, "lineage": lineage, "file": str(path), "step": int(ckpt["step"])}
+    predecessor = {"run": run, "lineage": lineage, "file": str(path), "step": int(ckpt["step"]),
+                   "best": ckpt.get("best")}   # the lineage's best validated checkpoint so far (learner.tracking)
     return ckpt, [f"continuing {'run ' + run if run else 'a run'} from {path} at {int(ckpt['step'])} env steps, "
                   "in a new run"], predecessor
 

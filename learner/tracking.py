@@ -28,7 +28,10 @@ the file is always the newest state, a few MB to commit. `train --resume FILE.pt
 run of whatever store is at hand: same step count, optimizer, normalisers and learning-rate schedule
 (`algo.lr_schedule` runs to `train.total_steps` from the env steps, so one budget gives one schedule), the
 new run tagged `jsonwalker.predecessor_run`, `jsonwalker.continued_from` and `jsonwalker.lineage`
-(benchmarks/table1.py joins the parts into one row).
+(benchmarks/table1.py joins the parts into one row). The file also carries the lineage's best validated
+checkpoint so far (`best`: its checkpoint without optimizer state, score, protocol and origin; `carry_best`),
+which the next part logs as a LoggedModel of its own (`carried-step-N`, `log_checkpoint(carried_from=...)`) and
+validates beside its own checkpoints, so the part that reaches the budget evaluates the best of all parts.
 
 MLflow 3's `log_model(step=N)` copies every run metric already stored at step N onto the new LoggedModel, so
 the metrics of the newest step (and of a step `Tracker.hold` names) wait in the buffer until its checkpoint is
@@ -223,6 +226,8 @@ class Tracker:
         self._can_delete = True
         self.lineage: list[str] = [run_id]      # the runs this one continues (--resume FILE.pt), then itself
         self.state_file: Path | None = None     # every stored state also written here (train --state-file)
+        self.carry: dict[str, Any] = {}          # written into every state file beside the state (`best`)
+        self._state: dict[str, Any] | None = None   # the state last written to state_file
         self._stop = threading.Event()
         self._beat = threading.Thread(target=self._heartbeat, name="mlflow-heartbeat", daemon=True)
         self._beat.start()
@@ -282,6 +287,8 @@ class Tracker:
             tracker.lineage = [*(predecessor or {}).get("lineage", []), tracker.run_id]
             retry(lambda: mlflow.set_tag(LINEAGE_TAG, ",".join(tracker.lineage)), "tagging the run", log=log)
         tracker.state_file = Path(state_file) if state_file else None
+        if (predecessor or {}).get("best"):
+            tracker.carry["best"] = predecessor["best"]
         return tracker
 
     def _heartbeat(self) -> None:
@@ -347,19 +354,23 @@ class Tracker:
         self._outage, self._backoff, self._retry_at = None, 1.0, 0.0
         return True
 
-    def log_checkpoint(self, ckpt: dict[str, Any], policy: Any = None, resume_point: bool = False) -> str | None:
+    def log_checkpoint(self, ckpt: dict[str, Any], policy: Any = None, resume_point: bool = False,
+                       carried_from: str | None = None) -> str | None:
         """Log `ckpt` as a run artifact, verified (the stored file's SHA-256 against the local one), and (with
         `policy`) as a LoggedModel; returns the model id. Retried with backoff. `resume_point`: the file only,
         named `resume-step-...`. Once stored, the run's older resume points are deleted. Then, stored or not,
-        the metrics held at its step (`hold`) go out."""
+        the metrics held at its step (`hold`) go out. `carried_from` (a run id): an earlier part's best
+        checkpoint (the state file's `best`), logged as the LoggedModel `carried-step-N` only: no run artifact
+        (nothing `--resume` would take for the run's newest state) and no state file write."""
         try:
-            return self._log_checkpoint(ckpt, policy, resume_point)
+            return self._log_checkpoint(ckpt, policy, resume_point, carried_from)
         finally:
             self._held.discard(int(ckpt["step"]))
             if time.monotonic() >= self._retry_at:
                 self.flush(hold=True)
 
-    def _log_checkpoint(self, ckpt: dict[str, Any], policy: Any, resume_point: bool) -> str | None:
+    def _log_checkpoint(self, ckpt: dict[str, Any], policy: Any, resume_point: bool,
+                        carried_from: str | None) -> str | None:
         import mlflow
 
         step = int(ckpt["step"])
@@ -376,20 +387,36 @@ class Tracker:
                     if sha256(stored) != digest:
                         raise OSError(f"the stored {CHECKPOINT_DIR}/{path.name} differs from the file written")
 
-            retry(upload, f"uploading checkpoint {name}", log=self.log)
-            self._drop_resume_points(keep=f"{CHECKPOINT_DIR}/{name}")
-            if self.state_file is not None:
-                save_checkpoint({**ckpt, "run_id": self.run_id, "lineage": list(self.lineage)}, self.state_file)
+            if carried_from is None:
+                retry(upload, f"uploading checkpoint {name}", log=self.log)
+                self._drop_resume_points(keep=f"{CHECKPOINT_DIR}/{name}")
+                self._write_state({**ckpt, "run_id": self.run_id, "lineage": list(self.lineage)})
             if policy is None or resume_point:
                 return None
             file = Path(shutil.copyfile(path, Path(tmp) / CHECKPOINT_FILE))
+            model = f"{'carried-' if carried_from else ''}step-{step:09d}"
+            carried = {"carried_from": carried_from} if carried_from else {}
             info = retry(lambda: mlflow.pytorch.log_model(
-                policy, name=f"step-{step:09d}", serialization_format="pickle", step=step,
+                policy, name=model, serialization_format="pickle", step=step,
                 extra_files=[str(file)], pip_requirements=["torch", "jsonwalker"],
                 metadata={"env_steps": step, "iteration": int(ckpt["iteration"]), "format": ckpt["format"],
-                          "sha256": digest},
-                params={"env_steps": step}), f"logging model step-{step:09d}", log=self.log)
+                          "sha256": digest, **carried},
+                params={"env_steps": step}, tags=carried), f"logging model {model}", log=self.log)
         return info.model_id
+
+    def _write_state(self, state: dict[str, Any] | None = None) -> None:
+        """The state file (if any): `state` (or the last one written), with `carry` beside it."""
+        if self.state_file is None:
+            return
+        self._state = state if state is not None else self._state
+        if self._state is not None:
+            save_checkpoint({**self._state, **self.carry}, self.state_file)
+
+    def carry_best(self, best: dict[str, Any]) -> None:
+        """A new best validated checkpoint of the lineage: into every state file from now on, the current one
+        rewritten at once (a part stopped before its next checkpoint still hands it on)."""
+        self.carry["best"] = best
+        self._write_state()
 
     def _drop_resume_points(self, keep: str) -> None:
         """Delete the run's resume points other than `keep` (a newer state is stored). A store that cannot

@@ -278,8 +278,16 @@ class Driver:
             if not any(c["step"] == self.env_steps for c in self.checkpoints):   # resumed from a resume point
                 self.last_ckpt_version = -1
             self.progress.update(env_steps=self.env_steps, champion=self.selection.line())
-            for checkpoint in todo:
-                self._validate(checkpoint, ray.put(checkpoint_from_model_uri(f"models:/{checkpoint['model_id']}")["model"]))
+            for checkpoint in todo + ([self.champion] if self.state_file and self.champion else []):
+                stored = checkpoint_from_model_uri(f"models:/{checkpoint['model_id']}")
+                if self.state_file:
+                    checkpoint["state"] = {k: v for k, v in stored.items() if k != "optimizer"}
+                if checkpoint is self.champion:
+                    self._carry(checkpoint)   # the state file goes on carrying the run's best
+                else:
+                    self._validate(checkpoint, ray.put(stored["model"]))
+        elif self.predecessor:
+            self._take_carried()
         scaled = f" (reservations scaled x{p.scaled:.2f} to fit)" if p.scaled < 1 else ""
         self.log(f"MLflow run {self.run_id} ({self.tracker_uri()}); Ray: {p.cluster_cpus:g} CPUs; "
                  f"{p.rollout_workers} rollout x {cfg.env.num_envs} envs, learner on {info['device']}, "
@@ -502,6 +510,8 @@ class Driver:
                 continue
             self._log_training_table(int(ckpt["step"]))
             record = {"model_id": model_id, "step": int(ckpt["step"]), "version": version}
+            if self.state_file:   # handed on as the lineage's best if it validates best (_carry)
+                record["state"] = {k: v for k, v in ckpt.items() if k != "optimizer"}
             self.checkpoints.append(record)
             self.log(f"checkpoint at {record['step']} env steps (iteration {ckpt['iteration']}): model {model_id}")
             self._validate(record, weights_ref)
@@ -559,10 +569,13 @@ class Driver:
         best = self.selection.record(checkpoint, result)
         if best:
             self.media.champion_video(checkpoint)
+            self._carry(checkpoint)
         if best and previous is not None:
             previous.pop("weights", None)  # only the champion's weights stay, for the final evaluation
+            previous.pop("state", None)
         elif not best:
             checkpoint.pop("weights", None)
+            checkpoint.pop("state", None)
         score = f"return {checkpoint['score']:.1f}, solved {100 * checkpoint['solved_fraction']:.0f}%"
         held = (f"  (takes {self.selection.name}@{self.selection.alias}, version {checkpoint['registered_version']})"
                 if checkpoint.get("champion") else "")
@@ -570,6 +583,37 @@ class Driver:
                  f"{self.cfg.service.valid_episodes} episodes: mean {score}{'  (best of the run)' if best else ''}"
                  f"{held}")
         self.progress.update(valid=f"step {checkpoint['step']}: {score}", champion=self.selection.line())
+
+    def _carry(self, checkpoint: dict[str, Any]) -> None:
+        """The run's new best goes into its state file (`best`, learner.tracking), for the parts after it."""
+        if self.state_file and "state" in checkpoint:
+            self.tracker.carry_best({"checkpoint": checkpoint["state"], "step": checkpoint["step"],
+                                     "score": checkpoint["score"], "solved_fraction": checkpoint["solved_fraction"],
+                                     "protocol": self.valid_protocol["protocol"],
+                                     "run_id": checkpoint.get("carried_from") or self.run_id})
+
+    def _take_carried(self) -> None:
+        """A state file's continuation: the lineage's best so far (its `best`) is logged in this run and
+        validated beside the run's own checkpoints, so the final evaluation judges the best of every part. One
+        validated on another protocol is not comparable: left out, said why."""
+        best = (self.predecessor or {}).get("best")
+        if not best:
+            return
+        if best["protocol"] != self.valid_protocol["protocol"]:
+            self.log(f"the best checkpoint of the earlier parts (step {best['step']}, run {best['run_id']}) was "
+                     f"validated on protocol {best['protocol']}, this run on {self.valid_protocol['protocol']}: "
+                     "not carried over; this run's final evaluation judges its own checkpoints only")
+            self.tracker.carry.pop("best", None)
+            return
+        ckpt = best["checkpoint"]
+        self.policy.load_state_dict(ckpt["model"])
+        model_id = self.tracker.log_checkpoint(ckpt, self.policy, carried_from=best["run_id"])
+        record = {"model_id": model_id, "step": int(ckpt["step"]), "version": int(ckpt["version"]),
+                  "carried_from": best["run_id"], "state": ckpt}
+        self.checkpoints.append(record)
+        self.log(f"the earlier parts' best checkpoint (step {record['step']} of run {best['run_id']}, validation "
+                 f"return {best['score']:.1f}) is model {model_id} of this run, validated again beside its own")
+        self._validate(record, ray.put(ckpt["model"]))
 
     # -- the job ------------------------------------------------------------------------------------------
 

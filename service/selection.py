@@ -365,6 +365,8 @@ class ModelSelection:
         checkpoints, todo = [], []
         for m in sorted(logged_models(run_id), key=step_of):
             checkpoint = {"model_id": m.model_id, "step": step_of(m), "version": None}
+            if (m.tags or {}).get("carried_from"):   # an earlier part's best (Driver._take_carried)
+                checkpoint["carried_from"] = m.tags["carried_from"]
             checkpoints.append(checkpoint)
             metrics = model_metrics(m)
             score = run_metric(metrics, "Valid/return_mean")   # a run validated before issue 34: valid/*

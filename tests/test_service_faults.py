@@ -181,6 +181,7 @@ def test_killed_job_resumes_from_its_last_checkpoint(ray_session, mlflow_store, 
     # continues a state file through the service in a new run)
     saved = load_checkpoint(state)
     assert (saved["step"], saved["run_id"], saved["lineage"]) == (result.env_steps, run_id, [run_id])
+    assert (saved["best"]["step"], saved["best"]["run_id"]) == (result.champion["step"], run_id)   # the run's best
 
 
 def test_sigterm_to_the_jobs_process_group_stops_it_cleanly_with_its_embedded_ray(mlflow_store, tiny_job, tmp_path):

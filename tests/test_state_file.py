@@ -79,9 +79,10 @@ def test_a_part_stops_with_its_state_and_validations_and_no_final_evaluation(ray
                                                                             tmp_path):
     """`train --part --stop-at N --state-file S` (or --max-minutes: the same stop): training stops at the first
     update at or past N env steps, its learning rate on train.total_steps's schedule; the run keeps its last
-    checkpoint (validated) and its state, is tagged as a part and runs no final evaluation; the part that
-    reaches the budget does."""
+    checkpoint (validated) and its state, with its best validated checkpoint, is tagged as a part and runs no
+    final evaluation; the part that reaches the budget does, on the best checkpoint of both parts."""
     from jsonwalker.learner.config import load_config
+    from jsonwalker.learner.stored_checkpoints import checkpoint_from_model_uri, checkpoint_step
     from jsonwalker.service.driver import Driver
     from jsonwalker.service.selection import logged_models, model_metrics
 
@@ -101,12 +102,30 @@ def test_a_part_stops_with_its_state_and_validations_and_no_final_evaluation(ray
     assert not client.list_artifacts(result.run_id, "results")
     models = logged_models(result.run_id)
     assert models and all("Valid/return_mean" in model_metrics(m) for m in models)   # its validations done
-    assert load_checkpoint(state)["step"] == result.env_steps
+    saved = load_checkpoint(state)
+    assert saved["step"] == result.env_steps
+    best, champion = saved["best"], result.champion        # the part's best validated checkpoint rides along
+    assert (best["step"], best["run_id"]) == (champion["step"], result.run_id)
+    assert best["score"] == pytest.approx(champion["score"]) and "optimizer" not in best["checkpoint"]
+    logged = checkpoint_from_model_uri(f"models:/{champion['model_id']}")["model"]
+    assert all(torch.equal(best["checkpoint"]["model"][k], v) for k, v in logged.items())
 
-    rest = Driver(load_config(None, [], base=load_checkpoint(state)["config"]), resume=str(state), progress=False,
-                  part=True).run()                                   # no limit: the part that ends the budget
+    rest = Driver(load_config(None, [], base=saved["config"]), resume=str(state), progress=False, part=True,
+                  state_file=str(state)).run()                     # no limit: the part that ends the budget
     assert rest.status == "FINISHED" and rest.env_steps >= cfg.train.total_steps
     assert {f.path for f in client.list_artifacts(rest.run_id, "results")} >= {"results/results.md"}
+    # the first part's best is a model of the second run, validated again (same protocol, the same score), and
+    # the final evaluation judged the best of both parts' checkpoints
+    models = logged_models(rest.run_id)
+    (carried,) = [m for m in models if (m.tags or {}).get("carried_from") == result.run_id]
+    assert carried.name == f"carried-step-{champion['step']:09d}"
+    assert model_metrics(carried)["Valid/return_mean"] == pytest.approx(champion["score"], abs=1e-4)
+    scores = {m.model_id: model_metrics(m)["Valid/return_mean"] for m in models}
+    assert rest.champion["model_id"] == max(scores, key=scores.get)
+    assert client.get_run(rest.run_id).data.tags["jsonwalker.best_model_id"] == rest.champion["model_id"]
+    assert load_checkpoint(state)["best"]["score"] == pytest.approx(max(scores.values()))
+    own = [f.path for f in client.list_artifacts(rest.run_id, "checkpoints")]   # --resume RUN takes its own states
+    assert own and all(checkpoint_step(f) > result.env_steps for f in own)
     tags = client.get_run(rest.run_id).data.tags
     assert "jsonwalker.part" not in tags and rest.run_id != result.run_id
     assert tags["jsonwalker.predecessor_run"] == result.run_id

@@ -56,10 +56,14 @@ def test_a_row_trained_across_stores_joins_its_parts_into_one_curve(tmp_path, mo
     client.set_tag(second, "jsonwalker.lineage", f"{first},{second}")
     for step in (300, 400):
         client.log_metric(second, "return_mean", step / 5, step=step)
+    client.log_metric(second, "valid/return_mean", -50.0, step=200)   # the first part's best, validated again
+    client.log_metric(second, "valid/return_mean", -20.0, step=400)
     parts = table1.joined_parts(client, "mlp", client.get_run(second), out)
     assert [p["run_id"] for p in parts] == [first, second]
     train = [(s, v) for p in parts for c, s, v in p["curves"] if c == "train"]
     assert train == [(100, 10.0), (200, 20.0), (300, 60.0), (400, 80.0)]      # one curve, 300 from the second
+    valid = [(c, s, v) for p in parts for c, s, v in p["curves"] if c != "train"]
+    assert [s for _, s, _ in valid] == [200, 400]                             # step 200 once, from the first
     assert [(p["start_step"], p["end_step"]) for p in parts] == [(0, 200), (200, 400)]
     (out / "rows" / "mlp" / "parts" / f"{first}.json").unlink()
     with pytest.raises(SystemExit, match=f"--export-part mlp={first}"):
