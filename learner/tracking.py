@@ -29,7 +29,7 @@ run of whatever store is at hand: same step count, optimizer, normalisers and le
 (`algo.lr_schedule` runs to `train.total_steps` from the env steps, so one budget gives one schedule), the
 new run tagged `jsonwalker.predecessor_run`, `jsonwalker.continued_from` and `jsonwalker.lineage`
 (benchmarks/table1.py joins the parts into one row). The file also carries the lineage's best validated
-checkpoint so far (`best`: its checkpoint without optimizer state, score, protocol and origin; `carry_best`),
+checkpoint so far (`best`: its checkpoint as a model, learner.zoo.slim; score, protocol, origin; `carry_best`),
 which the next part logs as a LoggedModel of its own (`carried-step-N`, `log_checkpoint(carried_from=...)`) and
 validates beside its own checkpoints, so the part that reaches the budget evaluates the best of all parts.
 

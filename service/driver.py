@@ -88,6 +88,7 @@ from jsonwalker.learner.config import Config, body_splits, config_from_dict, fla
 from jsonwalker.learner.envs import resolve_bodies
 from jsonwalker.learner.evaluate import EvalResult
 from jsonwalker.learner.learner import build_policy
+from jsonwalker.learner.zoo import slim
 from jsonwalker.service.cluster import connect_ray, plan_resources
 from jsonwalker.service.final_evaluation import FinalEvaluation
 from jsonwalker.service.fleet import MAX_FAILURES, RolloutFleet
@@ -278,14 +279,14 @@ class Driver:
             if not any(c["step"] == self.env_steps for c in self.checkpoints):   # resumed from a resume point
                 self.last_ckpt_version = -1
             self.progress.update(env_steps=self.env_steps, champion=self.selection.line())
-            for checkpoint in todo + ([self.champion] if self.state_file and self.champion else []):
+            for checkpoint in todo:
                 stored = checkpoint_from_model_uri(f"models:/{checkpoint['model_id']}")
                 if self.state_file:
-                    checkpoint["state"] = {k: v for k, v in stored.items() if k != "optimizer"}
-                if checkpoint is self.champion:
-                    self._carry(checkpoint)   # the state file goes on carrying the run's best
-                else:
-                    self._validate(checkpoint, ray.put(stored["model"]))
+                    checkpoint["state"] = slim(stored)
+                self._validate(checkpoint, ray.put(stored["model"]))
+            if self.state_file and self.champion:   # the state file goes on carrying the run's best
+                self.champion["state"] = slim(checkpoint_from_model_uri(f"models:/{self.champion['model_id']}"))
+                self._carry(self.champion)
         elif self.predecessor:
             self._take_carried()
         scaled = f" (reservations scaled x{p.scaled:.2f} to fit)" if p.scaled < 1 else ""
@@ -511,7 +512,7 @@ class Driver:
             self._log_training_table(int(ckpt["step"]))
             record = {"model_id": model_id, "step": int(ckpt["step"]), "version": version}
             if self.state_file:   # handed on as the lineage's best if it validates best (_carry)
-                record["state"] = {k: v for k, v in ckpt.items() if k != "optimizer"}
+                record["state"] = slim(ckpt)
             self.checkpoints.append(record)
             self.log(f"checkpoint at {record['step']} env steps (iteration {ckpt['iteration']}): model {model_id}")
             self._validate(record, weights_ref)
