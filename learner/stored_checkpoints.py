@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from jsonwalker.bodies.text import read_regular_file
-from jsonwalker.learner.checkpoint import load_checkpoint
+from jsonwalker.learner.checkpoint import CHECKPOINT_KEYS_NEEDED, load_checkpoint
 from jsonwalker.learner.mlflow_store import setup, sha256
 from jsonwalker.learner.run_claims import assert_not_live, claim_run
 
@@ -78,6 +78,13 @@ def open_state_file(path: str | Path) -> tuple[dict[str, Any], list[str], dict[s
     if not ckpt.get("optimizer"):
         raise ValueError(f"{path}: a model without its training state (no optimizer state): --resume FILE needs "
                          "a file written by `train --state-file` or a run's checkpoints/step-*.pt")
+    best = ckpt.get("best")
+    if best is not None:   # written by Tracker.carry_best: a hand-made or damaged one is refused here, not mid-run
+        fields = ("checkpoint", "step", "score", "protocol", "run_id")
+        whole = isinstance(best, dict) and all(k in best for k in fields) and isinstance(best["checkpoint"], dict)
+        if not whole or not all(k in best["checkpoint"] for k in CHECKPOINT_KEYS_NEEDED):
+            raise ValueError(f"{path}: its 'best' (the best checkpoint of the earlier parts) is incomplete: needs "
+                             f"{', '.join(fields)}, its checkpoint {', '.join(CHECKPOINT_KEYS_NEEDED)}")
     run = str(ckpt.get("run_id") or "")
     lineage = [str(r) for r in ckpt.get("lineage") or ([run] if run else [])]
     predecessor = {"run": run, "lineage": lineage, "file": str(path), "step": int(ckpt["step"]),

@@ -75,6 +75,28 @@ def test_a_model_without_training_state_is_refused_as_a_state_file(tmp_path, mon
     assert mlflow.search_runs(search_all_experiments=True).empty       # refused before any run was created
 
 
+def test_a_state_file_with_a_damaged_best_is_refused_before_any_run(tmp_path, monkeypatch, new_store, capsys):
+    """A state file's `best` (the earlier parts' best checkpoint) without its score: one line naming the file
+    and what `best` needs, exit 2, no run created, the file untouched."""
+    monkeypatch.chdir(tmp_path)
+    _use_store(monkeypatch, new_store, tmp_path / "store")
+    assert main(["train", "--serial", "--config", str(CONFIGS / "canonical-mlp.yaml"), "--state-file", "s.pt",
+                 "--set", *TINY, "train.total_steps=64"]) == 0
+    state = load_checkpoint(tmp_path / "s.pt")
+    state["best"] = {"checkpoint": {"config": state["config"], "model": state["model"]}, "step": 64,
+                     "protocol": "x", "run_id": state["run_id"]}                      # no score
+    torch.save(state, tmp_path / "damaged.pt")
+    before = (tmp_path / "damaged.pt").read_bytes()
+    _use_store(monkeypatch, new_store, tmp_path / "store2")
+    capsys.readouterr()
+    assert main(["train", "--serial", "--resume", "damaged.pt", "--set", "train.total_steps=96"]) == 2
+    err = capsys.readouterr().err
+    assert ("damaged.pt: its 'best' (the best checkpoint of the earlier parts) is incomplete: needs checkpoint, "
+            "step, score, protocol, run_id") in err
+    assert mlflow.search_runs(search_all_experiments=True).empty
+    assert (tmp_path / "damaged.pt").read_bytes() == before
+
+
 def test_a_part_stops_with_its_state_and_validations_and_no_final_evaluation(ray_session, mlflow_store, tiny_job,
                                                                             tmp_path):
     """`train --part --stop-at N --state-file S` (or --max-minutes: the same stop): training stops at the first
