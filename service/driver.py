@@ -10,7 +10,8 @@ What runs where (one job):
     RolloutActor x W         a Sampler each: N JSONWalkers, batched inference (service.rollout)
     EvaluatorActor x V       the validation pool (service.validation)
 
-Around it: service.cluster (join or start Ray, size the actors), service.fleet (the rollout actors, the
+Around it: service.job_input (the config, the run or state file to resume and the bodies, checked before
+any MLflow run exists), service.cluster (join or start Ray, size the actors), service.fleet (the rollout actors, the
 fragment ledger and buffer), service.selection (validation results in MLflow, the champion alias),
 service.media (pictures and videos on the validation pool), service.final_evaluation, service.report (the
 final table), service.progress (the live display), service.interrupts (Ctrl-C / SIGTERM).
@@ -55,7 +56,7 @@ The loop (never blocking on any one actor: one `ray.wait` over everything outsta
    (service.report) is logged under `results/`, beside `checkpoints.md` (service.selection); the last line
    logged is the run's URL in the MLflow UI.
 
-The config the run records (params, `config.yaml`, description) is `resolved_config(cfg)`: "auto" body specs
+The config the run records (params, `config.yaml`, description) is `job_input.resolved_config(cfg)`: "auto" body specs
 replaced by what they name (e.g. `paper-bipedal:valid`).
 
 Fault tolerance: a dead rollout actor is replaced where it stopped (service.fleet); the validation pool
@@ -81,13 +82,10 @@ import numpy as np
 import ray
 import torch
 
-from jsonwalker.bodies.body import unique_names
 from jsonwalker.learner import run_claims, stored_checkpoints, tracking
 from jsonwalker.learner.checkpoint import episodes_of, with_episodes
-from jsonwalker.learner.config import Config, body_splits, config_from_dict, flatten, to_dict
-from jsonwalker.learner.envs import resolve_bodies
+from jsonwalker.learner.config import Config, to_dict
 from jsonwalker.learner.evaluate import EvalResult
-from jsonwalker.learner.learner import build_policy
 from jsonwalker.learner.zoo import slim
 from jsonwalker.service.cluster import connect_ray, plan_resources
 from jsonwalker.service.final_evaluation import FinalEvaluation
@@ -98,24 +96,9 @@ from jsonwalker.service.media import JobMedia
 from jsonwalker.service.progress import Progress
 from jsonwalker.service.report import write_report
 from jsonwalker.service.rollout import FragmentLedger
-from jsonwalker.service.selection import ModelSelection, prepare_experiment, validation_protocol
+from jsonwalker.service.job_input import check_job
+from jsonwalker.service.selection import ModelSelection, prepare_experiment
 from jsonwalker.service.validation import Finished, ValidationPool
-
-
-def resolved_config(cfg: Config) -> Config:
-    """`cfg` with its "auto" body specs replaced by what they resolve to (split_specs; multitask: env.bodies), so
-    the run's params, config.yaml and description name the bodies a job used, never `auto`."""
-    import dataclasses
-
-    train, valid, test = split_specs(cfg)
-    multitask = cfg.service.multitask_bodies
-    return dataclasses.replace(cfg, service=dataclasses.replace(
-        cfg.service, valid_bodies=valid, test_bodies=test, multitask_bodies=train if multitask == "auto" else multitask))
-
-
-def split_specs(cfg: Config) -> tuple[Any, Any, Any]:
-    """(train, valid, test) body specs, "auto" resolved (learner.config.body_splits)."""
-    return body_splits(cfg)
 
 
 # -- the driver ------------------------------------------------------------------------------------------
@@ -169,56 +152,19 @@ class Driver:
     # -- setup --------------------------------------------------------------------------------------------
 
     def _prepare(self) -> tuple[dict[str, Any] | None, list[str]]:
-        """Everything that can fail on the user's input, before any MLflow run is created or reopened: the
-        checkpoint to resume (newest intact, not a run a live job writes) and the config against it; the
-        train, validation, test and multitask bodies against the policy's sizes. A refused resume releases
-        the run's claim (run_claims.claim_run)."""
+        """Everything that can fail on the user's input, before any MLflow run is created or reopened
+        (service.job_input): the checkpoint to resume and its notes. A refused resume releases the run's
+        claim (run_claims.claim_run)."""
         try:
-            return self._check_input()
+            job = check_job(self.cfg, self.resume)
         except BaseException:
             if self.resume:   # refused: the run's claim goes back with it
                 run_claims.release_run(self.resume)
             raise
-
-    def _check_input(self) -> tuple[dict[str, Any] | None, list[str]]:
-        from jsonwalker.learner.evaluate import check_fits
-        from jsonwalker.learner.learner import restored_learner
-
-        ckpt, notes = None, []
-        if self.resume:
-            if self.reopen:
-                ckpt, notes = stored_checkpoints.open_for_resume(self.resume)
-            else:
-                ckpt, notes, self.predecessor = stored_checkpoints.open_state_file(self.resume)
-            saved = config_from_dict(ckpt["config"], f"run {self.resume}")
-            if self.cfg is None:
-                self.cfg = saved
-            else:
-                before = flatten(resolved_config(saved))
-                changed = sorted(k for k, v in flatten(resolved_config(self.cfg)).items() if before.get(k) != v)
-                if changed:
-                    notes.append(f"resuming with a config that differs from the run's in: {', '.join(changed)}")
-        cfg = self.cfg = resolved_config(self.cfg)
-        tracking.check_registry_names(cfg)   # else MLflow refuses them at the first champion, hours in
-        self.train_spec, self.valid_spec, self.test_spec = split_specs(cfg)
-        self.bodies = resolve_bodies(self.train_spec)
-        self.body_names = tuple(unique_names(self.bodies))
-        if ckpt is not None:  # the learner actor restores the same way: a mismatch is an error now, not a FAILED run
-            restored_learner(cfg, ckpt, self.resume, device="cpu", bodies=self.bodies)
-        self.policy = build_policy(cfg, self.bodies)       # the driver's copy, for logging LoggedModels
-        e = cfg.env
-        self.valid_protocol = validation_protocol(self.valid_spec, resolve_bodies(self.valid_spec),
-                                                  cfg.service.valid_episodes, cfg.eval.seed, e.max_episode_steps,
-                                                  e.hardcore)
-        multitask = cfg.service.multitask_bodies
-        for key, spec in (("service.valid_bodies", self.valid_spec), ("service.test_bodies", self.test_spec),
-                          ("service.multitask_bodies", "" if multitask == "auto" else multitask)):
-            if spec:
-                try:
-                    check_fits(self.policy.spec, resolve_bodies(spec), f"{key} {spec!r}")
-                except ValueError as exc:
-                    raise ValueError(exc if str(exc).startswith(key) else f"{key} {spec!r}: {exc}") from None
-        return ckpt, notes
+        self.cfg, self.predecessor, self.policy = job.cfg, job.predecessor, job.policy
+        self.train_spec, self.valid_spec, self.test_spec = job.train_spec, job.valid_spec, job.test_spec
+        self.bodies, self.body_names, self.valid_protocol = job.bodies, job.body_names, job.valid_protocol
+        return job.checkpoint, job.notes
 
     def _setup(self) -> None:
         ckpt, notes = self._prepare()

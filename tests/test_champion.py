@@ -15,7 +15,7 @@ from jsonwalker.learner.envs import resolve_bodies
 from jsonwalker.learner.evaluate import EvalResult, evaluation_pairs
 from jsonwalker.learner.learner import Learner
 from jsonwalker.learner.tracking import Tracker
-from jsonwalker.service.driver import split_specs
+from jsonwalker.service.job_input import split_specs
 from jsonwalker.service.selection import (CHAMPION_TAGS, VALID_METRICS, ModelSelection, logged_models, model_metrics,
                                validation_protocol)
 

@@ -263,7 +263,7 @@ def test_table1_rows_share_one_recipe():
     everything else of the algorithm, and the samples per update, are the MLP's."""
     from dataclasses import asdict
 
-    from jsonwalker.service.driver import split_specs
+    from jsonwalker.service.job_input import split_specs
 
     rows = {r: load_config(CONFIGS / "table1" / f"{r}.yaml") for r in ("mlp", "flatmlp", "convlstm", "canonical-mlp")}
     mlp = rows["mlp"]

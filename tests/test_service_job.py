@@ -10,7 +10,8 @@ import pytest
 
 from jsonwalker.learner.config import load_config
 from jsonwalker.service.cluster import plan_resources
-from jsonwalker.service.driver import Driver, resolved_config, split_specs
+from jsonwalker.service.driver import Driver
+from jsonwalker.service.job_input import resolved_config, split_specs
 from jsonwalker.service.selection import VALID_METRICS, logged_models, model_metrics
 
 ROOT = Path(__file__).resolve().parents[1]
