@@ -7,7 +7,9 @@
 Each run is LABEL=RUN_ID, optionally @TRACKING_URI (default: MLFLOW_TRACKING_URI), so runs kept in different
 stores (a Table 1 row's and a study's) compare directly, or LABEL=ROW_FOLDER, a row exported by
 benchmarks/table1.py (`results/table1/rows/mlp`: its committed curves.csv, no entropy, and its preset's
-config as in this tree), so a row whose store is gone still serves as a reference, or
+config as in this tree), so a row whose store is gone still serves as a reference, or LABEL=PARTS_FOLDER,
+the committed parts of a row still under way (`results/table1/rows/convlstm/parts`, `table1.py --export-part`:
+joined as `table1.py --export` joins them, no config), or
 LABEL=STUDY_FOLDER#RUN, one run of a committed study (`results/table1/studies/convlstm-one-body#16eb1d3a`: the rows
 of its curves.csv whose run id starts with RUN; a study keeps no config, so none is compared). The first run is the
 baseline. Writes into --out:
@@ -50,16 +52,21 @@ ROW_CURVES = {name: key for key, name in TABLE1_CURVES.items()}   # a row's curv
 class Run(NamedTuple):
     label: str
     run_id: str
-    store: str          # a tracking URI, "" for a committed row folder (run_id is then its path), or "study"
-                        # for one run of a committed study folder (run_id is then FOLDER#RUN)
+    store: str          # a tracking URI, "" for a committed row folder (run_id is then its path), "study"
+                        # for one run of a committed study folder (run_id is then FOLDER#RUN), or "parts" for
+                        # a row's committed parts (run_id is then the parts folder)
 
 
 def parse_run(text: str) -> Run:
-    """LABEL=RUN_ID[@TRACKING_URI], LABEL=ROW_FOLDER or LABEL=STUDY_FOLDER#RUN -> Run; a ValueError naming the
-    argument otherwise."""
+    """LABEL=RUN_ID[@TRACKING_URI], LABEL=ROW_FOLDER, LABEL=PARTS_FOLDER or LABEL=STUDY_FOLDER#RUN -> Run; a
+    ValueError naming the argument otherwise."""
     label, sep, rest = text.partition("=")
     if sep and label and (Path(rest) / "curves.csv").is_file() and (Path(rest) / "meta.json").is_file():
         return Run(label, rest, "")
+    if sep and label and Path(rest).is_dir() and Path(rest).name == "parts":
+        if not list(Path(rest).glob("*.json")):
+            raise ValueError(f"{text!r}: {rest} holds no part files (RUN_ID.json, table1.py --export-part)")
+        return Run(label, rest, "parts")
     folder, hash_, prefix = rest.partition("#")
     if sep and label and hash_:
         if not (Path(folder) / "curves.csv").is_file() or not prefix:
@@ -110,6 +117,30 @@ def read_study(run: Run, until: int) -> tuple[None, dict[str, list[tuple[int, fl
     return None, curves, end
 
 
+def read_parts(run: Run, until: int) -> tuple[None, dict[str, list[tuple[int, float]]], int]:
+    """read_run of a row's committed parts: joined in the order of the steps they started from (no config)."""
+    from benchmarks.table1 import join
+
+    parts = []
+    for path in sorted(Path(run.run_id).glob("*.json")):
+        try:
+            record = json.loads(path.read_text())
+            parts.append((int(record["start_step"]), record))
+            for curve, step, value in record["curves"]:
+                int(step), float(value)
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{run.label}: {path}: not a part file of table1.py --export-part ({e!r})") from e
+    curves: dict[str, list[tuple[int, float]]] = {key: [] for key in METRICS}
+    end = 0
+    for record in join([r for _, r in sorted(parts, key=lambda p: p[0])]):
+        for curve, step, value in record["curves"]:
+            key = ROW_CURVES.get(curve)
+            end = max(end, int(step))
+            if key in curves and int(step) <= until:
+                curves[key].append((int(step), float(value)))
+    return None, {k: sorted(c) for k, c in curves.items()}, end
+
+
 def _committed_curves(path: Path, label: str, columns: str, keep: Callable[[dict], bool],
                       metric: Callable[[dict], str | None], until: int
                       ) -> tuple[dict[str, list[tuple[int, float]]], int]:
@@ -138,6 +169,8 @@ def read_run(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
         return read_row(run, until)
     if run.store == "study":
         return read_study(run, until)
+    if run.store == "parts":
+        return read_parts(run, until)
     import mlflow
 
     from jsonwalker.learner.config import config_from_dict, flatten
@@ -188,7 +221,7 @@ def write_study(runs: list[Run], out: Path, until: int, every: int, command: str
         if k == 0:
             what = "baseline"
         elif config is None or read[0][0] is None:
-            what = "config not compared (a committed study keeps none: its README says how it ran)"
+            what = "config not compared (a committed study or part keeps none: its README says how it ran)"
         else:
             what = "; ".join(differences(read[0][0], config)) or "the same config"
         if not run.store:
@@ -196,6 +229,9 @@ def write_study(runs: list[Run], out: Path, until: int, every: int, command: str
         elif run.store == "study":
             folder, _, prefix = run.run_id.partition("#")
             where = f"run `{prefix}` of the committed study `{folder}` (its curves.csv)"
+        elif run.store == "parts":
+            names = ", ".join(p.stem[:8] for p in sorted(Path(run.run_id).glob("*.json")))
+            where = f"the committed parts of a row under way, `{run.run_id}` ({names}; joined by start step)"
         else:
             where = f"run `{run.run_id}` in `{run.store}`"
         lines.append(f"- **{run.label}**: {where}: {what}")

@@ -137,6 +137,12 @@ def joined_parts(client, row: str, run, out_dir: Path) -> list[dict]:
                 raise SystemExit(f"row {row}: part {run_id} of the lineage is neither in this MLflow store nor in "
                                  f"{file}: export it with --export-part {row}={run_id} where its store is") from None
             parts.append(json.loads(file.read_text()))
+    return join(parts)
+
+
+def join(parts: list[dict]) -> list[dict]:
+    """Parts of one lineage, oldest first, each cut at the step its successor continued from (what it logged
+    after its last stored state was never trained on)."""
     for p, successor in zip(parts, parts[1:]):
         p["curves"] = [c for c in p["curves"] if c[1] <= successor["start_step"]]
         p["end_step"] = min(p["end_step"], successor["start_step"])

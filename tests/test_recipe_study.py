@@ -143,3 +143,45 @@ def test_one_run_of_a_committed_study_is_a_reference_run(tmp_path, new_store, ca
         study.main([f"x={tmp_path}#16eb1d3a", "--out", str(tmp_path / "y")])
     assert "expected LABEL=STUDY_FOLDER#RUN" in capsys.readouterr().err
     assert not (tmp_path / "y").exists()
+
+
+def test_a_rows_committed_parts_are_joined_into_one_reference_run(tmp_path, new_store, capsys):
+    """The parts of a row still under way (table1.py --export-part files) join in the order they started, each
+    cut where its successor continued (what it logged after its last stored state was never trained on)."""
+    import json
+
+    parts = tmp_path / "rows" / "convlstm" / "parts"
+    parts.mkdir(parents=True)
+    first = {"run_id": "ffff", "start_step": 0, "end_step": 300_000, "minutes": 1.0, "status": "KILLED",
+             "commit": "", "curves": [["train", 100_000, -100.0], ["train", 250_000, -90.0],
+                                      ["train", 300_000, -55.0], ["valid", 245_760, -95.0]]}
+    second = {"run_id": "aaaa", "start_step": 250_000, "end_step": 500_000, "minutes": 1.0, "status": "FINISHED",
+              "commit": "", "curves": [["train", 258_192, -88.0], ["train", 499_712, -80.0],
+                                       ["valid", 491_520, -85.0], ["valid_solved", 491_520, 0.0]]}
+    (parts / "ffff.json").write_text(json.dumps(first))
+    (parts / "aaaa.json").write_text(json.dumps(second))   # sorts first by name, started second
+    store = new_store(tmp_path)
+    other = make_run(store, False, {8192: -108.0, 245_760: -70.0, 499_712: -40.0})
+    out = tmp_path / "study"
+    assert study.main([f"row={parts}", f"cells={other}@{store}", "--out", str(out), "--until", "500000",
+                       "--every", "250000"]) == 0
+    with open(out / "curves.csv") as f:
+        rows = [r for r in csv.DictReader(f) if r["label"] == "row"]
+    train = [(int(r["env_steps"]), float(r["value"])) for r in rows if r["metric"] == "return_mean"]
+    assert train == [(100_000, -100.0), (250_000, -90.0), (258_192, -88.0), (499_712, -80.0)]   # 300k cut
+    assert [(int(r["env_steps"]), float(r["value"])) for r in rows if r["metric"] == "valid/return_mean"] == \
+        [(245_760, -95.0), (491_520, -85.0)]
+    readme = (out / "README.md").read_text()
+    assert f"**row**: the committed parts of a row under way, `{parts}` (aaaa, ffff; joined by start step)" in readme
+    assert next(x for x in readme.splitlines() if x.startswith("| 250,000")).startswith("| 250,000 | -90.0 | -70.0 |")
+
+    (parts / "bbbb.json").write_text('{"run_id": "bbbb", "curves": []}')
+    with pytest.raises(SystemExit):
+        study.main([f"row={parts}", "--out", str(tmp_path / "y")])
+    assert f"row: {parts / 'bbbb.json'}: not a part file of table1.py --export-part" in capsys.readouterr().err
+    empty = tmp_path / "empty" / "parts"
+    empty.mkdir(parents=True)
+    with pytest.raises(SystemExit):
+        study.main([f"row={empty}", "--out", str(tmp_path / "y")])
+    assert f"{empty} holds no part files" in capsys.readouterr().err
+    assert not (tmp_path / "y").exists()
