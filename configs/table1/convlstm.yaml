@@ -41,7 +41,12 @@ algo:
   vf_coef: 0.5
   ent_coef: 0.01                   # the paper's bonus
   max_grad_norm: 0.5
-  reward_clip: 1.0                 # rewards clipped to [-1, 1], as the paper's A2C: results/table1/studies/mlp-reward-clip
+  reward_clip: 0.0                 # unclipped, unlike the other rows: clipped to [-1, 1] (the MLP's lever,
+                                   # results/table1/studies/mlp-reward-clip) this recipe never took off, validation
+                                   # 0% / -88.7 at 4.4M env steps against its unclipped row's 17% / 3.9 at 3.9M
+                                   # (studies/convlstm-reward-clip); without the bonus (ent_coef 0) no better at
+                                   # 983k (-97.0 against -93.8; studies/convlstm-clip-ent0). A fall costs 100
+                                   # unclipped, 1 clipped: this network learns to stand before it walks
 train:
   sampler_workers: 2               # --serial only: the envs step in 2 processes (MLP preset 1.37x, ConvLSTM 1.12x
                                    # on 2 free cores: docs/performance.md); the service ignores it
