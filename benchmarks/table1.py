@@ -340,7 +340,12 @@ LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (
           "mlp-prioritized": ("mlp", "body sampling toward bodies not walking yet (`env.body_sampling: prioritized`)",
                               "6M"),
           "mlp-reward-clip": ("mlp", "rewards clipped to [-1, 1] (`algo.reward_clip: 1`, the paper's A2C; kept: every "
-                                       "row's recipe since, the row beside it is `unclipped-12M`'s)", "12M")}
+                                       "row's recipe since but the ConvLSTM's, the row beside it is `unclipped-12M`'s)", "12M"),
+          "convlstm-reward-clip": ("convlstm", "rewards clipped to [-1, 1] (the MLP's lever; not kept: this row's preset "
+                                               "stays unclipped; the row beside it is `budget-6M`'s, unclipped, on a 6M "
+                                               "schedule)", "12M"),
+          "convlstm-clip-ent0": ("convlstm", "rewards clipped and no entropy bonus (`algo.ent_coef: 0`; the row beside it "
+                                             "is the clipped run of convlstm-reward-clip)", "12M")}
 
 
 def lever_lines(out: Path) -> list[str]:
