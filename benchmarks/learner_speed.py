@@ -10,6 +10,7 @@
     python benchmarks/learner_speed.py --presets table1/convlstm --variants autograd-conv occupied  # first layer
     python benchmarks/learner_speed.py --presets table1/convlstm --variants recompute-values occupied  # value pass
     python benchmarks/learner_speed.py --presets table1/convlstm --variants occupied bf16-cells compiled-cells
+    python benchmarks/learner_speed.py --presets table1/mlp --threads 1 --profile 25   # where an update goes
 
 For each preset (configs/NAME.yaml, its own num_envs and fragment_length): the time of `Sampler.sample()`
 (batched inference + env steps), of `Learner.update()` (the whole PPO/A2C update on that fragment), and the
@@ -30,6 +31,8 @@ to the first:
   its own weights (training: `algo.reuse_values`, the sampler's numbers at lag 0; any preset);
 - `bf16-cells`: each ConvLSTM cell step under CPU autocast to bfloat16 (training: float32 throughout);
 - `compiled-cells`: each ConvLSTM cell step through `torch.compile` (training: eager).
+`--profile N` then profiles one more update of each preset (torch.profiler, CPU) and prints its N operators
+with the most self time: where the update's time goes, as shares.
 """
 
 from __future__ import annotations
@@ -157,6 +160,26 @@ def measure(preset: str, rounds: int, overrides: list[str], variants: tuple[str,
     return out
 
 
+def profile_update(preset: str, overrides: list[str], rows: int) -> str:
+    """The torch.profiler table of one `Learner.update()` of `preset` (after a warm-up update), top `rows`
+    operators by self CPU time."""
+    from torch.profiler import ProfilerActivity, profile
+
+    cfg = load_config(ROOT / "configs" / f"{preset}.yaml", overrides)
+    learner, sampler = Learner(cfg), Sampler(cfg, seed=0)
+    try:
+        for _ in range(2):
+            sampler.set_weights(*reversed(learner.weights()))
+            frag = sampler.sample()
+            if _ == 0:
+                learner.update(frag)
+        with profile(activities=[ProfilerActivity.CPU]) as prof:
+            learner.update(frag)
+    finally:
+        sampler.close()
+    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--presets", nargs="+",
@@ -166,6 +189,8 @@ def main() -> None:
     parser.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=["occupied"],
                         help="ConvLSTM presets: how it computes (see above); several: side by side, with ratios")
+    parser.add_argument("--profile", type=int, default=0, metavar="N",
+                        help="then profile one update per preset: its N operators with the most self time")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     table = Table(title=f"learner throughput (torch threads {args.threads})")
@@ -185,6 +210,9 @@ def main() -> None:
             table.add_row(f"{preset}: {v} / {base}", "", "",
                           *(f"{runs[v][k] / runs[base][k]:.2f}x" for k in ("sampler", "learner", "serial")), "")
     Console(width=max(Console().width, 120)).print(table)  # a pipe or a log gets the whole table
+    for preset in args.presets if args.profile else ():
+        print(f"\n{preset}: one update, operators by self CPU time (torch threads {args.threads})")
+        print(profile_update(preset, args.set, args.profile))
 
 
 if __name__ == "__main__":
