@@ -259,7 +259,8 @@ def test_table1_rows_share_one_recipe():
     """The four Table 1 rows: the same algorithm, budget, validation and final protocol; the paper splits.
 
     The ConvLSTM's update is sized for a grid model on 2 cores (fewer epochs, more minibatches, truncated
-    backprop) and its step size and entropy bonus tuned for it (results/table1/studies/convlstm-entropy-capped-long);
+    backprop), its step size and entropy bonus tuned for it (results/table1/studies/convlstm-entropy-capped-long),
+    and its rewards unclipped (studies/convlstm-reward-clip: the other rows' clipping never took off for it);
     everything else of the algorithm, and the samples per update, are the MLP's."""
     from dataclasses import asdict
 
@@ -267,7 +268,7 @@ def test_table1_rows_share_one_recipe():
 
     rows = {r: load_config(CONFIGS / "table1" / f"{r}.yaml") for r in ("mlp", "flatmlp", "convlstm", "canonical-mlp")}
     mlp = rows["mlp"]
-    tuned = ("epochs", "minibatches", "bptt_length", "lr", "ent_coef")
+    tuned = ("epochs", "minibatches", "bptt_length", "lr", "ent_coef", "reward_clip")
     for name, cfg in rows.items():
         algo, ref = asdict(cfg.algo), asdict(mlp.algo)
         if name == "convlstm":
@@ -288,6 +289,7 @@ def test_table1_rows_share_one_recipe():
     assert (c.epochs, c.minibatches, c.bptt_length) == (4, 8, 16) and mlp.algo.epochs == 10
     assert (c.lr, c.ent_coef, rows["convlstm"].model.log_std_max) == (2.0e-3, 0.01, -0.5)
     assert (mlp.algo.lr, mlp.algo.ent_coef) == (3.0e-4, 0.0)
+    assert (c.reward_clip, mlp.algo.reward_clip) == (0.0, 1.0)
 
 
 def test_per_body_standardized_by_hand():
