@@ -259,7 +259,8 @@ def test_table1_rows_share_one_recipe():
     """The four Table 1 rows: the same algorithm, budget, validation and final protocol; the paper splits.
 
     The ConvLSTM's update is sized for a grid model on 2 cores (fewer epochs, more minibatches, truncated
-    backprop), its step size and entropy bonus tuned for it (results/table1/studies/convlstm-entropy-capped-long),
+    backprop), its step size and entropy bonus tuned for it (results/table1/studies/convlstm-entropy-capped-long and
+    convlstm-12M-step-size),
     and its rewards unclipped (studies/convlstm-reward-clip: the other rows' clipping never took off for it);
     everything else of the algorithm, and the samples per update, are the MLP's."""
     from dataclasses import asdict
@@ -287,7 +288,7 @@ def test_table1_rows_share_one_recipe():
     assert rows["convlstm"].env.grid_cells == 12 and rows["flatmlp"].env.grid_cells == 24
     c = rows["convlstm"].algo
     assert (c.epochs, c.minibatches, c.bptt_length) == (4, 8, 16) and mlp.algo.epochs == 10
-    assert (c.lr, c.ent_coef, rows["convlstm"].model.log_std_max) == (2.0e-3, 0.01, -0.5)
+    assert (c.lr, c.ent_coef, rows["convlstm"].model.log_std_max) == (1.0e-3, 0.01, -0.5)
     assert (mlp.algo.lr, mlp.algo.ent_coef) == (3.0e-4, 0.0)
     assert (c.reward_clip, mlp.algo.reward_clip) == (0.0, 1.0)
 

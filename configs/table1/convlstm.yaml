@@ -29,10 +29,11 @@ algo:
   fragment_length: 256
   gamma: 0.99
   gae_lambda: 0.95
-  lr: 2.0e-3                       # with ent_coef 0.01 and the bound above (the MLPs: 3e-4, 0): training return
-                                   # +1.7 at 3.5M env steps and +31.8 at 4.0M against the earlier row's -45 / -58
-                                   # (results/table1/studies/convlstm-entropy-capped-long); the row with it:
-                                   # 51.7% / 33.3% solved (the earlier row 0% / 0%: studies/convlstm-row-815e7b2)
+  lr: 1.0e-3                       # on the 12M schedule (results/table1/studies/convlstm-12M-step-size): 2e-3, the
+                                   # 6M row's rate (with ent_coef 0.01 and the bound above: 51.7% / 33.3% at 6M,
+                                   # studies/convlstm-entropy-capped-long), collapsed after 1.5M env steps (training
+                                   # return -56 -> -105 by 3M, approx KL 0.01 -> 0.04); 1e-3: +68.1 and validation
+                                   # 23% solved at 3.0M; 2e-3 with target_kl 0.02: -14.1, 0%
   lr_schedule: linear
   epochs: 4
   minibatches: 8
