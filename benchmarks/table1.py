@@ -345,7 +345,10 @@ LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (
                                                "stays unclipped; the row beside it is `budget-6M`'s, unclipped, on a 6M "
                                                "schedule)", "12M"),
           "convlstm-clip-ent0": ("convlstm", "rewards clipped and no entropy bonus (`algo.ent_coef: 0`; the row beside it "
-                                             "is the clipped run of convlstm-reward-clip)", "12M")}
+                                             "is the clipped run of convlstm-reward-clip)", "12M"),
+          "convlstm-12M-step-size": ("convlstm", "lr 1e-3 instead of 2e-3 on the 12M schedule (kept: with 2e-3 the "
+                                                 "run beside it collapsed after 1.5M; 2e-3 with `algo.target_kl: 0.02`: "
+                                                 "0.0% / -63.7)", "12M")}
 
 
 def lever_lines(out: Path) -> list[str]:
