@@ -168,11 +168,10 @@ def profile_update(preset: str, overrides: list[str], rows: int) -> str:
     cfg = load_config(ROOT / "configs" / f"{preset}.yaml", overrides)
     learner, sampler = Learner(cfg), Sampler(cfg, seed=0)
     try:
-        for _ in range(2):
-            sampler.set_weights(*reversed(learner.weights()))
-            frag = sampler.sample()
-            if _ == 0:
-                learner.update(frag)
+        sampler.set_weights(*reversed(learner.weights()))
+        learner.update(sampler.sample())   # warm-up: first allocations
+        sampler.set_weights(*reversed(learner.weights()))
+        frag = sampler.sample()
         with profile(activities=[ProfilerActivity.CPU]) as prof:
             learner.update(frag)
     finally:

@@ -125,19 +125,19 @@ def read_parts(run: Run, until: int) -> tuple[None, dict[str, list[tuple[int, fl
     for path in sorted(Path(run.run_id).glob("*.json")):
         try:
             record = json.loads(path.read_text())
-            parts.append((int(record["start_step"]), record))
-            for curve, step, value in record["curves"]:
-                int(step), float(value)
+            record["start_step"] = int(record["start_step"])
+            record["curves"] = [(curve, int(step), float(value)) for curve, step, value in record["curves"]]
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
             raise ValueError(f"{run.label}: {path}: not a part file of table1.py --export-part ({e!r})") from e
+        parts.append(record)
     curves: dict[str, list[tuple[int, float]]] = {key: [] for key in METRICS}
     end = 0
-    for record in join([r for _, r in sorted(parts, key=lambda p: p[0])]):
+    for record in join(sorted(parts, key=lambda p: p["start_step"])):
         for curve, step, value in record["curves"]:
             key = ROW_CURVES.get(curve)
-            end = max(end, int(step))
-            if key in curves and int(step) <= until:
-                curves[key].append((int(step), float(value)))
+            end = max(end, step)
+            if key in curves and step <= until:
+                curves[key].append((step, value))
     return None, {k: sorted(c) for k, c in curves.items()}, end
 
 

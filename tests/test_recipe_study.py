@@ -30,6 +30,17 @@ def make_run(store: str, std_grid: bool, returns: dict[int, float]) -> str:
     return run
 
 
+def beside_cells(tmp_path: Path, new_store, reference: str) -> Path:
+    """recipe_study of `reference` (LABEL=...) against a run in a new store ("cells", the std grid off), to
+    500k env steps every 250k; the study's folder."""
+    store = new_store(tmp_path)
+    other = make_run(store, False, {8192: -108.0, 245_760: -70.0, 499_712: -40.0})
+    out = tmp_path / "study"
+    assert study.main([reference, f"cells={other}@{store}", "--out", str(out), "--until", "500000",
+                       "--every", "250000"]) == 0
+    return out
+
+
 def test_two_runs_from_two_stores_side_by_side(tmp_path, new_store, monkeypatch):
     (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
     store_a, store_b = new_store(tmp_path / "a"), new_store(tmp_path / "b")
@@ -76,11 +87,7 @@ def test_a_run_not_in_its_store_or_a_malformed_argument_is_named(tmp_path, mlflo
 def test_a_committed_row_folder_is_a_reference_run(tmp_path, new_store, capsys):
     """A Table 1 row exported by benchmarks/table1.py (its store gone) compares with a run in a store."""
     row = ROOT / "results" / "table1" / "rows" / "mlp"
-    store = new_store(tmp_path)
-    other = make_run(store, False, {8192: -108.0, 245_760: -70.0, 499_712: -40.0})
-    out = tmp_path / "study"
-    assert study.main([f"mlp row={row}", f"cells={other}@{store}", "--out", str(out), "--until", "500000",
-                       "--every", "250000"]) == 0
+    out = beside_cells(tmp_path, new_store, f"mlp row={row}")
 
     with open(row / "curves.csv") as f:
         train = [(int(r["env_steps"]), float(r["value"])) for r in csv.DictReader(f) if r["curve"] == "train"]
@@ -117,11 +124,7 @@ def test_a_committed_row_folder_is_a_reference_run(tmp_path, new_store, capsys):
 def test_one_run_of_a_committed_study_is_a_reference_run(tmp_path, new_store, capsys):
     """A run kept only in a committed study's curves.csv (its store gone) compares with a run in a store."""
     folder = ROOT / "results" / "table1" / "studies" / "convlstm-one-body"
-    store = new_store(tmp_path)
-    other = make_run(store, False, {8192: -108.0, 245_760: -70.0, 499_712: -40.0})
-    out = tmp_path / "study"
-    assert study.main([f"one body={folder}#16eb1d3a", f"cells={other}@{store}", "--out", str(out),
-                       "--until", "500000", "--every", "250000"]) == 0
+    out = beside_cells(tmp_path, new_store, f"one body={folder}#16eb1d3a")
 
     with open(folder / "curves.csv") as f:
         kept = [(int(r["env_steps"]), float(r["value"])) for r in csv.DictReader(f)
@@ -160,11 +163,7 @@ def test_a_rows_committed_parts_are_joined_into_one_reference_run(tmp_path, new_
                                        ["valid", 491_520, -85.0], ["valid_solved", 491_520, 0.0]]}
     (parts / "ffff.json").write_text(json.dumps(first))
     (parts / "aaaa.json").write_text(json.dumps(second))   # sorts first by name, started second
-    store = new_store(tmp_path)
-    other = make_run(store, False, {8192: -108.0, 245_760: -70.0, 499_712: -40.0})
-    out = tmp_path / "study"
-    assert study.main([f"row={parts}", f"cells={other}@{store}", "--out", str(out), "--until", "500000",
-                       "--every", "250000"]) == 0
+    out = beside_cells(tmp_path, new_store, f"row={parts}")
     with open(out / "curves.csv") as f:
         rows = [r for r in csv.DictReader(f) if r["label"] == "row"]
     train = [(int(r["env_steps"]), float(r["value"])) for r in rows if r["metric"] == "return_mean"]
