@@ -18,7 +18,8 @@ learner.zoo). Gathering writes `table1.md`, `table1.csv` (fractions in 0..1 with
 over bodies), `per_body.csv`, `figure3.png` (training and validation return against env steps, as the
 paper's Figure 3), `valid_solved.png` (the validation solved fraction against env steps: a budget is long
 enough when it is flat over the run's last third, which table1.md states per row) and `by_segments.png`
-(solved fraction per hull segment count, test counts marked). `--out` gathers another results folder the
+(solved fraction per hull segment count, test counts marked); a row beyond the paper (`COMPARE`: the
+Transformer) is set beside the grid and flat rows body by body. `--out` gathers another results folder the
 same way: the earlier tables kept beside the headline's (`EARLIER`: `results/table1/budget-6M/`, the rows at
 the first budget; `results/table1/unclipped-12M/`, at 12M before rewards were clipped), whose rows table1.md
 sets beside each headline row.
@@ -241,7 +242,8 @@ def gather(out: Path = OUT) -> list[dict]:
                                           "episodes", "solved", "success_rate"])
         w.writeheader()
         w.writerows(per_body)
-    (out / "table1.md").write_text(markdown(table, metas, out, segment_lines(per_body, found)))
+    (out / "table1.md").write_text(markdown(table, metas, out, segment_lines(per_body, found)
+                                            + comparison_lines(per_body, found)))
     figure3(out, found)
     valid_solved(out, found)
     by_segments(out, per_body, found)
@@ -304,6 +306,42 @@ def segment_lines(per_body: list[dict], found: list[str]) -> list[str]:
     for c in counts:
         cells = [f"{sum(solved[row][c])} / {len(solved[row][c])}" if solved[row][c] else "-" for row in found]
         lines.append(f"| {c} | {'test' if c in test_counts else 'train'} | " + " | ".join(cells) + " |")
+    return lines
+
+
+
+# rows beyond the paper, each set beside the rows it is measured against (issue 33: tokens against grids and flat)
+COMPARE = {"transformer": ("convlstm", "mlp", "flatmlp", "canonical-mlp")}
+
+
+def comparison_lines(per_body: list[dict], found: list[str], margin: int = 2) -> list[str]:
+    """Each row of COMPARE beside the rows it is measured against, body by body (the same bodies and episodes):
+    the differences of the solved fractions, the bodies only one of the two solves, and the hull segment counts
+    where the two differ by `margin` or more bodies."""
+    solved = {(b["model"], b["split"], b["body"]): b["solved"] == "True" for b in per_body}
+    counts, _, by_count = solved_by_segment(per_body, found)
+    lines = []
+    for row, others in COMPARE.items():
+        table = []
+        for other in (o for o in others if row in found and o in found):
+            cells = []
+            for split in ("multitask", "zero-shot"):
+                bodies = [(s, b) for m, s, b in solved if m == row and s == split and (other, s, b) in solved]
+                ours = sum(solved[(row, s, b)] for s, b in bodies)
+                theirs = sum(solved[(other, s, b)] for s, b in bodies)
+                only = sum(solved[(row, s, b)] and not solved[(other, s, b)] for s, b in bodies)
+                only_other = sum(solved[(other, s, b)] and not solved[(row, s, b)] for s, b in bodies)
+                cells.append(f"{100 * (ours - theirs) / max(1, len(bodies)):+.1f} points ({only} / {only_other})")
+            apart = [f"{c}: {sum(by_count[row][c])} vs {sum(by_count[other][c])}" for c in counts
+                     if by_count[row][c] and by_count[other][c]
+                     and abs(sum(by_count[row][c]) - sum(by_count[other][c])) >= margin]
+            table.append(f"| {LABEL[other]} | {cells[0]} | {cells[1]} | {', '.join(apart) or 'none'} |")
+        if table:
+            lines += ["", f"{LABEL[row]} beside each row, body by body: its solved fraction minus the other's (in "
+                          f"brackets: bodies only it solves / only the other solves), and the hull segment counts "
+                          f"where the two differ by {margin} or more of the 10 bodies:", "",
+                      "| against | multitask | zero-shot | segment counts apart (solved, it vs the other) |",
+                      "|---|---|---|---|", *table]
     return lines
 
 

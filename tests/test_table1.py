@@ -171,3 +171,39 @@ def test_gather_counts_the_bodies_solved_per_segment_count(tmp_path):
     text = (tmp_path / "table1.md").read_text()
     assert f"| 5 | test | {sum(five)} / 10 |" in text
     assert "| 1 | train | " in text
+
+
+def test_gather_sets_the_transformer_beside_the_grid_and_flat_rows_body_by_body(tmp_path):
+    """table1.md's comparison of the Transformer row with each other row on the same bodies: the difference of
+    the solved fractions, the bodies only one of the two solves, the segment counts where they differ by 2+."""
+    import csv
+    import shutil
+
+    rows = tmp_path / "rows"
+    shutil.copytree(ROOT / "results" / "table1" / "rows" / "mlp", rows / "mlp")
+    shutil.copytree(ROOT / "results" / "table1" / "rows" / "flatmlp", rows / "transformer")
+    table1.gather(tmp_path)
+    seg = table1.segments()
+
+    def solved(folder: str) -> dict:
+        return {(b["split"], b["body"]): b["solved"] == "True" for b in csv.DictReader((rows / folder / "per_body.csv").open())}
+
+    tokens, mlp = solved("transformer"), solved("mlp")
+    cells = []
+    for split in ("multitask", "zero-shot"):
+        keys = [k for k in tokens if k[0] == split]
+        diff = 100 * (sum(tokens[k] for k in keys) - sum(mlp[k] for k in keys)) / len(keys)
+        only = sum(tokens[k] and not mlp[k] for k in keys)
+        only_mlp = sum(mlp[k] and not tokens[k] for k in keys)
+        cells.append(f"{diff:+.1f} points ({only} / {only_mlp})")
+    apart = []
+    for c in sorted({seg[b] for _, b in tokens}):
+        a = sum(v for (_, b), v in tokens.items() if seg[b] == c)
+        m = sum(v for (_, b), v in mlp.items() if seg[b] == c)
+        if abs(a - m) >= 2:
+            apart.append(f"{c}: {a} vs {m}")
+    assert apart, "the two committed rows differ by 2+ bodies at some segment count"
+    text = (tmp_path / "table1.md").read_text()
+    assert "Transformer (limb tokens) beside each row, body by body" in text
+    assert f"| MLP (+LSTM) | {cells[0]} | {cells[1]} | {', '.join(apart)} |" in text
+    assert "| ConvLSTM |" not in text.split("beside each row, body by body")[1].split("\n\n")[1]
