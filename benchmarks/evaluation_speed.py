@@ -5,9 +5,10 @@ function the validation pool runs (deterministic episodes to the step limit, `--
     python benchmarks/evaluation_speed.py --against 9e6ed53 --rounds 4  # this tree beside that commit's code
     python benchmarks/evaluation_speed.py --envs 16 64 100              # this tree, envs stepped together
 
-The same zoo models, bodies, terrain seeds and episodes for every candidate (a commit's own zoo file can
-differ: each candidate loads the zoo entry of its own tree, so compare the code, not the weights, only where
-the zoo entry is unchanged between them). With `--against COMMIT` the commit is checked out into a temporary
+The same zoo models, bodies, terrain seeds and episodes for every candidate. With `--against COMMIT` every
+candidate loads that commit's zoo file of the model (older code cannot read newer checkpoints' configs; newer
+code reads older ones), so the code is compared on the same weights and episodes, whatever the zoo holds now;
+without it, this tree's zoo entry. With `--against COMMIT` the commit is checked out into a temporary
 git worktree and measured by the same worker program with that tree first on `sys.path`; the candidates take
 turns round by round in A B, B A order, so a machine getting faster or slower favours neither. Reported:
 medians over rounds of episodes/s and env steps/s (wall clock, one process, `--threads` torch threads) and
@@ -34,7 +35,7 @@ import json, sys, time, torch
 args = json.loads(sys.argv[1])
 torch.set_num_threads(args["threads"])
 ck, envs, ev = M("learner.checkpoint"), M("learner.envs"), M("learner.evaluate")
-policy, cfg = ck.policy_from_checkpoint(ck.resolve_checkpoint("zoo:" + args["model"]))
+policy, cfg = ck.policy_from_checkpoint(ck.resolve_checkpoint(args["checkpoint"]))
 bodies = envs.resolve_bodies(args["bodies"])
 pairs = ev.evaluation_pairs(bodies, args["episodes"], args["seed"])
 t0 = time.perf_counter()
@@ -69,10 +70,17 @@ def main() -> None:
             candidates = {name: (tree, a.envs[0]) for name, tree in found.items() if tree != ROOT}
             candidates.update({f"{n} envs": (ROOT, n) for n in a.envs})
         for model in a.models:
+            checkpoint = f"zoo:{model}"
+            if a.against:
+                pinned = found[a.against] / "learner" / "data" / "zoo" / f"{model}.pt"
+                if not pinned.is_file():
+                    raise SystemExit(f"{a.against} has no zoo file {model}.pt: it cannot be measured on that model")
+                checkpoint = str(pinned)
+                print(f"{model}: every candidate loads {a.against}'s zoo file", flush=True)
             runs: dict[str, list[dict]] = {name: [] for name in candidates}
             for name in alternating(candidates, a.rounds):
                 tree, envs = candidates[name]
-                job = {"model": model, "bodies": files, "episodes": a.episodes, "steps": a.steps, "envs": envs,
+                job = {"checkpoint": checkpoint, "bodies": files, "episodes": a.episodes, "steps": a.steps, "envs": envs,
                        "threads": a.threads, "seed": a.seed}
                 runs[name].append(run_worker(tree, WORKER, job))
             base = None
