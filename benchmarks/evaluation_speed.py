@@ -80,8 +80,8 @@ def main() -> None:
             runs: dict[str, list[dict]] = {name: [] for name in candidates}
             for name in alternating(candidates, a.rounds):
                 tree, envs = candidates[name]
-                job = {"checkpoint": checkpoint, "bodies": files, "episodes": a.episodes, "steps": a.steps, "envs": envs,
-                       "threads": a.threads, "seed": a.seed}
+                job = {"checkpoint": checkpoint, "bodies": files, "episodes": a.episodes, "steps": a.steps,
+                       "envs": envs, "threads": a.threads, "seed": a.seed}
                 runs[name].append(run_worker(tree, WORKER, job))
             base = None
             for name, rs in runs.items():

@@ -309,7 +309,6 @@ def segment_lines(per_body: list[dict], found: list[str]) -> list[str]:
     return lines
 
 
-
 # rows beyond the paper, each set beside the rows it is measured against (issue 33: tokens against grids and flat)
 COMPARE = {"transformer": ("convlstm", "mlp", "flatmlp", "canonical-mlp")}
 
@@ -322,16 +321,17 @@ def comparison_lines(per_body: list[dict], found: list[str], margin: int = 2) ->
     counts, _, by_count = solved_by_segment(per_body, found)
     lines = []
     for row, others in COMPARE.items():
+        if row not in found:
+            continue
         table = []
-        for other in (o for o in others if row in found and o in found):
+        for other in (o for o in others if o in found):
             cells = []
             for split in ("multitask", "zero-shot"):
                 bodies = [(s, b) for m, s, b in solved if m == row and s == split and (other, s, b) in solved]
-                ours = sum(solved[(row, s, b)] for s, b in bodies)
-                theirs = sum(solved[(other, s, b)] for s, b in bodies)
                 only = sum(solved[(row, s, b)] and not solved[(other, s, b)] for s, b in bodies)
                 only_other = sum(solved[(other, s, b)] and not solved[(row, s, b)] for s, b in bodies)
-                cells.append(f"{100 * (ours - theirs) / max(1, len(bodies)):+.1f} points ({only} / {only_other})")
+                # the difference of the solved fractions is that of the bodies only one of the two solves
+                cells.append(f"{100 * (only - only_other) / max(1, len(bodies)):+.1f} points ({only} / {only_other})")
             apart = [f"{c}: {sum(by_count[row][c])} vs {sum(by_count[other][c])}" for c in counts
                      if by_count[row][c] and by_count[other][c]
                      and abs(sum(by_count[row][c]) - sum(by_count[other][c])) >= margin]

@@ -186,7 +186,8 @@ def test_gather_sets_the_transformer_beside_the_grid_and_flat_rows_body_by_body(
     seg = table1.segments()
 
     def solved(folder: str) -> dict:
-        return {(b["split"], b["body"]): b["solved"] == "True" for b in csv.DictReader((rows / folder / "per_body.csv").open())}
+        per_body = csv.DictReader((rows / folder / "per_body.csv").open())
+        return {(b["split"], b["body"]): b["solved"] == "True" for b in per_body}
 
     tokens, mlp = solved("transformer"), solved("mlp")
     cells = []

@@ -180,7 +180,6 @@ def test_other_families_run_untrained(name):
     assert policy_sizes(policy.spec, [body]).action == max(4, body.action_size)
 
 
-
 @pytest.mark.parametrize("name", ["dog", "centipede", "raptor", "humanoid"])
 def test_the_trained_zoo_champion_drives_other_families(name):
     """The Table 1 row's champion (zoo:table1-transformer, trained on paper-bipedal bodies only) evaluates on a
@@ -193,6 +192,7 @@ def test_the_trained_zoo_champion_drives_other_families(name):
     result = evaluate(policy, [body], evaluation_pairs([body], 1, seed=5), max_episode_steps=200, num_envs=1,
                       obs_mode="tokens")
     assert np.isfinite(result.returns[0]) and result.lengths[0] >= 1
+
 
 def test_render_drives_another_family():
     policy = Learner(small_cfg(bodies_spec="bipedal"), device="cpu").policy
