@@ -335,8 +335,22 @@ def test_an_mlflow_error_at_the_end_neither_hides_the_crash_nor_leaves_actors(ra
         real_end()
     assert len(handles) >= 4
     for handle in handles:                                   # the actors were stopped all the same
-        with pytest.raises(ray.exceptions.RayActorError):
-            ray.get(handle.__ray_ready__.remote(), timeout=60)
+        assert _dies_within(handle, 60), f"actor {handle} still answers 60 s after the job ended"
+
+
+def _dies_within(handle, seconds: float) -> bool:
+    """Whether the actor stops answering within `seconds`: ray.kill is asynchronous, so a call made just after it
+    may still be served by the dying actor (CI saw this once)."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        try:
+            ray.get(handle.__ray_ready__.remote(), timeout=max(1.0, deadline - time.monotonic()))
+        except ray.exceptions.RayActorError:
+            return True
+        except ray.exceptions.GetTimeoutError:
+            continue
+        time.sleep(0.5)
+    return False
 
 
 @pytest.mark.parametrize("sample_while_learning", [True, False])   # False: calls wait for the dead learner's weights
