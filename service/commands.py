@@ -341,6 +341,7 @@ def check_output(path: str, suffixes: Sequence[str], option: str = "--out") -> P
 
 def zoo_list(args: argparse.Namespace) -> int:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     from jsonwalker.learner import zoo
@@ -364,8 +365,8 @@ def zoo_list(args: argparse.Namespace) -> int:
                       f"{e.env_steps:,}", f"{e.minutes:.0f}", e.commit[:7])
     console = Console() if sys.stdout.isatty() else Console(width=120)  # a pipe or file: no squeezed columns
     console.print(table)
-    for e in items:
-        console.print(f"[bold]{e.name}[/bold]: {e.command}")
+    for e in items:  # one line per command (soft wrap), so it pastes whole; no markup read inside it
+        console.print(f"[bold]{e.name}[/bold]: {escape(e.command)}", soft_wrap=True)
     return 0
 
 
