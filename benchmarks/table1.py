@@ -386,7 +386,9 @@ LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (
                                              "is the clipped run of convlstm-reward-clip)", "12M"),
           "convlstm-12M-step-size": ("convlstm", "lr 1e-3 instead of 2e-3 on the 12M schedule (kept: with 2e-3 the "
                                                  "run beside it collapsed after 1.5M; 2e-3 with `algo.target_kl: 0.02`: "
-                                                 "0.0% / -63.7)", "12M")}
+                                                 "0.0% / -63.7)", "12M"),
+          "mlp-5-epochs": ("mlp", "5 epochs per update instead of 10 (`algo.epochs: 5`, issue 37's speed lever: half the "
+                                  "update's arithmetic; not yet the preset, whose row ran with 10)", "12M")}
 
 
 def lever_lines(out: Path) -> list[str]:
