@@ -48,6 +48,9 @@ are cast from it), as the original paper code's grid had.
 the view shifted so the whole grid's width shows (`render`).
 Many envs are cheaper to encode together: in obs_mode "flat", `grid_layout` and `grid_rotations()` are
 all `bodies.grid_batch.GridBatch` needs (the sampler and evaluation do this, `bodies.grid_observations`).
+The lidar too: `bodies.lidar.LidarBatch` casts the rays of many envs in one numpy pass, bit for bit Box2D's
+(a third of a step's time otherwise); while it holds an env (`lidar_deferred`), `step` leaves the lidar
+entries at 1 (no hit) and records `lidar_origin` for it to fill.
 
 ## Observation (tokens)
 
@@ -229,6 +232,9 @@ class JSONWalker(BipedalWalker):
         self.observation_space = observation_space(obs_mode, n_obs, n_act, self.grid_spec, self._n_tokens)
         self.action_space = spaces.Box(-1.0, 1.0, (n_act,), np.float32)
         self._n_obs = n_obs
+        self.lidar_deferred = False  # set by bodies.lidar.LidarBatch: step leaves the rays to it
+        self.lidar_origin: tuple[float, float] | None = None  # deferred: the Hull's position the rays start from
+        self._lidar_points: np.ndarray | None = None  # the batch's hit points (lidar_points), None: the rays'
         self._set_body(first)
 
     def _set_body(self, body: Body) -> None:
@@ -264,6 +270,7 @@ class JSONWalker(BipedalWalker):
                           for k in ("angle", "angular_velocity", "vx", "vy", "contact")]
         self.obs_names += [f"{h.name}.{k}" for h in body.reported_hinges for k in ("angle", "speed")]
         self.obs_names += [f"lidar{i}" for i in range(LIDAR_RAYS)]
+        self._lidar_at = len(self.obs_names) - LIDAR_RAYS
         self._obs = np.zeros(self._n_obs, np.float32)
         self._grid = None
         if self._grid_obs or self.render_grid:
@@ -304,7 +311,11 @@ class JSONWalker(BipedalWalker):
         self.lidar = [_Ray() for _ in range(LIDAR_RAYS)]
         if self.render_mode == "human":
             self.render()
-        obs = self.step(np.zeros(self._n_act, np.float32))[0]
+        deferred, self.lidar_deferred = self.lidar_deferred, False  # the first observation is whole
+        try:
+            obs = self.step(np.zeros(self._n_act, np.float32))[0]
+        finally:
+            self.lidar_deferred = deferred
         return obs, {"body": self.body.name}
 
     def _build(self) -> None:
@@ -356,6 +367,7 @@ class JSONWalker(BipedalWalker):
 
         hull = self.hull
         x, y = hull.position
+        self._lidar_points, self.lidar_origin = None, None
         if not (math.isfinite(x) and math.isfinite(y)):
             self._obs[:] = 0.0
             for ray in self.lidar:  # not cast: no hits
@@ -369,14 +381,19 @@ class JSONWalker(BipedalWalker):
             state += (b.angle, 2.0 * b.angularVelocity / FPS, vx * _VX, vy * _VY, 1.0 if contacts[i] else 0.0)
         for j, speed in self._reported_joints:
             state += (j.angle, j.speed / speed)
-        for ray, dx, dy in zip(self.lidar, _RAY_DX, _RAY_DY):
-            ray.fraction = 1.0
-            ray.p1 = (x, y)
-            ray.p2 = (x + dx, y - dy)
-            self.world.RayCast(ray, ray.p1, ray.p2)
-            state.append(ray.fraction)
         obs = self._obs
-        obs[: len(state)] = state
+        if self.lidar_deferred:
+            self.lidar_origin = (x, y)
+            obs[: len(state)] = state
+            obs[len(state): len(state) + LIDAR_RAYS] = 1.0  # no hits, until the LidarBatch casts
+        else:
+            for ray, dx, dy in zip(self.lidar, _RAY_DX, _RAY_DY):
+                ray.fraction = 1.0
+                ray.p1 = (x, y)
+                ray.p2 = (x + dx, y - dy)
+                self.world.RayCast(ray, ray.p1, ray.p2)
+                state.append(ray.fraction)
+            obs[: len(state)] = state
 
         self.scroll = x - VIEWPORT_W / SCALE / 5
         shaping = 130 * x / SCALE - 5.0 * abs(hull.angle)
@@ -441,6 +458,8 @@ class JSONWalker(BipedalWalker):
         """(10, 2) float64: each lidar ray's hit point in metres from the Hull's origin (its end point minus
         its start, the Hull's position), NaN for a ray that hit nothing within range (fraction 1): what the
         grid's lidar channel shows (`GridSpec.lidar`)."""
+        if self._lidar_points is not None:
+            return self._lidar_points.copy()
         out = np.full((LIDAR_RAYS, 2), np.nan)
         for k, ray in enumerate(self.lidar):
             if ray.fraction < 1.0:

@@ -11,8 +11,9 @@ Episodes use the policy's mean action and start from a reset recurrent state; pa
 seed `seed + k`, so every body is judged on the same terrains. The same policy, pairs and `num_envs`
 give the same numbers, bit for bit; another `num_envs` changes only the float rounding of batched
 inference (which a walker's episode can amplify into another trajectory: compare means, not episodes).
-`num_envs` envs step together, one policy forward for all of them (the service and `jsonwalker evaluate`
-use `eval.num_envs`, 64); once the pairs run out, the forward covers only the envs still in an episode.
+`num_envs` envs step together, one policy forward and one lidar cast (`bodies.lidar`) for all of them (the
+service and `jsonwalker evaluate` use `eval.num_envs`, 64); once the pairs run out, the forward covers only
+the envs still in an episode.
 A body is **solved** when its mean return exceeds 200 (the paper's Table 1);
 `success_rate` is the fraction of its episodes with return >= 300 (Gymnasium's threshold).
 """
@@ -31,6 +32,7 @@ import torch
 from jsonwalker.bodies import Body
 from jsonwalker.bodies.body import unique_names
 from jsonwalker.bodies.grid_observations import GridObservations
+from jsonwalker.bodies.lidar import LidarBatch
 from jsonwalker.bodies.tokens import TokenObservations, tokens_bound
 from jsonwalker.learner.envs import EnvSizes, grid_spec, make_env, policy_env_config
 from jsonwalker.learner.models import Policy
@@ -142,6 +144,7 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     env_cfg = policy_env_config(spec, hardcore=hardcore, max_episode_steps=max_episode_steps, obs_mode=obs_mode)
     n = max(1, min(num_envs, len(pairs)))
     envs = [make_env(env_cfg, bodies[0], sizes, flat=True) for _ in range(n)]
+    lidar = LidarBatch(envs)
     grids = None  # grid modes: all envs' grids encoded in one batch, as the sampler does (the same grids)
     tokens = TokenObservations([e.unwrapped for e in envs], tokens_bound(bodies)) if obs_mode == "tokens" else None
     if obs_mode in ("grid", "flat+grid"):
@@ -193,10 +196,10 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
         actions = np.zeros((n, sizes.action), np.float32)
         actions[live] = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
         advanced = 0
-        for i, env in enumerate(envs):
-            if job[i] < 0:
+        for i, result in enumerate(lidar.step(envs, actions, [j >= 0 for j in job])):
+            if result is None:
                 continue
-            o, r, term, trunc, _ = env.step(actions[i])
+            o, r, term, trunc, _ = result
             returns[job[i]] += float(r)
             lengths[job[i]] += 1
             starts[i] = term or trunc

@@ -21,7 +21,8 @@ all N grids in one batched pass, straight into the compact form fragments carry 
 bit, as the envs' own grid mode: far cheaper than N single encodes plus N dense 46 KB copies), on the
 config's grid (`learner.envs.grid_spec`: with `env.grid_lidar`, the lidar channel too). In obs_mode "tokens"
 (the transformer) `bodies.tokens.TokenObservations` gathers all N envs' limb tokens from their flat
-observations in one pass, padded to the most tokens any of the bodies has.
+observations in one pass, padded to the most tokens any of the bodies has. The N envs' lidar rays are cast
+together too (`bodies.lidar.LidarBatch`: Box2D's fractions bit for bit, for a fraction of its cost).
 
 No Ray here: a rollout actor of the service holds one Sampler and calls `sample()`.
 """
@@ -35,6 +36,7 @@ import torch
 
 from jsonwalker.bodies.grid_observations import GridObservations
 from jsonwalker.bodies.body import unique_names
+from jsonwalker.bodies.lidar import LidarBatch
 from jsonwalker.bodies.tokens import TokenObservations, tokens_bound
 from jsonwalker.learner.body_sampling import BodyChooser
 from jsonwalker.learner.config import Config
@@ -64,6 +66,7 @@ class Sampler:
                                    e.body_priority_beta)
         n = cfg.env.num_envs
         self.envs = [make_env(cfg.env, self.bodies[0], self.sizes, flat=True) for _ in range(n)]
+        self.lidar = LidarBatch(self.envs)
         self._motors = np.array([b.action_size for b in self.bodies])
         self._obs_sizes = np.array([b.obs_size for b in self.bodies])
         self.body_ids = np.zeros(n, np.int32)
@@ -158,8 +161,7 @@ class Sampler:
             actions[t], logp[t], values[t] = act, step.logp.cpu().numpy(), step.value.cpu().numpy()
             clipped = np.clip(act, -1.0, 1.0)
             cut = []  # (env, final obs) for episodes ended by the time limit
-            for i, env in enumerate(self.envs):
-                o, r, term, trunc, _ = env.step(clipped[i])
+            for i, (o, r, term, trunc, _) in enumerate(self.lidar.step(self.envs, clipped)):
                 rewards[t, i] = r
                 self.ep_return[i] += r
                 self.ep_length[i] += 1
