@@ -26,7 +26,6 @@ from typing import Any, Sequence
 import numpy as np
 from gymnasium.envs.box2d.bipedal_walker import TERRAIN_LENGTH, TERRAIN_STEP
 
-from jsonwalker.bodies.grid import LIDAR_RAYS
 from jsonwalker.bodies.walker import _RAY_DX, _RAY_DY, JSONWalker
 
 _F = np.float32
@@ -107,12 +106,9 @@ class LidarBatch:
         origins = np.array([self.walkers[i].lidar_origin for i in pending])
         fraction, points = cast(self._edges, origins, rows)
         for k, i in enumerate(pending):
-            w = self.walkers[i]
-            at = slice(w._lidar_at, w._lidar_at + LIDAR_RAYS)
-            w._obs[at] = fraction[k]
+            at = self.walkers[i].set_lidar(fraction[k], points[k])
             if out[i] is not None:
                 out[i][0][at] = fraction[k]
-            w._lidar_points, w.lidar_origin = points[k], None
         return out
 
     def release(self) -> None:

@@ -467,6 +467,15 @@ class JSONWalker(BipedalWalker):
                 out[k] = (x2 - x1, y2 - y1)
         return out
 
+    def set_lidar(self, fraction: np.ndarray, points: np.ndarray) -> slice:
+        """The rays of the last (deferred) step as a `bodies.lidar.LidarBatch` cast them: `fraction` (10,) into
+        the observation's lidar entries, `points` (10, 2) what `lidar_points` returns; gives the entries' slice
+        of the flat observation."""
+        at = slice(self._lidar_at, self._lidar_at + LIDAR_RAYS)
+        self._obs[at] = fraction
+        self._lidar_points, self.lidar_origin = points, None
+        return at
+
     def encode_grid(self) -> tuple[np.ndarray, np.ndarray]:
         """The body grid and motor cells of the current state (after reset or step; see bodies.grid)."""
         layout = self.grid_layout
