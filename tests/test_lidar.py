@@ -133,3 +133,28 @@ def test_a_sampler_makes_the_same_fragments_with_the_batch_as_without(extra):
         for key in fa.obs:
             assert np.array_equal(np.asarray(fa.obs[key]), np.asarray(fb.obs[key])), key
         assert np.array_equal(fa.rewards, fb.rewards) and np.array_equal(fa.actions, fb.actions)
+
+
+def test_an_evaluation_gives_the_same_returns_with_the_batch_as_without(monkeypatch):
+    """`evaluate` (its envs held by a batch) against the same evaluation with every env casting its own rays."""
+    import torch
+
+    from jsonwalker.learner import evaluate as ev
+    from jsonwalker.learner.envs import resolve_bodies
+    from jsonwalker.learner.learner import build_policy
+
+    class OwnRays(LidarBatch):
+        def __init__(self, envs):
+            super().__init__(envs)
+            self.release()
+
+    cfg = load_config(None, ["env.bodies=[bipedal, bipedal-s04-k3]", "model.hidden=[32, 32]", "model.lstm=16"])
+    torch.manual_seed(0)
+    policy = build_policy(cfg)
+    bodies = resolve_bodies(cfg.env.bodies)
+    pairs = ev.evaluation_pairs(bodies, episodes=3, seed=40)
+    batched = ev.evaluate(policy, bodies, pairs, max_episode_steps=150, num_envs=4)
+    monkeypatch.setattr(ev, "LidarBatch", OwnRays)
+    own = ev.evaluate(policy, bodies, pairs, max_episode_steps=150, num_envs=4)
+    assert batched.returns == own.returns and batched.lengths == own.lengths
+    assert sum(batched.lengths) > 3 * len(pairs)
