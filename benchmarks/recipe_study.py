@@ -16,10 +16,13 @@ baseline. Writes into --out:
 - `curves.csv`: label, run, metric, env_steps, value, up to --until env steps, for the metrics compared
   (training return over the last 100 episodes, policy entropy, validation return and solved fraction);
 - `curves.png`: one panel per metric, every run;
+- `final.csv`: label, run and the final evaluation's rows (split, bodies solved, mean return...) of each run that
+  has one: an MLflow run's `results/results.csv` artifact (a job that reached its budget), a row folder's
+  `results.csv`; none when no run has one;
 - `README.md`: each run (id, store, the config entries that differ from the baseline's, read from the
   runs' `config.yaml` as `--resume` reads it: an entry the file lacks, written before it existed, has its
-  default) and a table of the metrics at every --every env steps (the last value logged at or before it;
-  "-" past a run's end), with the command that wrote it.
+  default), a table of the metrics at every --every env steps (the last value logged at or before it;
+  "-" past a run's end) and the final evaluations, with the command that wrote it.
 """
 
 from __future__ import annotations
@@ -193,6 +196,33 @@ def read_run(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
     return config, curves, end
 
 
+FINAL = ("split", "bodies", "solved", "solved_fraction", "return_mean", "success_rate", "episodes_per_body")
+
+
+def read_final(run: Run) -> list[dict[str, str]]:
+    """The run's final evaluation (results.csv rows: one per split), [] when it has none."""
+    if run.store in ("study", "parts"):
+        return []
+    if not run.store:
+        path = Path(run.run_id) / "results.csv"
+        text = path.read_text() if path.is_file() else ""
+    else:
+        import mlflow
+
+        with tempfile.TemporaryDirectory() as tmp:
+            try:
+                local = mlflow.artifacts.download_artifacts(run_id=run.run_id, artifact_path="results/results.csv",
+                                                            dst_path=tmp, tracking_uri=run.store)
+            except (mlflow.exceptions.MlflowException, OSError):
+                return []
+            text = Path(local).read_text()
+    rows = list(csv.DictReader(text.splitlines()))
+    missing = [k for k in FINAL if rows and k not in rows[0]]
+    if missing:
+        raise ValueError(f"{run.label}: its results.csv has no {', '.join(missing)} column")
+    return rows
+
+
 def differences(base: dict[str, object], other: dict[str, object]) -> list[str]:
     """`key: base -> other` for each config entry that differs (the run's names under tracking. left out)."""
     keys = sorted(set(base) | set(other))
@@ -245,6 +275,20 @@ def write_study(runs: list[Run], out: Path, until: int, every: int, command: str
                 v = value_at(curves[m], s, end)
                 cells.append("-" if v is None else f"{v:.3g}" if m.endswith("fraction") else f"{v:.1f}")
         lines.append(f"| {s:,} | " + " | ".join(cells) + " |")
+    finals = [(run, read_final(run)) for run in runs]
+    (out / "final.csv").unlink(missing_ok=True)
+    if any(rows for _, rows in finals):
+        with open(out / "final.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["label", "run", *FINAL])
+            for run, rows in finals:
+                w.writerows([run.label, run.run_id, *(r[k] for k in FINAL)] for r in rows)
+        lines += ["", "Final evaluation (the champion, `final.csv`):", "",
+                  "| run | split | solved | mean return | success rate (>= 300) | episodes per body |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {run.label} | {r['split']} | {100 * float(r['solved_fraction']):.1f}% ({r['solved']} of "
+                  f"{r['bodies']}) | {float(r['return_mean']):.1f} | {100 * float(r['success_rate']):.1f}% | "
+                  f"{r['episodes_per_body']} |" for run, rows in finals for r in rows]
     (out / "README.md").write_text("\n".join(lines) + "\n")
     return out
 

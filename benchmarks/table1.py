@@ -388,12 +388,15 @@ LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (
                                                  "run beside it collapsed after 1.5M; 2e-3 with `algo.target_kl: 0.02`: "
                                                  "0.0% / -63.7)", "12M"),
           "mlp-5-epochs": ("mlp", "5 epochs per update instead of 10 (`algo.epochs: 5`, issue 37's speed lever: half the "
-                                  "update's arithmetic; not yet the preset, whose row ran with 10)", "12M")}
+                                  "update's arithmetic; not yet the preset, whose row ran with 10)", "12M"),
+          "mlp-5-epochs-seed-1": ("mlp", "5 epochs, a second seed (`env.seed: 1`, `train.seed: 1`; 77 minutes on free "
+                                         "cores, the final evaluation included)", "12M")}
 
 
 def lever_lines(out: Path) -> list[str]:
     """What was tried to close the gap: each lever study's validation at its run's end beside the row's at the
-    same env steps (the last value logged at or before), from the study's committed curves.csv."""
+    same env steps (the last value logged at or before), from the study's committed curves.csv, and where the
+    study ran to its budget both final evaluations (multitask / zero-shot solved, its final.csv)."""
     rows = []
     for name, (row, change, budget) in LEVERS.items():
         path = out / "studies" / name / "curves.csv"
@@ -412,16 +415,27 @@ def lever_lines(out: Path) -> list[str]:
             before = [v for s, v in sorted(series.get((label, metric), [])) if s <= end]
             return before[-1] if before else None
 
+        final: dict[str, dict[str, float]] = {}
+        if (path.parent / "final.csv").is_file():
+            for r in csv.DictReader((path.parent / "final.csv").open()):
+                final.setdefault(r["label"], {})[r["split"]] = float(r["solved_fraction"])
+
+        def solved(label: str) -> str:
+            f = final.get(label, {})
+            return f"{100 * f['multitask']:.1f}% / {100 * f['zero-shot']:.1f}%" if len(f) == 2 else "-"
+
         rows.append(f"| {LABEL[row]} | {change} | {budget} | {end:,} | {100 * at(lever, 'valid/solved_fraction'):.1f}% / "
                     f"{at(lever, 'valid/return_mean'):.1f} | {100 * at(base, 'valid/solved_fraction'):.1f}% / "
-                    f"{at(base, 'valid/return_mean'):.1f} | `studies/{name}` |")
+                    f"{at(base, 'valid/return_mean'):.1f} | {solved(lever)} | {solved(base)} | `studies/{name}` |")
     if not rows:
         return []
     return ["", "Levers tried to close the gap (one study run each, through the service on the row's preset and "
                 "the schedule of the budget named, beside the row's run at that budget; `studies/README.md`): "
-                "validation solved / return at the study's end and the row's at the same env steps:", "",
-            "| row | change | budget | env steps | validation (the change) | validation (the row) | study |",
-            "|---|---|---|---|---|---|---|", *rows]
+                "validation solved / return at the study's end and the row's at the same env steps, and the final "
+                "evaluations (multitask / zero-shot solved) of the studies that reached their budget:", "",
+            "| row | change | budget | env steps | validation (the change) | validation (the row) | final evaluation "
+            "(the change) | final evaluation (the row) | study |",
+            "|---|---|---|---|---|---|---|---|---|", *rows]
 
 
 def markdown(table: list[dict], metas: dict, out: Path = OUT, by_segment: list[str] = ()) -> str:

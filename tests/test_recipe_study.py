@@ -66,6 +66,18 @@ def test_two_runs_from_two_stores_side_by_side(tmp_path, new_store, monkeypatch)
                        ("cells", 8192), ("cells", 245_760), ("cells", 499_712)]   # --until cuts 1,000,000
     assert (out / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
+    assert not (out / "final.csv").exists()   # neither run reached a final evaluation
+
+    results = ("model,split,bodies,solved,solved_fraction,return_mean,return_std,success_rate,episodes_per_body\n"
+               "m,multitask,60,51,0.85,256.6,137.2,0.771,100\nm,zero-shot,30,24,0.8,224.2,160.8,0.713,100\n")
+    mlflow.MlflowClient(tracking_uri=store_b).log_text(other, results, "results/results.csv")
+    assert study.main([f"grid={base}", f"cells={other}@{store_b}", "--out", str(out), "--until", "500000"]) == 0
+    with open(out / "final.csv") as f:
+        final = [(r["label"], r["split"], r["solved"], r["solved_fraction"]) for r in csv.DictReader(f)]
+    assert final == [("cells", "multitask", "51", "0.85"), ("cells", "zero-shot", "24", "0.8")]
+    readme = (out / "README.md").read_text()
+    assert "| cells | zero-shot | 80.0% (24 of 30) | 224.2 | 71.3% | 100 |" in readme
+
     assert study.main([f"grid={base}", f"cells={other}@{store_b}", "--out", str(out), "--until", "2000000"]) == 0
     past_the_end = [line for line in (out / "README.md").read_text().splitlines() if line.startswith("| 1,250,000")]
     assert past_the_end == ["| 1,250,000 | - | - | - | - | - | - | - | - |"]    # the runs end at 1,000,000
@@ -100,6 +112,10 @@ def test_a_committed_row_folder_is_a_reference_run(tmp_path, new_store, capsys):
     with open(out / "curves.csv") as f:
         labels = {(r["label"], r["metric"]) for r in csv.DictReader(f)}
     assert ("mlp row", "valid/return_mean") in labels and ("mlp row", "entropy") not in labels
+    with open(out / "final.csv") as f:   # the row's own final evaluation, its results.csv
+        final = {(r["label"], r["split"]): r["solved"] for r in csv.DictReader(f)}
+    with open(row / "results.csv") as f:
+        assert final == {("mlp row", r["split"]): r["solved"] for r in csv.DictReader(f)}
 
     bad = tmp_path / "bad-row"
     bad.mkdir()

@@ -118,8 +118,15 @@ def test_gather_lists_each_lever_study_beside_the_row_at_the_same_env_steps(tmp_
     text = (tmp_path / "table1.md").read_text()
     line = next(x for x in text.splitlines() if "`studies/mlp-prioritized`" in x)
     assert line == ("| MLP (+LSTM) | body sampling toward bodies not walking yet (`env.body_sampling: prioritized`) "
-                    "| 6M | 2,000 | 20.0% / 15.0 | 30.0% / 30.0 | `studies/mlp-prioritized` |")
+                    "| 6M | 2,000 | 20.0% / 15.0 | 30.0% / 30.0 | - | - | `studies/mlp-prioritized` |")
     assert "mlp-per-body-advantages" not in text          # a study not committed is not listed
+    (study / "final.csv").write_text(   # the study ran to its budget: both final evaluations, as recipe_study writes
+        "label,run,split,bodies,solved,solved_fraction,return_mean,success_rate,episodes_per_body\n"
+        "the row,rows/mlp,multitask,60,51,0.85,256.6,0.77,100\nthe row,rows/mlp,zero-shot,30,23,0.7667,224.2,0.71,100\n"
+        "lever,abc,multitask,60,52,0.8667,263.0,0.81,100\nlever,abc,zero-shot,30,24,0.8,237.4,0.76,100\n")
+    table1.gather(tmp_path)
+    line = next(x for x in (tmp_path / "table1.md").read_text().splitlines() if "`studies/mlp-prioritized`" in x)
+    assert line.endswith("| 20.0% / 15.0 | 30.0% / 30.0 | 86.7% / 80.0% | 85.0% / 76.7% | `studies/mlp-prioritized` |")
 
 
 def test_a_lever_study_without_validation_is_an_error_naming_its_file(tmp_path):
