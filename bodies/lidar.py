@@ -51,8 +51,9 @@ def terrain_edges(walker: JSONWalker) -> np.ndarray:
 def cast(edges: np.ndarray, origins: np.ndarray, rows: np.ndarray | None = None
          ) -> tuple[np.ndarray, np.ndarray]:
     """The lidar of E walkers: `edges` (7, N, edges) from `terrain_edges`, `origins` (E, 2) float64 the
-    Hulls' positions, `rows` (E,) each walker's row of `edges` (default: the first E). Returns the fractions (E, 10) float32 (1 where a ray hits nothing) and the hit points
-    relative to the origins (E, 10, 2) float64, NaN where a ray hits nothing (`JSONWalker.lidar_points`)."""
+    Hulls' positions, `rows` (E,) each walker's row of `edges` (default: the first E). Returns the fractions
+    (E, 10) float32 (1 where a ray hits nothing) and the hit points relative to the origins (E, 10, 2)
+    float64, NaN where a ray hits nothing (`JSONWalker.lidar_points`)."""
     x, y = origins[:, 0], origins[:, 1]
     p1x, p1y = x.astype(_F)[:, None], y.astype(_F)[:, None]
     p2x, p2y = (x[:, None] + _DX).astype(_F), (y[:, None] - _DY).astype(_F)  # as pybox2d rounds the ends
