@@ -390,7 +390,9 @@ LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (
           "mlp-5-epochs": ("mlp", "5 epochs per update instead of 10 (`algo.epochs: 5`, issue 37's speed lever: half the "
                                   "update's arithmetic; not yet the preset, whose row ran with 10)", "12M"),
           "mlp-5-epochs-seed-1": ("mlp", "5 epochs, a second seed (`env.seed: 1`, `train.seed: 1`; 77 minutes on free "
-                                         "cores, the final evaluation included)", "12M")}
+                                         "cores, the final evaluation included)", "12M"),
+          "transformer-5-epochs": ("transformer", "5 epochs per update instead of 10 (part 1 of the 12M schedule, "
+                                                  "under way: `state/transformer-5-epochs.pt`)", "12M")}
 
 
 def lever_lines(out: Path) -> list[str]:
