@@ -114,6 +114,7 @@ from jsonwalker.bodies.tokens import BodyTokens, token_spaces
 FINISH_X = (TERRAIN_LENGTH - TERRAIN_GRASS) * TERRAIN_STEP
 _RAY_DX = [math.sin(1.5 * i / 10.0) * LIDAR_RANGE for i in range(LIDAR_RAYS)]
 _RAY_DY = [math.cos(1.5 * i / 10.0) * LIDAR_RANGE for i in range(LIDAR_RAYS)]
+_NO_HITS = (1.0,) * LIDAR_RAYS
 _VX = 0.3 * (VIEWPORT_W / SCALE) / FPS
 _VY = 0.3 * (VIEWPORT_H / SCALE) / FPS
 
@@ -381,11 +382,9 @@ class JSONWalker(BipedalWalker):
             state += (b.angle, 2.0 * b.angularVelocity / FPS, vx * _VX, vy * _VY, 1.0 if contacts[i] else 0.0)
         for j, speed in self._reported_joints:
             state += (j.angle, j.speed / speed)
-        obs = self._obs
         if self.lidar_deferred:
             self.lidar_origin = (x, y)
-            obs[: len(state)] = state
-            obs[len(state): len(state) + LIDAR_RAYS] = 1.0  # no hits, until the LidarBatch casts
+            state += _NO_HITS  # until the LidarBatch casts
         else:
             for ray, dx, dy in zip(self.lidar, _RAY_DX, _RAY_DY):
                 ray.fraction = 1.0
@@ -393,7 +392,8 @@ class JSONWalker(BipedalWalker):
                 ray.p2 = (x + dx, y - dy)
                 self.world.RayCast(ray, ray.p1, ray.p2)
                 state.append(ray.fraction)
-            obs[: len(state)] = state
+        obs = self._obs
+        obs[: len(state)] = state
 
         self.scroll = x - VIEWPORT_W / SCALE / 5
         shaping = 130 * x / SCALE - 5.0 * abs(hull.angle)
