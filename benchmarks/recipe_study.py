@@ -238,6 +238,7 @@ def value_at(curve: list[tuple[int, float]], step: int, end: int) -> float | Non
 
 def write_study(runs: list[Run], out: Path, until: int, every: int, command: str) -> Path:
     read = [read_run(r, until) for r in runs]
+    finals = [(run, read_final(run)) for run in runs]   # all read before anything is written
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "curves.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -275,7 +276,6 @@ def write_study(runs: list[Run], out: Path, until: int, every: int, command: str
                 v = value_at(curves[m], s, end)
                 cells.append("-" if v is None else f"{v:.3g}" if m.endswith("fraction") else f"{v:.1f}")
         lines.append(f"| {s:,} | " + " | ".join(cells) + " |")
-    finals = [(run, read_final(run)) for run in runs]
     (out / "final.csv").unlink(missing_ok=True)
     if any(rows for _, rows in finals):
         with open(out / "final.csv", "w", newline="") as f:

@@ -41,7 +41,7 @@ def beside_cells(tmp_path: Path, new_store, reference: str) -> Path:
     return out
 
 
-def test_two_runs_from_two_stores_side_by_side(tmp_path, new_store, monkeypatch):
+def test_two_runs_from_two_stores_side_by_side(tmp_path, new_store, monkeypatch, capsys):
     (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
     store_a, store_b = new_store(tmp_path / "a"), new_store(tmp_path / "b")
     monkeypatch.setenv("MLFLOW_TRACKING_URI", store_a)
@@ -77,6 +77,14 @@ def test_two_runs_from_two_stores_side_by_side(tmp_path, new_store, monkeypatch)
     assert final == [("cells", "multitask", "51", "0.85"), ("cells", "zero-shot", "24", "0.8")]
     readme = (out / "README.md").read_text()
     assert "| cells | zero-shot | 80.0% (24 of 30) | 224.2 | 71.3% | 100 |" in readme
+    (tmp_path / "c").mkdir()
+    store_c = new_store(tmp_path / "c")
+    bad = make_run(store_c, False, {8192: -108.0})
+    mlflow.MlflowClient(tracking_uri=store_c).log_text(bad, "model,split\nm,multitask\n", "results/results.csv")
+    with pytest.raises(SystemExit):
+        study.main([f"grid={base}", f"bad={bad}@{store_c}", "--out", str(tmp_path / "z")])
+    assert "bad: its results.csv has no bodies, solved" in capsys.readouterr().err
+    assert not (tmp_path / "z").exists()   # nothing written
 
     assert study.main([f"grid={base}", f"cells={other}@{store_b}", "--out", str(out), "--until", "2000000"]) == 0
     past_the_end = [line for line in (out / "README.md").read_text().splitlines() if line.startswith("| 1,250,000")]
