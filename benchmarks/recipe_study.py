@@ -88,7 +88,9 @@ def parse_run(text: str) -> Run:
 
 
 def read_row(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tuple[int, float]]], int]:
-    """read_run of a committed row folder: its curves.csv, and its preset's config (meta.json's command)."""
+    """read_run of a committed row folder: its curves.csv, and its config: meta.json's command's preset as in this
+    tree, with the first job's `--set` overrides and meta.json's `preset_overrides` (what the row ran with that
+    its preset has changed since, e.g. ["algo.epochs=10"])."""
     from jsonwalker.learner.config import flatten, load_config
 
     folder = Path(run.run_id)
@@ -96,15 +98,28 @@ def read_row(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
         meta = json.loads((folder / "meta.json").read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{run.label}: {folder / 'meta.json'}: not JSON ({e})") from e
-    words = shlex.split(meta.get("command", ""))
+    try:
+        words = shlex.split(meta.get("command", "").split(", then ")[0])
+    except ValueError as e:
+        raise ValueError(f"{run.label}: {folder / 'meta.json'}: its command does not parse ({e})") from e
     if "--config" not in words or words.index("--config") + 1 >= len(words):
         raise ValueError(f"{run.label}: {folder / 'meta.json'}: its command names no --config preset")
     preset = ROOT / words[words.index("--config") + 1]
     if not preset.is_file():
         raise ValueError(f"{run.label}: {folder / 'meta.json'}: its preset {preset} is not in this tree")
+    sets, setting = [], False
+    for w in words:
+        setting = w == "--set" or (setting and not w.startswith("--"))
+        if setting and w != "--set":
+            sets.append(w)
+    sets += list(meta.get("preset_overrides", []))
+    try:
+        config = flatten(load_config(preset, sets))
+    except Exception as e:
+        raise ValueError(f"{run.label}: {folder / 'meta.json'}: its overrides {sets}: {e}") from e
     curves, end = _committed_curves(folder / "curves.csv", run.label, "curve, env_steps, value", lambda r: True,
                                     lambda r: ROW_CURVES.get(r.get("curve") or ""), until)
-    return flatten(load_config(preset)), curves, end
+    return config, curves, end
 
 
 def read_study(run: Run, until: int) -> tuple[None, dict[str, list[tuple[int, float]]], int]:

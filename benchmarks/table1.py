@@ -21,8 +21,9 @@ enough when it is flat over the run's last third, which table1.md states per row
 (solved fraction per hull segment count, test counts marked); a row beyond the paper (`COMPARE`: the
 Transformer) is set beside the grid and flat rows body by body. `--out` gathers another results folder the
 same way: the earlier tables kept beside the headline's (`EARLIER`: `results/table1/budget-6M/`, the rows at
-the first budget; `results/table1/unclipped-12M/`, at 12M before rewards were clipped), whose rows table1.md
-sets beside each headline row.
+the first budget; `results/table1/unclipped-12M/`, at 12M before rewards were clipped;
+`results/table1/epochs-10/`, rows made with 10 epochs per update before their preset went to 5), whose rows
+table1.md sets beside each headline row.
 """
 
 from __future__ import annotations
@@ -346,7 +347,8 @@ def comparison_lines(per_body: list[dict], found: list[str], margin: int = 2) ->
 
 
 # the rows of earlier tables, each gathered with --out in a folder of its own and kept beside the headline's
-EARLIER = {"budget-6M": "the first budget, 6M env steps", "unclipped-12M": "12M env steps, rewards unclipped"}
+EARLIER = {"budget-6M": "the first budget, 6M env steps", "unclipped-12M": "12M env steps, rewards unclipped",
+           "epochs-10": "12M env steps, 10 epochs per update (the preset's until issue 37's recipe studies)"}
 
 
 def earlier_lines(table: list[dict], out: Path) -> list[str]:
@@ -388,9 +390,10 @@ LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (
                                                  "run beside it collapsed after 1.5M; 2e-3 with `algo.target_kl: 0.02`: "
                                                  "0.0% / -63.7)", "12M"),
           "mlp-5-epochs": ("mlp", "5 epochs per update instead of 10 (`algo.epochs: 5`, issue 37's speed lever: half the "
-                                  "update's arithmetic; not yet the preset, whose row ran with 10)", "12M"),
+                                  "update's arithmetic; the preset's since, this run is the row above; the row beside it "
+                                  "is `epochs-10`'s)", "12M"),
           "mlp-5-epochs-seed-1": ("mlp", "5 epochs, a second seed (`env.seed: 1`, `train.seed: 1`; 77 minutes on free "
-                                         "cores, the final evaluation included)", "12M"),
+                                         "cores, the final evaluation included; beside `epochs-10`'s row)", "12M"),
           "transformer-5-epochs": ("transformer", "5 epochs per update instead of 10 (part 1 of the 12M schedule, "
                                                   "under way: `state/transformer-5-epochs.pt`)", "12M")}
 
@@ -518,7 +521,8 @@ def figure3(out: Path, found: list[str]) -> None:
 
 def valid_solved(out: Path, found: list[str]) -> None:
     """The validation solved fraction of every row against env steps, the last third of each run shaded; the
-    same row in the earlier tables (`EARLIER`: `budget-6M/rows/ROW` dashed, `unclipped-12M/rows/ROW` dotted)."""
+    same row in the earlier tables (`EARLIER`: `budget-6M/rows/ROW` dashed, `unclipped-12M/rows/ROW` dotted,
+    `epochs-10/rows/ROW` dash-dotted)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 3.8), dpi=110)
     for i, row in enumerate(found):
@@ -527,7 +531,7 @@ def valid_solved(out: Path, found: list[str]) -> None:
             ax.plot(pts[:, 0] / 1e6, pts[:, 1], color=f"C{i}", marker="o", markersize=3, label=LABEL[row])
             end = pts[-1, 0] / 1e6
             ax.axvspan(2 * end / 3, end, color=f"C{i}", alpha=0.06, zorder=0)
-        for name, style in zip(EARLIER, ("--", ":")):
+        for name, style in zip(EARLIER, ("--", ":", "-.")):
             folder = out / name / "rows" / row
             if (folder / "curves.csv").is_file() and (pts := np.array(curves(folder).get("valid_solved", []))).size:
                 ax.plot(pts[:, 0] / 1e6, pts[:, 1], color=f"C{i}", linestyle=style, linewidth=0.9, alpha=0.7,

@@ -208,3 +208,29 @@ def test_a_rows_committed_parts_are_joined_into_one_reference_run(tmp_path, new_
         study.main([f"row={empty}", "--out", str(tmp_path / "y")])
     assert f"{empty} holds no part files" in capsys.readouterr().err
     assert not (tmp_path / "y").exists()
+
+
+def test_a_row_folder_is_read_with_the_settings_it_ran_with(tmp_path):
+    """A row's config is its preset in this tree with the first job's --set overrides and meta.json's
+    `preset_overrides` (settings its preset has changed since); a command that does not parse names its file."""
+    import json
+    import shutil
+
+    row = tmp_path / "mlp"
+    shutil.copytree(ROOT / "results" / "table1" / "epochs-10" / "rows" / "mlp", row)
+    config, curves, end = study.read_row(study.Run("ten", str(row), ""), 1_000_000)
+    assert config["algo.epochs"] == 10 and config["algo.reward_clip"] == 1.0
+    assert config["tracking.run_name"] == "mlp-12M-reward-clip" and end == 12_001_280
+    meta = json.loads((row / "meta.json").read_text())
+    del meta["preset_overrides"]
+    (row / "meta.json").write_text(json.dumps(meta))
+    preset = yaml.safe_load((ROOT / "configs" / "table1" / "mlp.yaml").read_text())["algo"]["epochs"]
+    assert study.read_row(study.Run("ten", str(row), ""), 1_000_000)[0]["algo.epochs"] == preset
+    meta["preset_overrides"] = ["algo.epoch=10"]
+    (row / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"meta.json: its overrides .*algo.epoch"):
+        study.read_row(study.Run("ten", str(row), ""), 1_000_000)
+    meta["command"] = "jsonwalker train --config configs/table1/mlp.yaml --set tracking.run_name=it's"
+    (row / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match=r"ten: .*meta.json: its command does not parse"):
+        study.read_row(study.Run("ten", str(row), ""), 1_000_000)

@@ -1,8 +1,9 @@
 # Table 1, row "MLP": the paper's MLP (256-256-128-128 LeakyReLU + LSTM 128, late fusion) on the 60
 # paper-bipedal train bodies, validated on the 30 valid bodies, tested zero-shot on the 30 test bodies.
-# The Table 1 recipe (the same algorithm and env-step budget in all four rows of configs/table1/): PPO with
-# GAE, 2 rollout actors x 16 envs x 256 steps = 8192 samples per update, 10 epochs of 4 minibatches of whole
-# sequences. One command makes the row (results/ in the run):
+# The Table 1 recipe (the same algorithm and env-step budget in all rows of configs/table1/): PPO with GAE,
+# 2 rollout actors x 16 envs x 256 steps = 8192 samples per update, epochs of 4 minibatches of whole sequences
+# (this row: 5; each row's preset names its own: FlatMLP, Canonical MLP and Transformer 10 until their studies
+# say otherwise, the ConvLSTM 4 of 8). One command makes the row (results/ in the run):
 #   jsonwalker train --config configs/table1/mlp.yaml
 env:
   bodies: paper-bipedal:train
@@ -19,7 +20,8 @@ algo:
   gae_lambda: 0.95
   lr: 3.0e-4
   lr_schedule: linear
-  epochs: 10
+  epochs: 5                        # half the update, the row in 77 minutes instead of 182 and as good on two seeds
+                                   # (issue 37: results/table1/studies/mlp-5-epochs*; the 10-epoch row: epochs-10/)
   minibatches: 4
   clip: 0.2
   vf_coef: 0.5
