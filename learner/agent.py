@@ -82,9 +82,13 @@ class Agent:
         else:
             o = obs if isinstance(obs, dict) else {"flat": obs}
             obs_t = obs_to_torch(with_flat_size({k: np.asarray(v)[None] for k, v in o.items()}, body.obs_size))
-        step = self.policy.act(obs_t, self._state, self._starts, self._mask, deterministic=deterministic)
-        self._state, self._starts = step.state, torch.zeros(1, dtype=torch.bool)
-        return np.clip(step.actions[0].numpy(), -1.0, 1.0)
+        if deterministic:
+            actions, self._state = self.policy.act_mean(obs_t, self._state, self._starts)
+        else:
+            step = self.policy.act(obs_t, self._state, self._starts, self._mask)
+            actions, self._state = step.actions, step.state
+        self._starts = torch.zeros(1, dtype=torch.bool)
+        return np.clip(actions[0].numpy(), -1.0, 1.0)
 
 
 def load_policy(model: str, device: str = "cpu") -> Agent:

@@ -125,7 +125,7 @@ def check_fits(spec: Any, bodies: Sequence[Body], what: str = "") -> None:
                              f"does not fit this policy ({spec.obs_dim} obs, {spec.action_dim} motors)")
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, int]],
              max_episode_steps: int = 1600, hardcore: bool = False, num_envs: int = 16,
              obs_mode: str = "flat", device: str | torch.device = "cpu",
@@ -156,7 +156,6 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
     job = [-1] * n                       # which pair each env is running
     next_pair = 0
     flat = np.zeros((n, sizes.obs), np.float32)  # finished envs observe zeros
-    motors = np.zeros(n, int)
     obs_sizes = np.zeros(n, int)
 
     def start(i: int) -> None:
@@ -166,7 +165,6 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
             return
         b, seed = pairs[next_pair]
         flat[i], _ = envs[i].reset(seed=int(seed), options={"body": bodies[b]})
-        motors[i] = bodies[b].action_size
         obs_sizes[i] = bodies[b].obs_size
         job[i] = next_pair
         next_pair += 1
@@ -181,20 +179,18 @@ def evaluate(policy: Policy, bodies: Sequence[Body], pairs: Sequence[tuple[int, 
         else:
             batch = with_flat_size({"flat": flat.copy()} if grids is None else grids.observe(flat), obs_sizes)
         obs_t = obs_to_torch(batch, device, None if grids is None else grids.grid_shape)
-        mask = torch.as_tensor(np.arange(sizes.action)[None] < motors[:, None], device=device)
         starts_t = torch.as_tensor(starts, device=device)
         live = np.flatnonzero(np.asarray(job) >= 0)
         if len(live) == n:
-            step = policy.act(obs_t, state, starts_t, mask, deterministic=True)
-            state = step.state
+            mean, state = policy.act_mean(obs_t, state, starts_t)
         else:  # the last episodes: the policy runs on the envs still in one, not on the finished ones' zeros
             idx = torch.as_tensor(live, device=device)
-            step = policy.act({k: x[idx] for k, x in obs_t.items()}, {k: x[idx] for k, x in state.items()},
-                              starts_t[idx], mask[idx], deterministic=True)
-            for k, x in step.state.items():
+            mean, step_state = policy.act_mean({k: x[idx] for k, x in obs_t.items()},
+                                               {k: x[idx] for k, x in state.items()}, starts_t[idx])
+            for k, x in step_state.items():
                 state[k][idx] = x
         actions = np.zeros((n, sizes.action), np.float32)
-        actions[live] = np.clip(step.actions.cpu().numpy(), -1.0, 1.0)
+        actions[live] = np.clip(mean.cpu().numpy(), -1.0, 1.0)
         advanced = 0
         for i, result in enumerate(lidar.step(envs, actions, [j >= 0 for j in job])):
             if result is None:

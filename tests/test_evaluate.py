@@ -52,13 +52,13 @@ def test_the_policy_runs_only_on_envs_still_in_an_episode(extra):
     bodies = resolve_bodies(cfg.env.bodies)
     pairs = evaluation_pairs(bodies, episodes=3, seed=100)
     rows: list[int] = []
-    act = policy.act
+    act = policy.act_mean
 
-    def counting(obs, state, starts, mask=None, deterministic=False):
+    def counting(obs, state, starts):
         rows.append(len(starts))
-        return act(obs, state, starts, mask, deterministic)
+        return act(obs, state, starts)
 
-    policy.act = counting
+    policy.act_mean = counting
     obs_mode = cfg.env.obs_mode
     r = evaluate(policy, bodies, pairs, max_episode_steps=80, num_envs=4, obs_mode=obs_mode)
     assert sum(rows) == sum(r.lengths) and max(rows) == 4 and min(rows) < 4

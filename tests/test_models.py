@@ -80,6 +80,24 @@ def test_shapes_and_gradients_on_every_bundled_body(family):
         assert step.actions.shape == (1, SIZES.action) and step.logp.shape == step.value.shape == (1,)
 
 
+@pytest.mark.parametrize("family", list(SMALL))
+def test_act_mean_is_acts_deterministic_step(family):
+    """An evaluation's `act_mean` gives `act(deterministic=True)`'s actions and next state, bit for bit, over a
+    few steps of a real episode with a reset in them (the recurrent state carried)."""
+    torch.manual_seed(0)
+    model = build_model(SMALL[family], spec_for(MODE[family]))
+    obs = episode_obs("bipedal", MODE[family], 4)
+    starts = torch.tensor([[True], [False], [True], [False]])
+    a = b = model.initial_state(1)
+    for t in range(4):
+        frame = {k: v[t] for k, v in obs.items()}
+        step = model.act(frame, a, starts[t], mask_for("bipedal", 4)[t], deterministic=True)
+        mean, b = model.act_mean(frame, b, starts[t])
+        assert torch.equal(mean, step.actions), (family, t)
+        assert step.state.keys() == b.keys() and all(torch.equal(step.state[k], b[k]) for k in b), (family, t)
+        a = step.state
+
+
 def test_padded_action_entries_do_not_count():
     model = build_model(SMALL["mlp"], spec_for("flat"))
     obs = episode_obs("bipedal", "flat", 2)
