@@ -271,7 +271,8 @@ def write_study(runs: list[Run], out: Path, until: int, every: int, command: str
         else:
             what = "; ".join(differences(read[0][0], config)) or "the same config"
         if not run.store:
-            where = f"the committed row `{run.run_id}` (its curves.csv; config: its preset as in this tree)"
+            where = (f"the committed row `{run.run_id}` (its curves.csv; config: its preset as in this tree with the "
+                     "settings meta.json says it ran with)")
         elif run.store == "study":
             folder, _, prefix = run.run_id.partition("#")
             where = f"run `{prefix}` of the committed study `{folder}` (its curves.csv)"

@@ -394,8 +394,8 @@ LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (
                                   "is `epochs-10`'s)", "12M"),
           "mlp-5-epochs-seed-1": ("mlp", "5 epochs, a second seed (`env.seed: 1`, `train.seed: 1`; 77 minutes on free "
                                          "cores, the final evaluation included; beside `epochs-10`'s row)", "12M"),
-          "transformer-5-epochs": ("transformer", "5 epochs per update instead of 10 (part 1 of the 12M schedule, "
-                                                  "under way: `state/transformer-5-epochs.pt`)", "12M")}
+          "transformer-5-epochs": ("transformer", "5 epochs per update instead of 10 (not kept: behind the row from 1M "
+                                                  "to 10M, and at the final evaluation; 137 minutes)", "12M")}
 
 
 def lever_lines(out: Path) -> list[str]:
