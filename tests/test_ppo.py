@@ -262,16 +262,19 @@ def test_table1_rows_share_one_recipe():
     backprop), its step size and entropy bonus tuned for it (results/table1/studies/convlstm-entropy-capped-long and
     convlstm-12M-step-size),
     and its rewards unclipped (studies/convlstm-reward-clip: the other rows' clipping never took off for it);
-    everything else of the algorithm, and the samples per update, are the MLP's."""
+    the epochs per update are each row's own (the MLP 5, studies/mlp-5-epochs and its second seed; the FlatMLP and
+    the Canonical MLP 10 until their studies); everything else of the algorithm, and the samples per update, are
+    the MLP's."""
     from dataclasses import asdict
 
     from jsonwalker.service.job_input import split_specs
 
     rows = {r: load_config(CONFIGS / "table1" / f"{r}.yaml") for r in ("mlp", "flatmlp", "convlstm", "canonical-mlp")}
     mlp = rows["mlp"]
-    tuned = ("epochs", "minibatches", "bptt_length", "lr", "ent_coef", "reward_clip")
+    tuned = ("minibatches", "bptt_length", "lr", "ent_coef", "reward_clip")
     for name, cfg in rows.items():
         algo, ref = asdict(cfg.algo), asdict(mlp.algo)
+        algo.pop("epochs"), ref.pop("epochs")
         if name == "convlstm":
             for k in tuned:
                 algo.pop(k), ref.pop(k)
@@ -287,7 +290,8 @@ def test_table1_rows_share_one_recipe():
     assert rows["convlstm"].env.obs_mode == "grid" and rows["flatmlp"].env.obs_mode == "flat+grid"
     assert rows["convlstm"].env.grid_cells == 12 and rows["flatmlp"].env.grid_cells == 24
     c = rows["convlstm"].algo
-    assert (c.epochs, c.minibatches, c.bptt_length) == (4, 8, 16) and mlp.algo.epochs == 10
+    assert (c.epochs, c.minibatches, c.bptt_length) == (4, 8, 16) and mlp.algo.epochs == 5
+    assert rows["flatmlp"].algo.epochs == rows["canonical-mlp"].algo.epochs == 10
     assert (c.lr, c.ent_coef, rows["convlstm"].model.log_std_max) == (1.0e-3, 0.01, -0.5)
     assert (mlp.algo.lr, mlp.algo.ent_coef) == (3.0e-4, 0.0)
     assert (c.reward_clip, mlp.algo.reward_clip) == (0.0, 1.0)
