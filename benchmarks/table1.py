@@ -395,7 +395,9 @@ LEVERS = {"mlp-per-body-advantages": ("mlp", "advantages standardised per body (
           "mlp-5-epochs-seed-1": ("mlp", "5 epochs, a second seed (`env.seed: 1`, `train.seed: 1`; 77 minutes on free "
                                          "cores, the final evaluation included; beside `epochs-10`'s row)", "12M"),
           "transformer-5-epochs": ("transformer", "5 epochs per update instead of 10 (not kept: behind the row from 1M "
-                                                  "to 10M, and at the final evaluation; 137 minutes)", "12M")}
+                                                  "to 10M, and at the final evaluation; 137 minutes)", "12M"),
+          "canonical-mlp-5-epochs": ("canonical-mlp", "5 epochs per update instead of 10 (not kept: its validation "
+                                                      "never above 3% solved, the row's 20% at 2M; 72 minutes, the row 73)", "12M")}
 
 
 def lever_lines(out: Path) -> list[str]:

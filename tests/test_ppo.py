@@ -262,9 +262,9 @@ def test_table1_rows_share_one_recipe():
     backprop), its step size and entropy bonus tuned for it (results/table1/studies/convlstm-entropy-capped-long and
     convlstm-12M-step-size),
     and its rewards unclipped (studies/convlstm-reward-clip: the other rows' clipping never took off for it);
-    the epochs per update are each row's own (the MLP 5, studies/mlp-5-epochs and its second seed; the FlatMLP and
-    the Canonical MLP 10 until their studies); everything else of the algorithm, and the samples per update, are
-    the MLP's."""
+    the epochs per update are each row's own (the MLP 5, studies/mlp-5-epochs and its second seed; the FlatMLP 10
+    until its study, the Canonical MLP 10: studies/canonical-mlp-5-epochs fell behind); everything else of the
+    algorithm, and the samples per update, are the MLP's."""
     from dataclasses import asdict
 
     from jsonwalker.service.job_input import split_specs

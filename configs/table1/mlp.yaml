@@ -2,8 +2,8 @@
 # paper-bipedal train bodies, validated on the 30 valid bodies, tested zero-shot on the 30 test bodies.
 # The Table 1 recipe (the same algorithm and env-step budget in all rows of configs/table1/): PPO with GAE,
 # 2 rollout actors x 16 envs x 256 steps = 8192 samples per update, epochs of 4 minibatches of whole sequences
-# (this row: 5; each row's preset names its own: FlatMLP, Canonical MLP and Transformer 10 until their studies
-# say otherwise, the ConvLSTM 4 of 8). One command makes the row (results/ in the run):
+# (this row: 5; each row's preset names its own: the FlatMLP 10 until its study, the Canonical MLP and the
+# Transformer 10, their 5-epoch studies fell behind; the ConvLSTM 4 of 8). One command makes the row:
 #   jsonwalker train --config configs/table1/mlp.yaml
 env:
   bodies: paper-bipedal:train
