@@ -92,27 +92,23 @@ def read_row(run: Run, until: int) -> tuple[dict[str, object], dict[str, list[tu
     tree, with the first job's `--set` overrides and meta.json's `preset_overrides` (what the row ran with that
     its preset has changed since, e.g. ["algo.epochs=10"])."""
     from jsonwalker.learner.config import flatten, load_config
+    from jsonwalker.service.cli import build_parser
 
     folder = Path(run.run_id)
     try:
         meta = json.loads((folder / "meta.json").read_text())
     except json.JSONDecodeError as e:
         raise ValueError(f"{run.label}: {folder / 'meta.json'}: not JSON ({e})") from e
-    try:
-        words = shlex.split(meta.get("command", "").split(", then ")[0])
-    except ValueError as e:
+    try:  # the first job's command, read by the CLI's own parser
+        args = build_parser().parse_args(shlex.split(meta.get("command", "").split(", then ")[0])[1:])
+    except (ValueError, SystemExit) as e:
         raise ValueError(f"{run.label}: {folder / 'meta.json'}: its command does not parse ({e})") from e
-    if "--config" not in words or words.index("--config") + 1 >= len(words):
+    if not getattr(args, "config", None):
         raise ValueError(f"{run.label}: {folder / 'meta.json'}: its command names no --config preset")
-    preset = ROOT / words[words.index("--config") + 1]
+    preset = ROOT / args.config
     if not preset.is_file():
         raise ValueError(f"{run.label}: {folder / 'meta.json'}: its preset {preset} is not in this tree")
-    sets, setting = [], False
-    for w in words:
-        setting = w == "--set" or (setting and not w.startswith("--"))
-        if setting and w != "--set":
-            sets.append(w)
-    sets += list(meta.get("preset_overrides", []))
+    sets = list(args.set) + list(meta.get("preset_overrides", []))
     try:
         config = flatten(load_config(preset, sets))
     except Exception as e:
